@@ -1,0 +1,128 @@
+"""The typed syntax tree of a `.rew` file.
+
+Every node carries the `Span` of the source text it came from, so that any later stage (checks,
+bindings, code generation) can point a diagnostic at the exact characters. Nodes are frozen
+dataclasses: the tree is a value, safe to share and to hash.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+
+@dataclass(frozen=True)
+class Span:
+    """A half-open range of source text; lines and columns are 1-based, offsets 0-based."""
+
+    file: str
+    line: int
+    col: int
+    end_line: int
+    end_col: int
+    start: int
+    end: int
+
+    @staticmethod
+    def unknown(file: str = "<unknown>") -> "Span":
+        return Span(file, 1, 1, 1, 1, 0, 0)
+
+
+def _span() -> Span:
+    return field(default_factory=Span.unknown, compare=False, repr=False)
+
+
+# --- expressions -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Number:
+    value: float
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Name:
+    """A reference to a signal, term, param, reward parameter, constant or built-in source."""
+
+    id: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Attribute:
+    """`value.attr`, e.g. `physics.height` or `info.x_velocity`."""
+
+    value: "Expr"
+    attr: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Keyword:
+    name: str
+    value: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Call:
+    """`func(args..., kw=value...)`; `func` is a Name for built-ins, an Attribute for sources."""
+
+    func: "Expr"
+    args: tuple["Expr", ...] = ()
+    kwargs: tuple[Keyword, ...] = ()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Slice:
+    lower: "Expr | None" = None
+    upper: "Expr | None" = None
+    step: "Expr | None" = None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Index:
+    """`value[index]`, e.g. `data.qpos[0]` or `data.qvel[1:3]`."""
+
+    value: "Expr"
+    index: "Expr | Slice"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class BinOp:
+    """Arithmetic (`+ - * / ^`) and comparisons (`== != < <= > >=`)."""
+
+    op: str
+    left: "Expr"
+    right: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class UnaryOp:
+    op: str  # "-" or "+"
+    operand: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Tuple:
+    """A parenthesized tuple, e.g. `bounds=(0.6, 2.0)`."""
+
+    items: tuple["Expr", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Vector:
+    """A bracketed vector literal `[a, b, c]`."""
+
+    items: tuple["Expr", ...]
+    span: Span = _span()
+
+
+Expr = Union[Number, Name, Attribute, Call, Index, BinOp, UnaryOp, Tuple, Vector]

@@ -1,0 +1,150 @@
+"""A checked spec: what `rewardlang.load` returns and `rewardlang.compile` consumes.
+
+The checker turns declarations into these resolved records: names are bound, shapes and proven
+intervals are known, and every family is reduced to one of four plain kinds. Expressions stay as
+`rewardlang.ast` trees so that code generation and diagnostics keep their spans.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+from rewardlang.ast import Expr, Span
+
+Shape = tuple[int, ...]
+Interval = tuple[float, float]  # a proven [lo, hi], possibly infinite
+
+
+@dataclass(frozen=True)
+class EnvRef:
+    kind: str  # "dmc" or "gym"
+    args: tuple[str, ...]  # ("hopper", "hop") or ("HalfCheetah-v5",)
+    span: Span
+
+
+@dataclass(frozen=True)
+class SignalDef:
+    name: str
+    expr: Expr  # over env sources: physics.*, data.*, info.*, action, obs, next_obs
+    shape: Shape | None  # None when the env could not be bound
+    span: Span
+
+
+@dataclass(frozen=True)
+class TermDef:
+    name: str
+    expr: Expr  # over signals, params, constants, other terms
+    shape: Shape
+    interval: Interval
+    span: Span
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """A global parameter `param k = 1.0 in [lo, hi]`: its nominal value and range."""
+
+    name: str
+    nominal: float
+    low: float
+    high: float
+    span: Span
+
+
+@dataclass(frozen=True)
+class RewardParamDef:
+    """A typed parameter of a reward, `h: real in [0.3, 0.7]`, with an optional default."""
+
+    name: str
+    low: float
+    high: float
+    default: float | None
+    span: Span
+
+
+@dataclass(frozen=True)
+class RewardDef:
+    name: str
+    params: tuple[RewardParamDef, ...]
+    expr: Expr
+    interval: Interval
+    span: Span
+
+
+@dataclass(frozen=True)
+class RewardInstance:
+    """A reward with all its parameters bound, e.g. `stand_at(h=0.5)` or plain `hop`.
+
+    `args` binds reward parameters *and* any global params the instance overrides (grid axes may
+    name global params); unbound global params take their nominal value.
+    """
+
+    reward: str
+    args: tuple[tuple[str, float], ...] = ()
+    span: Span = field(default_factory=Span.unknown, compare=False)
+
+
+@dataclass(frozen=True)
+class PerturbFamily:
+    """`perturb(R, dist, ...)`: every coefficient slot of R's top-level sum/prod times Delta_i."""
+
+    reward: str
+    dist: str  # "loguniform" or "lognormal"
+    low: float  # loguniform support (ignored for lognormal)
+    high: float
+    sigma: float  # lognormal sigma (ignored for loguniform)
+    stratified: bool
+    size: int | None  # finite set drawn once per seed, or None for continuous
+
+
+@dataclass(frozen=True)
+class GridFamily:
+    """`grid(R, p = a .. b step s, ...)`: the cartesian product of the axes, in declared order."""
+
+    reward: str
+    axes: tuple[tuple[str, tuple[float, ...]], ...]
+
+
+@dataclass(frozen=True)
+class SetFamily:
+    members: tuple[RewardInstance, ...]
+
+
+@dataclass(frozen=True)
+class Distribution:
+    kind: str  # "uniform" | "loguniform" | "normal" | "lognormal"
+    args: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SampleFamily:
+    """`sample(R, p ~ dist, ...)`: continuous, each axis drawn independently."""
+
+    reward: str
+    axes: tuple[tuple[str, Distribution], ...]
+
+
+FamilyKind = Union[PerturbFamily, GridFamily, SetFamily, SampleFamily]
+
+
+@dataclass(frozen=True)
+class FamilyDef:
+    name: str
+    kind: FamilyKind
+    span: Span
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A parsed and checked `.rew` file. Dicts keep declaration order."""
+
+    path: str
+    source: str
+    env: EnvRef | None
+    signals: dict[str, SignalDef]
+    terms: dict[str, TermDef]
+    params: dict[str, ParamDef]
+    rewards: dict[str, RewardDef]
+    nominal: RewardInstance
+    families: dict[str, FamilyDef]
+    warnings: tuple = ()  # rewardlang.diagnostics.Diagnostic values
