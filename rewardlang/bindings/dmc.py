@@ -1,0 +1,257 @@
+"""dm_control suite bindings: `env dmc("domain", "task")`.
+
+Sources (all read after each env step, from the same physics state the task's reward sees):
+
+    physics.height()                  a method of the task's Physics class (found by introspection),
+    physics.some_method(0.5)          with literal arguments where it takes some
+    physics.named.data.xpos.torso     a named row of any `physics.named.data` field
+    physics.data.qpos                 a raw `physics.data` field
+    sensor.torso_subtreelinvel        short for physics.named.data.sensordata.<name>
+    qpos.rootz, qvel.rootx            a joint's entries; qpos / qvel alone are the whole vectors
+    sensor["touch"], body["torso"]    names may also be given as strings, with a column where the
+    physics.named.data.xmat["torso", "zz"]   field has named columns; one-entry rows read as scalars
+    body.torso                        short for physics.named.data.xpos.<name> (world position)
+    control                           physics.control(), the control applied in this step
+    action, obs, next_obs             the action given to step, the observations around it (flat)
+
+Task constants (target speeds, stand heights) are not sources: they are constants in the spec.
+"""
+
+from __future__ import annotations
+
+import inspect
+import operator
+from collections.abc import Mapping
+
+import numpy as np
+
+from rewardlang import ast
+from rewardlang.bindings.base import Binding, BoundEnv, Step
+from rewardlang.bindings.sources import (
+    E_BAD_CALL, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, choices_hint, constant, dotted, fail)
+
+_BASE_METHODS = ("control", "activation", "state", "position", "velocity", "time")
+_SHORTHANDS = {"sensor": "sensordata", "body": "xpos", "qpos": "qpos", "qvel": "qvel"}
+_BUILTINS = ("action", "obs", "next_obs", "control", "physics", *_SHORTHANDS)
+
+
+def load(domain: str, task: str, seed: int):
+    from dm_control import suite
+
+    return suite.load(domain, task, task_kwargs={"random": seed})
+
+
+def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
+    """Unknown domain or task -> SpecError at the env declaration."""
+    from dm_control import suite
+
+    if len(args) != 2:
+        raise fail(E_UNKNOWN_ENV, "dmc(...) takes a domain and a task", span, 'e.g. env dmc("hopper", "hop")')
+    domain, task = args
+    domains = {d for d, _ in suite.ALL_TASKS}
+    if domain not in domains:
+        raise fail(E_UNKNOWN_ENV, f"unknown dm_control domain '{domain}'", span,
+                   choices_hint(domain, domains, "domains"))
+    tasks = {t for d, t in suite.ALL_TASKS if d == domain}
+    if task not in tasks:
+        raise fail(E_UNKNOWN_ENV, f"domain '{domain}' has no task '{task}'", span,
+                   choices_hint(task, tasks, f"{domain} tasks"))
+
+
+def flat(observation: Mapping) -> np.ndarray:
+    return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in observation.values()])
+
+
+def physics_methods(physics) -> dict[str, object]:
+    """Public methods the task's Physics subclass adds, plus a few of mujoco.Physics's own."""
+    from dm_control import mujoco
+
+    names = set(_BASE_METHODS)
+    for cls in type(physics).__mro__:
+        if cls is mujoco.Physics:
+            break
+        names.update(n for n, v in vars(cls).items() if not n.startswith("_") and inspect.isfunction(v))
+    return {n: getattr(physics, n) for n in sorted(names)}
+
+
+class DmcEnv(BoundEnv):
+    def __init__(self, domain: str, task: str, seed: int) -> None:
+        super().__init__()
+        self.raw = load(domain, task, seed)
+        self._physics = self.raw.physics
+        self._methods = physics_methods(self._physics)
+        spec = self.raw.action_spec()
+        self._action = np.zeros(spec.shape)
+        self._obs = flat(self.raw.reset().observation)
+        self._next_obs = self._obs
+
+    # -- stepping --------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        if seed is not None:
+            self.raw.task.random.seed(seed)
+        self._obs = flat(self.raw.reset().observation)
+        return self._obs
+
+    def step(self, action: np.ndarray) -> Step:
+        self._action = np.array(action, dtype=np.float64)
+        ts = self.raw.step(self._action)
+        self._next_obs = flat(ts.observation)
+        signals = self.read_signals()
+        self._obs = self._next_obs
+        terminated = ts.last() and ts.discount == 0
+        return Step(self._next_obs, float(ts.reward), terminated, ts.last() and not terminated, signals)
+
+    # -- sources ---------------------------------------------------------------------------
+
+    def resolve(self, expr: ast.Expr) -> Getter | None:
+        if isinstance(expr, ast.Index):
+            return self._named_index(expr)
+        if isinstance(expr, ast.Name):
+            return self._name(expr)
+        if isinstance(expr, ast.Call):
+            return self._call(expr)
+        if isinstance(expr, ast.Attribute):
+            return self._attribute(expr)
+        return None
+
+    def _name(self, expr: ast.Name) -> Getter:
+        physics = self._physics
+        getters = {
+            "action": lambda: self._action,
+            "obs": lambda: self._obs,
+            "next_obs": lambda: self._next_obs,
+            "control": physics.control,
+            "qpos": lambda: physics.data.qpos,
+            "qvel": lambda: physics.data.qvel,
+        }
+        if expr.id in getters:
+            return getters[expr.id]
+        if expr.id in _BUILTINS:
+            raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a name or method after it", expr.span,
+                       "e.g. physics.height(), sensor.<name>, body.<name>")
+        raise fail(E_UNKNOWN_SOURCE, f"unknown dm_control source '{expr.id}'", expr.span,
+                   choices_hint(expr.id, _BUILTINS, "sources"))
+
+    def _call(self, expr: ast.Call) -> Getter:
+        func = expr.func
+        if not (isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) and func.value.id == "physics"):
+            raise fail(E_UNKNOWN_SOURCE, f"'{dotted(func)}' is not a physics method", expr.span,
+                       "sources call methods of the task's Physics: physics.<method>()")
+        method = self._method(func)
+        args = tuple(_literal(a) for a in expr.args)
+        kwargs = {k.name: _literal(k.value) for k in expr.kwargs}
+        try:
+            inspect.signature(method).bind(*args, **kwargs)
+        except TypeError as err:
+            raise fail(E_BAD_CALL, f"physics.{func.attr}{inspect.signature(method)}: {err}", expr.span) from None
+        return (lambda: method(*args, **kwargs)) if args or kwargs else method
+
+    def _method(self, func: ast.Attribute):
+        if func.attr not in self._methods:
+            raise fail(E_UNKNOWN_SOURCE, f"{type(self._physics).__module__}.Physics has no method '{func.attr}'",
+                       func.span, choices_hint(func.attr, self._methods, "methods"))
+        return self._methods[func.attr]
+
+    def _attribute(self, expr: ast.Attribute) -> Getter:
+        path = _path(expr) or []
+        field = _named_field(path[:-1])
+        if field is not None:
+            return self._named(field, path[-1], expr.span)
+        if path[:2] == ["physics", "data"] and len(path) == 3:
+            return self._field(path[2], expr.span)
+        if path[:3] == ["physics", "named", "data"] and len(path) == 4:
+            return self._field(path[3], expr.span)
+        if path[:1] == ["physics"] and len(path) == 2:
+            self._method(expr)
+            raise fail(E_BAD_CALL, f"physics.{path[1]} is a method", expr.span, f"call it: physics.{path[1]}()")
+        raise fail(E_UNKNOWN_SOURCE, f"'{dotted(expr)}' is not a dm_control source", expr.span,
+                   "use physics.<method>(), physics.named.data.<field>.<name>, sensor.<name>, body.<name>, "
+                   "qpos.<joint>")
+
+    def _named_index(self, expr: ast.Index) -> Getter:
+        """`sensor["touch"]`, `physics.named.data.xmat["torso", "zz"]`."""
+        field = _named_field(_path(expr.value) or [])
+        if field is None:
+            raise fail(E_UNKNOWN_SOURCE, f"'{dotted(expr.value)}' has no named entries", expr.span,
+                       "names select rows of sensor, body, qpos, qvel or physics.named.data.<field>")
+        items = expr.index.items if isinstance(expr.index, ast.Tuple) else (expr.index,)
+        key = tuple(i.value if isinstance(i, ast.String) else int(_literal(i)) for i in items)
+        return self._named(field, key if len(key) > 1 else key[0], expr.span)
+
+    def _field(self, field: str, span: ast.Span) -> Getter:
+        fields = self._physics.named.data._asdict()
+        if field not in fields:
+            raise fail(E_UNKNOWN_SOURCE, f"physics.data has no field '{field}'", span,
+                       choices_hint(field, fields, "fields"))
+        data = self._physics.data
+        return lambda: getattr(data, field)
+
+    def _named(self, field: str, key, span: ast.Span) -> Getter:
+        """A named row (or row and column), resolved once to a numeric index: each read is a slice."""
+        self._field(field, span)
+        indexer = getattr(self._physics.named.data, field)
+        names = [n for n in indexer.axes.row.names if n]
+        row = key[0] if isinstance(key, tuple) else key
+        if isinstance(row, str) and row not in names:
+            kind = {"sensordata": "sensors", "xpos": "bodies", "qpos": "joints", "qvel": "joints"}.get(field, "names")
+            raise fail(E_UNKNOWN_SOURCE, f"'{row}' is not a name in {field}", span, choices_hint(row, names, kind))
+        try:
+            index = _single(indexer._convert_key(key))
+            getattr(self._physics.data, field)[index]
+        except (KeyError, IndexError, ValueError) as err:
+            raise fail(E_BAD_INDEX, f"invalid index into {field}: {err}", span) from None
+        read = operator.attrgetter(field)
+        data = self._physics.data
+        return lambda: read(data)[index]
+
+
+def _single(index):
+    """A one-entry named row (a hinge joint, a 1-D sensor) reads as a scalar."""
+    if isinstance(index, slice) and index.step in (None, 1) and index.stop - index.start == 1:
+        return index.start
+    return index
+
+
+def _named_field(path: list[str]) -> str | None:
+    """The `physics.named.data` field a path names rows of: `sensor` -> sensordata, ..."""
+    if len(path) == 1 and path[0] in _SHORTHANDS:
+        return _SHORTHANDS[path[0]]
+    if len(path) == 4 and path[:3] == ["physics", "named", "data"]:
+        return path[3]
+    return None
+
+
+def _path(expr: ast.Expr) -> list[str] | None:
+    if isinstance(expr, ast.Name):
+        return [expr.id]
+    if isinstance(expr, ast.Attribute):
+        head = _path(expr.value)
+        return None if head is None else [*head, expr.attr]
+    return None
+
+
+def _literal(expr: ast.Expr) -> float:
+    value = constant(expr)
+    if value is None:
+        raise fail(E_BAD_CALL, "arguments of a physics method must be literal numbers", expr.span)
+    return value
+
+
+class DmcBinding(Binding):
+    kind = "dmc"
+    default_action_repeat = 2
+
+    def __init__(self, domain: str, task: str) -> None:
+        self._domain, self._task = domain, task
+        probe = DmcEnv(domain, task, seed=0)
+        super().__init__(probe)
+        self.id = f"{domain}-{task}"
+        spec = probe.raw.action_spec()
+        self.action_shape = tuple(spec.shape)
+        self.action_low = np.broadcast_to(spec.minimum, spec.shape).astype(np.float64)
+        self.action_high = np.broadcast_to(spec.maximum, spec.shape).astype(np.float64)
+        self.obs_shape = probe._obs.shape
+
+    def _new_env(self, seed: int) -> DmcEnv:
+        return DmcEnv(self._domain, self._task, seed)
