@@ -1,0 +1,186 @@
+"""Lowered expressions: the small, hashable tree that analysis rewrites and code generation emits.
+
+A node is a tuple `(tag, meta, *children)`. Leaves: `("num", x)`, `("str", s)`, `("sig", name)`,
+`("psi", slot)`, `("stored", slot)`. Inner nodes: `("call", (fname, nargs, kwnames), *args,
+*kwvalues)`, `("bin", op, left, right)`, `("neg", None, x)`, `("tuple", None, *items)`, `("vec",
+None, *items)`, `("index", i, x)`, `("slice", (lo, hi, step), x)`. Terms are inlined, params are
+replaced by numbers or psi slots, so equal tuples mean equal computations (used to dedupe `stored`).
+Shapes are the trailing (per-transition) dims; leading batch dims are implicit everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from rewardlang import ast
+from rewardlang.diagnostics import SpecError, error
+
+LEAVES = ("num", "str", "sig", "psi", "stored")
+CONSTANTS = {"inf": math.inf, "pi": math.pi}
+ELEMENTWISE = ("abs", "sqrt", "exp", "log", "cos", "sin", "tanh")
+REDUCERS = ("sum", "mean", "prod", "min", "max")
+
+
+def num(x: float) -> tuple:
+    return ("num", float(x))
+
+
+def children(node: tuple) -> tuple:
+    return () if node[0] in LEAVES else node[2:]
+
+
+def rebuild(node: tuple, kids) -> tuple:
+    return node if node[0] in LEAVES else node[:2] + tuple(kids)
+
+
+def call(fname: str, args=(), kwargs=()) -> tuple:
+    kwargs = sorted(kwargs)
+    return ("call", (fname, len(args), tuple(k for k, _ in kwargs)), *args,
+            *(v for _, v in kwargs))
+
+
+def call_parts(node: tuple) -> tuple[str, tuple, dict]:
+    fname, nargs, kwnames = node[1]
+    kids = node[2:]
+    return fname, kids[:nargs], dict(zip(kwnames, kids[nargs:]))
+
+
+def contains(node: tuple, tag: str) -> bool:
+    return node[0] == tag or any(contains(c, tag) for c in children(node))
+
+
+def substitute(node: tuple, fn: Callable[[tuple], tuple | None]) -> tuple:
+    """Rewrite bottom-up: `fn` returns a replacement for a node, or None to keep it."""
+    out = fn(node)
+    if out is not None:
+        return out
+    return rebuild(node, (substitute(c, fn) for c in children(node)))
+
+
+def _fail(msg: str, span, code="E309") -> SpecError:
+    return SpecError([error(code, msg, span)])
+
+
+def lower(expr: ast.Expr, resolve: Callable[[ast.Name], tuple]) -> tuple:
+    """An AST expression as a lowered node; `resolve` maps a declared name to its node."""
+    if isinstance(expr, ast.Number):
+        return num(expr.value)
+    if isinstance(expr, ast.String):
+        return ("str", expr.value)
+    if isinstance(expr, ast.Name):
+        return resolve(expr)
+    if isinstance(expr, ast.UnaryOp):
+        inner = lower(expr.operand, resolve)
+        return inner if expr.op == "+" else ("neg", None, inner)
+    if isinstance(expr, ast.BinOp):
+        return ("bin", expr.op, lower(expr.left, resolve), lower(expr.right, resolve))
+    if isinstance(expr, (ast.Tuple, ast.Vector)):
+        tag = "tuple" if isinstance(expr, ast.Tuple) else "vec"
+        return (tag, None, *(lower(x, resolve) for x in expr.items))
+    if isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name):
+        return call(expr.func.id, [lower(a, resolve) for a in expr.args],
+                    [(k.name, lower(k.value, resolve)) for k in expr.kwargs])
+    if isinstance(expr, ast.Index):
+        value = lower(expr.value, resolve)
+        if isinstance(expr.index, ast.Slice):
+            bounds = tuple(None if b is None else _static_int(b)
+                           for b in (expr.index.lower, expr.index.upper, expr.index.step))
+            return ("slice", bounds, value)
+        return ("index", _static_int(expr.index), value)
+    raise _fail("this expression cannot be computed from signals", expr.span, "E206")
+
+
+def _static_int(expr: ast.Expr) -> int:
+    sign = 1
+    while isinstance(expr, ast.UnaryOp):
+        sign, expr = (-sign if expr.op == "-" else sign), expr.operand
+    if isinstance(expr, ast.Number) and float(expr.value).is_integer():
+        return sign * int(expr.value)
+    raise _fail("an index must be an integer constant", expr.span, "E310")
+
+
+def broadcast(a: tuple, b: tuple) -> tuple:
+    if a == () or a == b:
+        return b
+    if b == ():
+        return a
+    raise ValueError(f"shapes {a} and {b} do not broadcast")
+
+
+class Shapes:
+    """Trailing shapes of lowered nodes, memoized."""
+
+    def __init__(self, signal_shape: Callable[[str], tuple], stored_shape=lambda i: ()):
+        self._signal, self._stored, self._memo = signal_shape, stored_shape, {}
+
+    def __call__(self, node: tuple) -> tuple:
+        if node not in self._memo:
+            self._memo[node] = self._compute(node)
+        return self._memo[node]
+
+    def _compute(self, node: tuple) -> tuple:
+        tag = node[0]
+        if tag == "sig":
+            return tuple(self._signal(node[1]))
+        if tag == "stored":
+            return tuple(self._stored(node[1]))
+        if tag in ("num", "str", "psi", "tuple"):
+            return ()
+        if tag == "neg":
+            return self(node[2])
+        if tag == "bin":
+            return broadcast(self(node[2]), self(node[3]))
+        if tag == "vec":
+            return (len(node) - 2,)
+        if tag == "index":
+            return self(node[2])[1:]
+        if tag == "slice":
+            shape = self(node[2])
+            return (len(range(*slice(*node[1]).indices(shape[0]))),) + shape[1:]
+        fname, args, kwargs = call_parts(node)
+        if fname in REDUCERS and len(args) == 1 or fname == "norm":
+            return ()
+        if fname == "tolerance":
+            shape = self(args[0])
+            bounds = kwargs.get("bounds", args[1] if len(args) > 1 else None)
+            for b in children(bounds) if bounds is not None else ():
+                shape = broadcast(shape, self(b))
+            return shape
+        shape = ()
+        for a in args:
+            shape = broadcast(shape, self(a))
+        return shape
+
+
+def render(node: tuple, names: Callable[[tuple], str | None] = lambda n: None) -> str:
+    """Readable text of a node; `names` may name whole sub-trees (terms, signals)."""
+    named = names(node)
+    if named is not None:
+        return named
+    tag = node[0]
+    r = lambda n: render(n, names)  # noqa: E731
+    if tag == "num":
+        return f"{node[1]:g}"
+    if tag == "str":
+        return repr(node[1])
+    if tag in ("sig",):
+        return node[1]
+    if tag in ("psi", "stored"):
+        return f"{tag}[{node[1]}]"
+    if tag == "neg":
+        return f"-{r(node[2])}"
+    if tag == "bin":
+        return f"({r(node[2])} {node[1]} {r(node[3])})"
+    if tag == "tuple":
+        return "(" + ", ".join(r(c) for c in node[2:]) + ")"
+    if tag == "vec":
+        return "[" + ", ".join(r(c) for c in node[2:]) + "]"
+    if tag == "index":
+        return f"{r(node[2])}[{node[1]}]"
+    if tag == "slice":
+        lo, hi, st = ("" if b is None else str(b) for b in node[1])
+        return f"{r(node[2])}[{lo}:{hi}" + (f":{st}]" if st else "]")
+    fname, args, kwargs = call_parts(node)
+    parts = [r(a) for a in args] + [f"{k}={r(v)}" for k, v in kwargs.items()]
+    return f"{fname}({', '.join(parts)})"

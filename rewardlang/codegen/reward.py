@@ -1,0 +1,47 @@
+"""Source text of `reward(psi, stored)`: select the declaration's branch, evaluate it.
+
+Branch i is the reward with selector value i; selection uses `where`, never a one-hot product,
+so an inf or nan in an unselected branch cannot leak (inf * 0 is nan).
+"""
+
+from __future__ import annotations
+
+import math
+
+from rewardlang.codegen.emit import Emitter, function
+from rewardlang.codegen.lower import Shapes
+
+
+def stored_leaf(offset: int, shape: tuple) -> str:
+    size = math.prod(shape)
+    if not shape:
+        return f"stored[..., {offset}]"
+    view = f"stored[..., {offset}:{offset + size}]"
+    return view if len(shape) == 1 else f"{view}.reshape(stored.shape[:-1] + {shape!r})"
+
+
+def reward_source(branches: list[tuple], selector: int, slots: list[tuple[int, tuple]],
+                  signal_shape, dtype: str, finish: str) -> str:
+    """`branches[i]` is the lowered reward for selector value i over psi/stored leaves."""
+    shapes = Shapes(signal_shape, lambda i: slots[i][1])
+    loaded: dict[tuple, str] = {}
+    prologue = [f"psi = xp.asarray(psi, dtype={dtype})", f"stored = xp.asarray(stored, dtype={dtype})"]
+
+    def leaf(node: tuple) -> str:
+        if node not in loaded:
+            name = f"{'p' if node[0] == 'psi' else 't'}{node[1]}"
+            src = f"psi[..., {node[1]}]" if node[0] == "psi" else stored_leaf(*slots[node[1]])
+            prologue.append(f"{name} = {src}")
+            loaded[node] = name
+        return loaded[node]
+
+    body = Emitter(shapes, leaf)
+    values = [body.value(b) for b in branches]
+    out = values[-1]
+    if len(values) > 1:
+        sel = leaf(("psi", selector))
+        for i in range(len(values) - 2, -1, -1):
+            out = f"xp.where({sel} == {float(i)!r}, {values[i]}, {out})"
+    epilogue = [f"r = {out}",
+                f"return {finish}(r, xp.broadcast_shapes(psi.shape[:-1], stored.shape[:-1]))"]
+    return function("reward", "psi, stored", prologue, body, epilogue)
