@@ -1,0 +1,106 @@
+"""Running observation and reward normalization, as in SimbaV2, with one reward statistic per member.
+
+Observations: a running mean/variance over every observation the agent acts on (warm-up included);
+the agent sees (obs - mean) / sqrt(var + eps).
+
+Rewards: SimbaV2 divides rewards by the running standard deviation of the discounted return G,
+but never by less than max|G| / G_max, so that normalized returns stay inside the categorical
+critic's support [-G_max, G_max]. RCRL keeps these statistics separately for every member of a
+finite family (paper appendix D.1): each new transition updates every member's return estimate with
+that member's reward, giving one divisor per member, `reward_scale` (M,), indexed like the members.
+
+Both are plain NumPy state updated at collection time, saved with checkpoints via `state_dict`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+EPS = 1e-8
+
+
+class RunningMeanStd:
+    """Mean and variance of a stream of batches (parallel-moments update), over axis 0."""
+
+    def __init__(self, shape: tuple[int, ...], count: float = 1e-4):
+        self.mean = np.zeros(shape, np.float64)
+        self.var = np.ones(shape, np.float64)
+        self.count = float(count)
+
+    def update(self, batch: np.ndarray) -> None:
+        batch = np.asarray(batch, np.float64)
+        n = batch.shape[0]
+        b_mean, b_var = batch.mean(axis=0), batch.var(axis=0)
+        delta = b_mean - self.mean
+        total = self.count + n
+        self.mean = self.mean + delta * (n / total)
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        self.var = m2 / total
+        self.count = total
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"mean": self.mean, "var": self.var, "count": np.asarray(self.count)}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        self.mean = np.asarray(state["mean"], np.float64)
+        self.var = np.asarray(state["var"], np.float64)
+        self.count = float(state["count"])
+
+
+class ObsNormalizer:
+    def __init__(self, obs_dim: int, enabled: bool = True):
+        self.enabled = enabled
+        self.rms = RunningMeanStd((obs_dim,))
+
+    def update(self, obs: np.ndarray) -> None:
+        if self.enabled:
+            self.rms.update(obs)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if not self.enabled:
+            return np.asarray(obs, np.float32)
+        return ((obs - self.rms.mean) / np.sqrt(self.rms.var + EPS)).astype(np.float32)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return self.rms.state_dict()
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        self.rms.load_state_dict(state)
+
+
+class RewardNormalizer:
+    """Per-member return-based reward scales for M members and N parallel envs."""
+
+    def __init__(self, num_members: int, num_envs: int, gamma: float, g_max: float, enabled: bool = True):
+        self.enabled = enabled
+        self.gamma = float(gamma)
+        self.g_max = float(g_max)
+        self.ret = np.zeros((num_members, num_envs), np.float64)  # running discounted return G
+        self.rms = RunningMeanStd((num_members,))
+        self.ret_max = np.zeros((num_members,), np.float64)  # running max |G|
+
+    def update(self, rewards: np.ndarray, done: np.ndarray) -> None:
+        """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated."""
+        keep = 1.0 - np.asarray(done, np.float64)[None, :]
+        self.ret = self.gamma * keep * self.ret + rewards
+        self.rms.update(self.ret.T)
+        self.ret_max = np.maximum(self.ret_max, np.abs(self.ret).max(axis=1))
+
+    def scale(self) -> np.ndarray:
+        """(M,) float32 divisors: max(std(G), max|G| / G_max); ones when disabled."""
+        if not self.enabled:
+            return np.ones_like(self.ret_max, np.float32)
+        return np.maximum(np.sqrt(self.rms.var + EPS), self.ret_max / self.g_max).astype(np.float32)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"ret": self.ret, "ret_max": self.ret_max, **{f"rms_{k}": v for k, v in self.rms.state_dict().items()}}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        if np.shape(state["ret_max"]) != self.ret_max.shape:
+            raise ValueError(
+                f"reward normalizer has {np.shape(state['ret_max'])[0]} members in the checkpoint, "
+                f"{self.ret_max.shape[0]} here"
+            )
+        self.ret = np.asarray(state["ret"], np.float64)
+        self.ret_max = np.asarray(state["ret_max"], np.float64)
+        self.rms.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("rms_")})
