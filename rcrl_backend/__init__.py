@@ -1,0 +1,1 @@
+"""rcrl_backend: trains reward-conditioned agents from a compiled rewardlang spec."""
