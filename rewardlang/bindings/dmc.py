@@ -8,8 +8,8 @@ Sources (all read after each env step, from the same physics state the task's re
     physics.data.qpos                 a raw `physics.data` field
     sensor.torso_subtreelinvel        short for physics.named.data.sensordata.<name>
     qpos.rootz, qvel.rootx            a joint's entries; qpos / qvel alone are the whole vectors
-    sensor["touch"], body["torso"]    names may also be given as strings, with a column where the
-    physics.named.data.xmat["torso", "zz"]   field has named columns; one-entry rows read as scalars
+    sensor["touch"], body["torso"]    names may also be given as strings; one-entry rows (a hinge
+                                      joint, a 1-D sensor) read as scalars
     body.torso                        short for physics.named.data.xpos.<name> (world position)
     control                           physics.control(), the control applied in this step
     action, obs, next_obs             the action given to step, the observations around it (flat)
@@ -170,14 +170,12 @@ class DmcEnv(BoundEnv):
                    "qpos.<joint>")
 
     def _named_index(self, expr: ast.Index) -> Getter:
-        """`sensor["touch"]`, `physics.named.data.xmat["torso", "zz"]`."""
+        """`sensor["touch"]`, `physics.named.data.xpos["torso"]`."""
         field = _named_field(_path(expr.value) or [])
         if field is None:
             raise fail(E_UNKNOWN_SOURCE, f"'{dotted(expr.value)}' has no named entries", expr.span,
                        "names select rows of sensor, body, qpos, qvel or physics.named.data.<field>")
-        items = expr.index.items if isinstance(expr.index, ast.Tuple) else (expr.index,)
-        key = tuple(i.value if isinstance(i, ast.String) else int(_literal(i)) for i in items)
-        return self._named(field, key if len(key) > 1 else key[0], expr.span)
+        return self._named(field, expr.index.value, expr.span)
 
     def _field(self, field: str, span: ast.Span) -> Getter:
         fields = self._physics.named.data._asdict()
@@ -187,20 +185,15 @@ class DmcEnv(BoundEnv):
         data = self._physics.data
         return lambda: getattr(data, field)
 
-    def _named(self, field: str, key, span: ast.Span) -> Getter:
-        """A named row (or row and column), resolved once to a numeric index: each read is a slice."""
+    def _named(self, field: str, name: str, span: ast.Span) -> Getter:
+        """A named row, resolved once to a numeric index: each read is a plain slice."""
         self._field(field, span)
         indexer = getattr(self._physics.named.data, field)
         names = [n for n in indexer.axes.row.names if n]
-        row = key[0] if isinstance(key, tuple) else key
-        if isinstance(row, str) and row not in names:
+        if name not in names:
             kind = {"sensordata": "sensors", "xpos": "bodies", "qpos": "joints", "qvel": "joints"}.get(field, "names")
-            raise fail(E_UNKNOWN_SOURCE, f"'{row}' is not a name in {field}", span, choices_hint(row, names, kind))
-        try:
-            index = _single(indexer._convert_key(key))
-            getattr(self._physics.data, field)[index]
-        except (KeyError, IndexError, ValueError) as err:
-            raise fail(E_BAD_INDEX, f"invalid index into {field}: {err}", span) from None
+            raise fail(E_UNKNOWN_SOURCE, f"'{name}' is not a name in {field}", span, choices_hint(name, names, kind))
+        index = _single(indexer._convert_key(name))
         read = operator.attrgetter(field)
         data = self._physics.data
         return lambda: read(data)[index]

@@ -35,13 +35,15 @@ def flat(obs) -> np.ndarray:
 
 
 class GymEnv(BoundEnv):
-    def __init__(self, env_id: str, seed: int, env=None) -> None:
+    """One gymnasium env; `env` wraps an existing instance (the user-facing wrapper does that)."""
+
+    def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None) -> None:
         import gymnasium
 
         super().__init__()
         self.raw = env if env is not None else gymnasium.make(env_id)
         self._seed = seed
-        self._info: dict = {}
+        self._info: dict = dict(info or {})  # a template until the first step, so keys resolve
         self._obs = self._next_obs = np.zeros(self.raw.observation_space.shape)
         self._action = np.zeros(self.raw.action_space.shape)
 
@@ -60,12 +62,20 @@ class GymEnv(BoundEnv):
         return self._obs
 
     def step(self, action: np.ndarray) -> Step:
+        obs, reward, terminated, truncated, info = self.raw.step(action)
+        signals = self.observe(action, obs, info)
+        return Step(self._next_obs, float(reward), bool(terminated), bool(truncated), signals)
+
+    def observe(self, action, obs, info: dict) -> dict[str, np.ndarray]:
+        """Read every signal after a step that someone else ran on `raw`."""
         self._action = np.array(action, dtype=np.float64)
-        obs, reward, terminated, truncated, self._info = self.raw.step(action)
-        self._next_obs = flat(obs)
+        self._next_obs, self._info = flat(obs), info
         signals = self.read_signals()
         self._obs = self._next_obs
-        return Step(self._next_obs, float(reward), bool(terminated), bool(truncated), signals)
+        return signals
+
+    def observe_reset(self, obs) -> None:
+        self._obs = flat(obs)
 
     def resolve(self, expr: ast.Expr) -> Getter | None:
         if isinstance(expr, ast.Name):
@@ -123,4 +133,8 @@ class GymBinding(Binding):
         self.obs_shape = tuple(flat(probe.raw.observation_space.sample()).shape)
 
     def _new_env(self, seed: int) -> GymEnv:
-        return GymEnv(self.id, seed)
+        return GymEnv(self.id, seed, info=self._probe._info)
+
+    def wrap(self, env, signals: dict[str, ast.Expr]) -> GymEnv:
+        """Attach a spec's signals to an existing env instance of this id."""
+        return GymEnv(self.id, None, env=env, info=self._probe._info).attach(signals)

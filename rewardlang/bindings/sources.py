@@ -76,9 +76,8 @@ def constant(expr: ast.Expr) -> float | None:
 
 
 def is_named_index(expr: ast.Index) -> bool:
-    """`xpos["torso"]` or `xmat["torso", "zz"]`: a lookup by name, which the env resolves."""
-    items = expr.index.items if isinstance(expr.index, ast.Tuple) else (expr.index,)
-    return any(isinstance(i, ast.String) for i in items)
+    """`sensor["touch"]`: a lookup by name, which the env resolves."""
+    return isinstance(expr.index, ast.String)
 
 
 def compile_source(expr: ast.Expr, resolve: Resolver) -> tuple[Getter, tuple[int, ...]]:

@@ -1,0 +1,120 @@
+"""Env bindings: shapes of sources, errors pointing at the bad source, live per-step signals."""
+
+import numpy as np
+import pytest
+
+from rewardlang.bindings import bind
+from rewardlang.diagnostics import SpecError
+from rewardlang.parser import parse
+from rewardlang.spec import EnvRef
+from rewardlang.ast import Span
+
+HOPPER = EnvRef("dmc", ("hopper", "hop"), Span.unknown())
+CHEETAH_V5 = EnvRef("gym", ("HalfCheetah-v5",), Span.unknown())
+
+
+def source(text: str):
+    """The expression of `signal x = <text>`, parsed with real spans."""
+    return parse(f"signal x = {text}", "t.rew").decls[0].expr
+
+
+def error_of(binding, text: str):
+    with pytest.raises(SpecError) as info:
+        binding.source_shape(source(text))
+    (diag,) = info.value.diagnostics
+    return diag
+
+
+def test_dmc_binding_facts_and_cache():
+    b = bind(HOPPER)
+    assert (b.kind, b.id, b.default_action_repeat) == ("dmc", "hopper-hop", 2)
+    assert b.obs_shape == (15,) and b.action_shape == (4,)
+    np.testing.assert_array_equal(b.action_low, -1.0)
+    assert bind(EnvRef("dmc", ("hopper", "hop"), Span.unknown())) is b
+
+
+@pytest.mark.parametrize("text, shape", [
+    ("physics.height()", ()),
+    ("physics.touch()", (2,)),
+    ("physics.height() - 1", ()),
+    ("sensor.torso_subtreelinvel", (3,)),
+    ('sensor["torso_subtreelinvel"][0]', ()),
+    ("qpos.rootz", ()),
+    ("qpos[1:3]", (2,)),
+    ("qvel", (7,)),
+    ("body.torso", (3,)),
+    ('physics.named.data.xmat["torso"][8]', ()),
+    ("physics.named.data.xipos.foot", (3,)),
+    ("physics.data.cfrc_ext", (36,)),
+    ("control", (4,)),
+    ("action", (4,)),
+    ("next_obs", (15,)),
+])
+def test_dmc_source_shapes(text, shape):
+    assert bind(HOPPER).source_shape(source(text)) == shape
+
+
+@pytest.mark.parametrize("text, bad, hint", [
+    ("physics.heigth()", "physics.heigth", "did you mean 'height'?"),
+    ("sensor.torso_subtreelinvl", "sensor.torso_subtreelinvl", "did you mean 'torso_subtreelinvel'?"),
+    ("qpos[15]", "qpos[15]", "qpos has 7 entries (valid indices 0..6)"),
+    ("physics.height", "physics.height", "call it: physics.height()"),
+    ("physics.height() + speed", "speed", None),
+])
+def test_dmc_unknown_source_points_at_it(text, bad, hint):
+    diag = error_of(bind(HOPPER), text)
+    start = len("signal x = ") + text.index(bad)
+    assert (diag.span.line, diag.span.col) == (1, start + 1)
+    assert diag.span.end - diag.span.start == len(bad)
+    if hint:
+        assert diag.hint == hint
+
+
+def test_physics_method_arguments_are_checked():
+    diag = error_of(bind(HOPPER), "physics.height(1)")
+    assert diag.code == "E704"
+
+
+def test_unknown_env_points_at_declaration():
+    span = parse('env dmc("hoper", "hop")', "t.rew").decls[0].span
+    with pytest.raises(SpecError) as info:
+        bind(EnvRef("dmc", ("hoper", "hop"), span))
+    assert info.value.diagnostics[0].hint == "did you mean 'hopper'?"
+    with pytest.raises(SpecError) as info:
+        bind(EnvRef("gym", ("HalfCheetah-v9",), span))
+    assert info.value.diagnostics[0].span == span
+
+
+def test_dmc_signals_are_read_after_each_step():
+    b = bind(HOPPER)
+    env = b.make({"h": source("physics.height()"), "q": source("qpos"), "u": source("control")}, seed=3)
+    env.reset()
+    physics = env.raw.physics
+    first = env.step(np.full(4, 0.5))
+    assert first.signals["h"] == physics.height()
+    np.testing.assert_array_equal(first.signals["u"], 0.5)
+    kept = first.signals["q"].copy()
+    second = env.step(-np.ones(4))
+    np.testing.assert_array_equal(first.signals["q"], kept)  # a copy, not a view of MjData
+    np.testing.assert_array_equal(second.signals["q"], physics.data.qpos)
+    assert second.reward == env.raw.task.get_reward(physics)
+
+
+def test_gym_binding_sources_and_errors():
+    b = bind(CHEETAH_V5)
+    assert (b.kind, b.default_action_repeat, b.obs_shape, b.action_shape) == ("gym", 1, (17,), (6,))
+    assert b.source_shape(source("info.x_velocity")) == ()
+    assert b.source_shape(source("data.qpos[0] - 1")) == ()
+    assert b.source_shape(source("data.cfrc_ext")) == (48,)
+    assert error_of(b, "info.x_velocty").hint == "did you mean 'x_velocity'?"
+    assert error_of(b, "data.qpos[9]").hint == "data.qpos has 9 entries (valid indices 0..8)"
+    assert error_of(b, "data.qpoz").hint == "did you mean 'qpos'?"
+
+
+def test_gym_signals_follow_info_and_data():
+    env = bind(CHEETAH_V5).make({"vx": source("info.x_velocity"), "x": source("data.qpos[0]"),
+                                 "a": source("action")}, seed=0)
+    env.reset(seed=1)
+    step = env.step(np.full(6, 0.3))
+    assert step.signals["x"] == env.raw.unwrapped.data.qpos[0]
+    np.testing.assert_allclose(step.reward, step.signals["vx"] - 0.1 * np.sum(step.signals["a"] ** 2))
