@@ -90,7 +90,7 @@ class Emitter:
         a, b = self.expanded(left, shape), self.expanded(right, shape)
         if op == "^":
             if right[0] == "num" and float(right[1]).is_integer() and abs(right[1]) <= 64:
-                return f"{a} ** {int(right[1])}"
+                return a if right[1] == 1 else f"{a} ** {int(right[1])}"
             return f"xp.power({a}, {b})"
         if op in COMPARISONS or op in _ARITH:
             return f"({a} {op} {b})"

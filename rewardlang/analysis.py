@@ -1,0 +1,353 @@
+"""psi-dependency analysis: one global psi layout per spec, and the stored layout it implies.
+
+psi (float32, length p) has, in order: slot 0, the reward selector (index into the rewards any
+family or the nominal uses, in declaration order); per such reward, its parameters that take more
+than one value across those uses, then, if some family perturbs it, one coefficient slot per term
+of its top-level `sum` (the weight, sign included) or `prod` (the exponent); last, the global
+params some family varies. Everything else is folded to a constant. `stored` is then exactly the
+maximal sub-expressions over signals with no psi slot in them, deduplicated across rewards.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rewardlang import ast, spec as S
+from rewardlang.codegen.lower import (CONSTANTS, Shapes, call_parts, children, contains, lower,
+                                      num, rebuild, render)
+from rewardlang.codegen.numpy import evaluate_constant
+from rewardlang.diagnostics import SpecError, error
+
+VARIES = object()  # a value drawn from a continuous distribution
+
+
+@dataclass(frozen=True)
+class PsiSlot:
+    index: int
+    label: str  # "selector", "stand_at.h", "hop.w[standing]", "k_ctrl"
+    kind: str  # "selector" | "reward_param" | "coefficient" | "param"
+    reward: str | None = None
+    name: str | None = None  # parameter name, or the term a coefficient weighs
+
+
+@dataclass(frozen=True)
+class StoredSlot:
+    label: str
+    shape: tuple[int, ...]
+    offset: int
+    node: tuple = field(repr=False)
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def slice(self) -> slice:
+        return slice(self.offset, self.offset + self.size)
+
+
+@dataclass(frozen=True)
+class StoredLayout:
+    """What the replay keeps per env step: `size` floats, the labelled slots flattened in order."""
+
+    slots: tuple[StoredSlot, ...]
+
+    @property
+    def size(self) -> int:
+        return sum(s.size for s in self.slots)
+
+    def __getitem__(self, label: str) -> StoredSlot:
+        return next(s for s in self.slots if s.label == label)
+
+
+@dataclass
+class Analysis:
+    spec: S.Spec
+    rewards: tuple[str, ...]  # selector value i -> reward name
+    psi_slots: tuple[PsiSlot, ...]
+    branches: tuple[tuple, ...]  # per reward, a lowered tree over psi / stored leaves
+    stored: StoredLayout
+    folded: dict[tuple[str | None, str], float]  # (reward or None, param) -> constant value
+    coefficients: dict[str, tuple[tuple[int, float], ...]]  # reward -> (slot, nominal value)
+    names: dict[tuple, str]  # lowered sub-trees that are signals or terms -> their name
+
+    @property
+    def psi_size(self) -> int:
+        return len(self.psi_slots)
+
+    def reads(self, reward: str) -> tuple[int, ...]:
+        """The psi slots the reward's branch reads, selector included."""
+        branch = self.branches[self.rewards.index(reward)]
+        return (0,) + tuple(s.index for s in self.psi_slots if contains_psi(branch, s.index))
+
+    def psi_of(self, inst: S.RewardInstance, fill_missing: bool = False) -> np.ndarray:
+        """The psi vector of a bound reward instance (unbound global params at nominal)."""
+        if inst.reward not in self.rewards:
+            raise SpecError([error("E701", f"reward '{inst.reward}' is not compiled into this "
+                                   "spec's psi layout (use it in a family or as nominal)",
+                                   inst.span)])
+        args = dict(inst.args)
+        rdef = self.spec.rewards[inst.reward]
+        psi = np.zeros(self.psi_size)
+        psi[0] = self.rewards.index(inst.reward)
+        for slot in self.psi_slots[1:]:
+            psi[slot.index] = self._slot_value(slot, inst.reward, rdef, args, fill_missing)
+        for (owner, name), value in self.folded.items():
+            given = args.get(name) if owner in (None, inst.reward) else None
+            if given is not None and given != value:
+                raise SpecError([error("E701", f"'{name}' is fixed to {value:g} in this compiled "
+                                       f"spec; {inst.reward}({name}={given:g}) needs a family "
+                                       "that varies it", inst.span)])
+        return psi
+
+    def _slot_value(self, slot, reward, rdef, args, fill_missing) -> float:
+        if slot.kind == "param":
+            return args.get(slot.name, self.spec.params[slot.name].nominal)
+        if slot.kind == "coefficient":
+            return dict(self.coefficients[slot.reward])[slot.index]
+        other = self.spec.rewards[slot.reward]
+        q = next(q for q in other.params if q.name == slot.name)
+        if slot.reward == reward and slot.name in args:
+            return args[slot.name]
+        if q.default is not None:
+            return q.default
+        if slot.reward != reward or fill_missing:
+            return 0.5 * (q.low + q.high)
+        raise SpecError([error("E405", f"{reward} needs a value for '{slot.name}'", rdef.span)])
+
+
+def contains_psi(node: tuple, slot: int) -> bool:
+    return node == ("psi", slot) or any(contains_psi(c, slot) for c in children(node))
+
+
+def _uses(spec: S.Spec):
+    """(reward, {param: value or VARIES}) for the nominal and every family's members."""
+    uses = [(spec.nominal.reward, dict(spec.nominal.args))]
+    perturbed = []
+    for fam in spec.families.values():
+        k = fam.kind
+        if isinstance(k, S.PerturbFamily):
+            uses.append((k.reward, {}))
+            perturbed.append(k.reward)
+        elif isinstance(k, S.GridFamily):
+            for name, values in k.axes:
+                uses += [(k.reward, {name: v}) for v in values]
+        elif isinstance(k, S.SetFamily):
+            uses += [(m.reward, dict(m.args)) for m in k.members]
+        else:
+            uses.append((k.reward, {name: VARIES for name, _ in k.axes}))
+    return uses, perturbed
+
+
+def _param_values(spec: S.Spec, uses) -> dict[tuple[str | None, str], list]:
+    values: dict[tuple[str | None, str], list] = {}
+    for reward, args in uses:
+        for q in spec.rewards[reward].params:
+            values.setdefault((reward, q.name), []).append(args.get(q.name, q.default))
+        for g, p in spec.params.items():
+            values.setdefault((None, g), []).append(args.get(g, p.nominal))
+    return values
+
+
+def _varies(vals: list) -> bool:
+    return any(v is VARIES for v in vals) or len({v for v in vals if v is not None}) > 1
+
+
+class _Lowerer:
+    """Resolves names to lowered nodes under the spec's global psi layout."""
+
+    def __init__(self, spec: S.Spec, slot_of: dict, folded: dict):
+        self.spec, self.slot_of, self.folded = spec, slot_of, folded
+        self.terms: dict[str, tuple] = {}
+
+    def term(self, name: str) -> tuple:
+        if name not in self.terms:
+            self.terms[name] = lower(self.spec.terms[name].expr, lambda n: self.resolve(n, None))
+        return self.terms[name]
+
+    def resolve(self, name: ast.Name, reward: str | None) -> tuple:
+        n, spec = name.id, self.spec
+        if reward is not None and any(q.name == n for q in spec.rewards[reward].params):
+            key = (reward, n)
+        elif n in spec.terms:
+            return self.term(n)
+        elif n in spec.signals:
+            return ("sig", n)
+        elif n in spec.params:
+            key = (None, n)
+        elif n in CONSTANTS:
+            return num(CONSTANTS[n])
+        else:
+            raise SpecError([error("E201", f"unknown name '{n}'", name.span)])
+        if key in self.slot_of:
+            return ("psi", self.slot_of[key])
+        if self.folded.get(key) is None:
+            raise SpecError([error("E405", f"'{n}' has no value here", name.span)])
+        return num(self.folded[key])
+
+    def reward(self, name: str) -> tuple:
+        return lower(self.spec.rewards[name].expr, lambda n: self.resolve(n, name))
+
+
+def is_constant(node: tuple) -> bool:
+    return not contains(node, "sig") and not contains(node, "psi")
+
+
+def split_coefficient(arg: tuple, combiner: str) -> tuple[tuple, tuple]:
+    """(coefficient, base) of one argument of a top-level `sum` (weight) or `prod` (exponent)."""
+    if combiner == "prod":
+        if arg[0] == "bin" and arg[1] == "^":
+            return arg[3], arg[2]
+        return num(1.0), arg
+    if arg[0] == "neg":
+        coef, base = split_coefficient(arg[2], combiner)
+        return ("neg", None, coef), base
+    if arg[0] == "bin" and arg[1] == "*":
+        if is_constant(arg[2]):
+            return arg[2], arg[3]
+        if is_constant(arg[3]):
+            return arg[3], arg[2]
+    return num(1.0), arg
+
+
+def combination(node: tuple) -> tuple[str, tuple] | None:
+    """('sum' | 'prod', args) when the node is a top-level combination with coefficient slots."""
+    if node[0] == "call":
+        fname, args, kwargs = call_parts(node)
+        if fname in ("sum", "prod") and args and not kwargs:
+            return fname, args
+    return None
+
+
+def fold(node: tuple) -> tuple:
+    """A constant scalar sub-tree as one number; other nodes unchanged."""
+    if node[0] in ("num", "str", "tuple") or not is_constant(node):
+        return node
+    value = np.asarray(evaluate_constant(node))
+    return num(float(value)) if value.ndim == 0 else node
+
+
+def analyze(spec: S.Spec) -> Analysis:
+    uses, perturbed = _uses(spec)
+    values = _param_values(spec, uses)
+    used = {r for r, _ in uses}
+    rewards = tuple(r for r in spec.rewards if r in used)
+    folded = {key: next((v for v in vals if v is not None), None)
+              for key, vals in values.items() if not _varies(vals)}
+
+    slots = [PsiSlot(0, "selector", "selector")]
+    slot_of: dict[tuple[str | None, str], int] = {}
+    lowerer = _Lowerer(spec, slot_of, folded)
+    for r in rewards:
+        for q in spec.rewards[r].params:
+            if (r, q.name) not in folded:
+                slot_of[(r, q.name)] = len(slots)
+                slots.append(PsiSlot(len(slots), f"{r}.{q.name}", "reward_param", r, q.name))
+    coef_start = {}
+    for r in rewards:
+        if r in perturbed:
+            coef_start[r] = len(slots)
+            slots += [None] * _count_terms(spec.rewards[r])  # filled by _perturbable
+    for g in spec.params:
+        if (None, g) not in folded:
+            slot_of[(None, g)] = len(slots)
+            slots.append(PsiSlot(len(slots), g, "param", None, g))
+
+    branches, coefficients = [], {}
+    for r in rewards:
+        tree = lowerer.reward(r)
+        if r in coef_start:
+            tree, coefs = _perturbable(tree, coef_start[r], r, lowerer, slots)
+            coefficients[r] = coefs
+        branches.append(tree)
+
+    names = {("sig", s): s for s in spec.signals}
+    for t in spec.terms:
+        names.setdefault(lowerer.term(t), t)
+    branches, stored = _extract(branches, spec, names, rewards)
+    return Analysis(spec, rewards, tuple(slots), tuple(branches), stored, folded, coefficients,
+                    names)
+
+
+def _count_terms(rdef: S.RewardDef) -> int:
+    e = rdef.expr
+    if (isinstance(e, ast.Call) and isinstance(e.func, ast.Name) and e.func.id in ("sum", "prod")
+            and e.args and not e.kwargs):
+        return len(e.args)
+    raise SpecError([error("E602", f"perturb needs '{rdef.name}' to be a top-level sum(...) or "
+                           "prod(...) with coefficient slots", rdef.span)])
+
+
+def _perturbable(tree, start, reward, lowerer, slots):
+    """Rewrite `sum(w_i * t_i)` to `sum(psi_i * t_i)` (`prod(t_i ^ psi_i)`), psi_i nominally w_i."""
+    combiner, args = combination(tree)
+    new_args, coefs = [], []
+    for i, arg in enumerate(args):
+        coef, base = split_coefficient(arg, combiner)
+        slot = ("psi", start + i)
+        label = render(base, lambda n: _name_of(n, lowerer))
+        kind = "w" if combiner == "sum" else "e"
+        slots[start + i] = PsiSlot(start + i, f"{reward}.{kind}[{label}]", "coefficient", reward,
+                                   label)
+        if is_constant(coef):
+            value, scaled = float(evaluate_constant(coef)), slot
+        else:
+            value, scaled = 1.0, ("bin", "*", slot, coef)
+        coefs.append((start + i, value))
+        new_args.append(("bin", "*", scaled, base) if combiner == "sum"
+                        else ("bin", "^", base, scaled))
+    return (tree[0], tree[1], *new_args), tuple(coefs)
+
+
+def _name_of(node: tuple, lowerer: _Lowerer) -> str | None:
+    if node[0] == "sig":
+        return node[1]
+    return next((t for t, n in lowerer.terms.items() if n == node), None)
+
+
+def _extract(branches, spec: S.Spec, names: dict[tuple, str], rewards: tuple[str, ...]):
+    """Replace maximal psi-free sub-trees over signals by stored slots (deduplicated)."""
+    found: dict[tuple, int] = {}
+
+    def visit(node: tuple) -> tuple:
+        if node[0] in ("num", "str"):
+            return node
+        if not contains(node, "psi") and node[0] != "tuple":
+            if not contains(node, "sig"):
+                return fold(node)
+            if node not in found:
+                found[node] = len(found)
+            return ("stored", found[node])
+        return rebuild(node, (visit(c) for c in children(node)))
+
+    new = [visit(b) for b in branches]
+    whole = {b: r for b, r in zip(branches, rewards) if b in found}  # fully stored rewards
+    shapes = Shapes(lambda s: _signal_shape(spec, s))
+    slots, offset = [], 0
+    for node in found:
+        shape = shapes(node)
+        label = whole.get(node) or render(node, names.get)
+        slots.append(StoredSlot(label, shape, offset, node))
+        offset += math.prod(shape)
+    return new, StoredLayout(tuple(slots))
+
+
+def _signal_shape(spec: S.Spec, name: str) -> tuple:
+    sig = spec.signals[name]
+    if sig.shape is None:
+        raise SpecError([error("E702", f"the shape of signal '{name}' is unknown (its env could "
+                               "not be loaded); compiling needs it", sig.span)])
+    return tuple(sig.shape)
+
+
+def lower_nominal(spec: S.Spec, expr: ast.Expr, reward: str | None, args: dict) -> tuple:
+    """An expression with every parameter at its nominal (or given) value: no psi slots."""
+    folded = {(None, g): args.get(g, p.nominal) for g, p in spec.params.items()}
+    if reward is not None:
+        folded |= {(reward, q.name): args.get(q.name, q.default)
+                   for q in spec.rewards[reward].params}
+    lowerer = _Lowerer(spec, {}, folded)
+    return lower(expr, lambda n: lowerer.resolve(n, reward))

@@ -1,0 +1,193 @@
+"""`compile(spec) -> CompiledSpec`: pure data plus pure functions, the trainer's whole view of a spec.
+
+    compiled = rewardlang.compile(spec, seed=0)
+    stored = compiled.store(step.signals)             # NumPy, at collection time: (..., k)
+    r = compiled.reward(psi, stored)                  # JAX, in the update: (..., p), (..., k) -> (...)
+    psi, cond = compiled.family("prc").sample(key, n)
+
+`compile -o DIR` writes the artifact that `load_artifact(DIR)` turns back into a CompiledSpec.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from rewardlang import ir as IR
+from rewardlang import spec as S
+from rewardlang.analysis import (Analysis, PsiSlot, StoredLayout, analyze, combination,
+                                 lower_nominal, split_coefficient)
+from rewardlang.codegen import jax as jax_codegen
+from rewardlang.codegen import numpy as np_codegen
+from rewardlang.codegen.lower import render
+from rewardlang.diagnostics import Diagnostic, SpecError, error, warning
+from rewardlang.families import Family, build_family
+
+ARTIFACT_SUFFIX = ".ir.json"
+
+
+@dataclass(eq=False)
+class CompiledSpec:
+    """A compiled spec. One global psi layout serves every reward and family of the spec."""
+
+    spec: S.Spec
+    ir: dict
+    hash: str
+    seed: int
+    signals: tuple[tuple[str, tuple[int, ...]], ...]
+    stored: StoredLayout
+    psi_slots: tuple[PsiSlot, ...]
+    nominal_psi: np.ndarray  # (p,) float32
+    warnings: tuple[Diagnostic, ...]
+    analysis: Analysis = field(repr=False)
+    _reward: object = field(repr=False)
+    _reward_np: object = field(repr=False)
+    _store: object = field(repr=False)
+    _terms: object = field(repr=False)
+    _contributions: tuple = field(repr=False)
+    _families: dict = field(repr=False)
+
+    @property
+    def psi_size(self) -> int:
+        return len(self.psi_slots)
+
+    @property
+    def families(self) -> tuple[str, ...]:
+        return tuple(self.spec.families)
+
+    def store(self, signals: Mapping[str, np.ndarray]) -> np.ndarray:
+        """What the replay keeps per env step: signals with common leading dims -> (..., k)."""
+        return self._store(signals)
+
+    def reward(self, psi, stored):
+        """Pure JAX: psi (..., p), stored (..., k) -> (...) float32; jit- and vmap-able."""
+        return self._reward(psi, stored)
+
+    def reward_np(self, psi, stored) -> np.ndarray:
+        """The NumPy twin of `reward`, in float64."""
+        return self._reward_np(psi, stored)
+
+    def term_values(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Every term under nominal params."""
+        return dict(zip(self.spec.terms, self._terms(signals))) if self.spec.terms else {}
+
+    def nominal_contributions(self, signals) -> dict[str, np.ndarray]:
+        """Top-level sum: w_i * t_i per term; prod: t_i ** e_i; any other reward: {}."""
+        labels, fn = self._contributions
+        return dict(zip(labels, fn(signals))) if labels else {}
+
+    def family(self, name: str, seed: int | None = None, spread: float | None = None) -> Family:
+        """A family's sampler; `seed` redraws finite sets, `spread` s sets loguniform(1/s, s)."""
+        if seed is None and spread is None:
+            return self._families[name]
+        fam = self.spec.families[name]
+        if spread is not None and isinstance(fam.kind, S.PerturbFamily):
+            fam = S.FamilyDef(fam.name, _with_spread(fam.kind, spread), fam.span)
+        return build_family(fam, self.analysis, self.nominal_psi.astype(np.float64),
+                            self.seed if seed is None else seed)
+
+    def psi_of(self, instance: S.RewardInstance) -> np.ndarray:
+        """The psi (p,) float32 of a reward instance, e.g. for finetuning or evaluation."""
+        return self.analysis.psi_of(instance).astype(np.float32)
+
+
+def _with_spread(kind: S.PerturbFamily, spread: float) -> S.PerturbFamily:
+    return S.PerturbFamily(kind.reward, "loguniform", 1.0 / spread, float(spread), kind.sigma,
+                           kind.stratified, kind.size)
+
+
+def compile(spec: S.Spec, seed: int = 0) -> CompiledSpec:  # noqa: A001 - the language's verb
+    """Analyse psi-dependence, generate the NumPy/JAX functions and build every family."""
+    an = analyze(spec)
+    shape_of = lambda s: tuple(spec.signals[s].shape or ())  # noqa: E731
+    nodes = [slot.node for slot in an.stored.slots]
+    slots = [(slot.offset, slot.shape) for slot in an.stored.slots]
+    nominal = an.psi_of(spec.nominal)
+    families = {name: build_family(fam, an, nominal, seed) for name, fam in spec.families.items()}
+    term_nodes = [lower_nominal(spec, t.expr, None, {}) for t in spec.terms.values()]
+    ir = IR.encode_spec(spec, seed)
+    return CompiledSpec(
+        spec=spec, ir=ir, hash=IR.content_hash(ir), seed=seed,
+        signals=tuple((s.name, tuple(s.shape) if s.shape is not None else None)
+                      for s in spec.signals.values()),
+        stored=an.stored, psi_slots=an.psi_slots, nominal_psi=nominal.astype(np.float32),
+        warnings=tuple(_duplicate_members(an, families, spec)), analysis=an,
+        _reward=jax_codegen.reward_function(list(an.branches), 0, slots, shape_of),
+        _reward_np=np_codegen.reward_function(list(an.branches), 0, slots, shape_of),
+        _store=np_codegen.store_function(nodes, shape_of),
+        _terms=np_codegen.values_function(term_nodes, shape_of) if term_nodes else None,
+        _contributions=_contributions(spec, an, shape_of),
+        _families=families,
+    )
+
+
+def _contributions(spec: S.Spec, an: Analysis, shape_of):
+    inst = spec.nominal
+    tree = lower_nominal(spec, spec.rewards[inst.reward].expr, inst.reward, dict(inst.args))
+    combo = combination(tree)
+    if combo is None:
+        return (), None
+    combiner, args = combo
+    labels = []
+    for arg in args:
+        label = render(split_coefficient(arg, combiner)[1], an.names.get)
+        while label in labels:
+            label += "'"
+        labels.append(label)
+    return tuple(labels), np_codegen.values_function(list(args), shape_of)
+
+
+def _duplicate_members(an: Analysis, families: dict[str, Family], spec: S.Spec):
+    """Warn for finite-family members that compute the same reward (same values in read slots)."""
+    for name, fam in families.items():
+        if fam.members is None:
+            continue
+        seen: dict[tuple, int] = {}
+        for row_i, row in enumerate(fam.members[1:], start=1):
+            reward = an.rewards[int(row[0])]
+            key = (reward,) + tuple(float(row[j]) for j in an.reads(reward))
+            if key in seen:
+                yield warning("W701", f"members {seen[key]} ({fam.labels[seen[key]]}) and {row_i} "
+                              f"({fam.labels[row_i]}) of family '{name}' are the same reward",
+                              spec.families[name].span, "drop one, or vary a parameter the reward "
+                              "actually reads")
+            seen.setdefault(key, row_i)
+
+
+# --- artifact -------------------------------------------------------------------------------
+
+
+def artifact_name(spec: S.Spec) -> str:
+    return Path(spec.path).name.removesuffix(".rew") or "spec"
+
+
+def write_artifact(compiled: CompiledSpec, out: Path) -> Path:
+    """DIR/<name>.ir.json (IR, hash, source, spans) and DIR/<name>.sha256; returns the IR path."""
+    out.mkdir(parents=True, exist_ok=True)
+    name = artifact_name(compiled.spec)
+    doc = {"hash": compiled.hash, "ir": compiled.ir, "path": compiled.spec.path,
+           "source": compiled.spec.source, "spans": IR.declaration_spans(compiled.spec)}
+    path = out / f"{name}{ARTIFACT_SUFFIX}"
+    path.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    (out / f"{name}.sha256").write_text(f"{compiled.hash}  {path.name}\n")
+    return path
+
+
+def load_artifact(directory: str | Path) -> CompiledSpec:
+    """Rebuild the CompiledSpec from an artifact directory written by `compile -o DIR`."""
+    directory = Path(directory)
+    paths = sorted(directory.glob(f"*{ARTIFACT_SUFFIX}")) if directory.is_dir() else [directory]
+    if len(paths) != 1:
+        raise FileNotFoundError(f"expected exactly one *{ARTIFACT_SUFFIX} in {directory}, "
+                                f"found {len(paths)}")
+    doc = json.loads(paths[0].read_text())
+    spec = IR.decode_spec(doc["ir"], doc["source"], doc["path"], doc["spans"])
+    compiled = compile(spec, seed=doc["ir"]["seed"])
+    if compiled.hash != doc["hash"]:
+        raise SpecError([error("E703", f"artifact {paths[0]} does not match its hash (it was "
+                               "edited, or written by another IR version)", spec.nominal.span)])
+    return compiled
