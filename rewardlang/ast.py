@@ -42,6 +42,14 @@ class Number:
 
 
 @dataclass(frozen=True)
+class String:
+    """A string literal: env ids, `sigmoid="linear"`, named indices like `xpos["torso"]`."""
+
+    value: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class Name:
     """A reference to a signal, term, param, reward parameter, constant or built-in source."""
 
@@ -125,4 +133,128 @@ class Vector:
     span: Span = _span()
 
 
-Expr = Union[Number, Name, Attribute, Call, Index, BinOp, UnaryOp, Tuple, Vector]
+Expr = Union[Number, String, Name, Attribute, Call, Index, BinOp, UnaryOp, Tuple, Vector]
+
+
+# --- declarations ----------------------------------------------------------------------------
+# What the parser produces for a whole file. Declared names keep their own span (`name_span`) so
+# that "duplicate" and "unused" diagnostics point at the name, not the whole declaration.
+
+
+@dataclass(frozen=True)
+class EnvDecl:
+    """`env dmc("hopper", "hop")`; the checker validates the call's shape."""
+
+    target: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class SignalDecl:
+    name: str
+    expr: Expr
+    name_span: Span = _span()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TermDecl:
+    name: str
+    expr: Expr
+    name_span: Span = _span()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ParamDecl:
+    """`param k = 1.0 in [lo, hi]`; `range` is normally a two-item Vector."""
+
+    name: str
+    value: Expr
+    range: Expr
+    name_span: Span = _span()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class RewardParamDecl:
+    """`h: real in [0.3, 0.7] = 0.5` inside a reward's parameter list."""
+
+    name: str
+    type: str
+    range: Expr
+    default: "Expr | None" = None
+    type_span: Span = _span()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class RewardDecl:
+    name: str
+    params: tuple[RewardParamDecl, ...]
+    expr: Expr
+    name_span: Span = _span()
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class NominalDecl:
+    """`nominal hop` or `nominal stand_at(h=0.5)`."""
+
+    reward: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class AxisRange:
+    """`p = a .. b step s` inside `grid(...)`; `step` is None when left out (an error)."""
+
+    name: str
+    low: Expr
+    high: Expr
+    step: "Expr | None"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class AxisList:
+    """`p in [v1, v2, ...]` inside `grid(...)`."""
+
+    name: str
+    values: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class AxisSample:
+    """`p ~ uniform(a, b)` inside `sample(...)`."""
+
+    name: str
+    dist: Expr
+    span: Span = _span()
+
+
+FamilyArg = Union[Expr, Keyword, AxisRange, AxisList, AxisSample]
+
+
+@dataclass(frozen=True)
+class FamilyDecl:
+    """`family NAME = kind(args...)`; the checker reduces it to a `spec.FamilyKind`."""
+
+    name: str
+    kind: str
+    args: tuple[FamilyArg, ...]
+    name_span: Span = _span()
+    kind_span: Span = _span()
+    span: Span = _span()
+
+
+Decl = Union[EnvDecl, SignalDecl, TermDecl, ParamDecl, RewardDecl, NominalDecl, FamilyDecl]
+
+
+@dataclass(frozen=True)
+class Module:
+    """A whole `.rew` file: its declarations in source order."""
+
+    decls: tuple[Decl, ...]
+    span: Span = _span()

@@ -35,7 +35,7 @@ class SignalDef:
 class TermDef:
     name: str
     expr: Expr  # over signals, params, constants, other terms
-    shape: Shape
+    shape: Shape | None  # None when it reads a signal of unknown shape
     interval: Interval
     span: Span
 
@@ -63,12 +63,36 @@ class RewardParamDef:
 
 
 @dataclass(frozen=True)
+class Slot:
+    """One coefficient slot of a reward's top-level combination: `coefficient * body` in a `sum`,
+    `body ^ coefficient` in a `prod`. `perturb` multiplies each coefficient by its own Delta_i.
+
+    An argument without a literal number coefficient (`effort`, `k * effort`) has coefficient 1 and
+    is its own body. `interval` is the body's proven range.
+    """
+
+    coefficient: float
+    body: Expr
+    interval: Interval
+    span: Span  # the whole argument
+
+
+@dataclass(frozen=True)
+class Combination:
+    """The top level of a reward that is `sum(...)` or `prod(...)` of scalar arguments."""
+
+    kind: str  # "sum" | "prod"
+    slots: tuple[Slot, ...]
+
+
+@dataclass(frozen=True)
 class RewardDef:
     name: str
     params: tuple[RewardParamDef, ...]
     expr: Expr
     interval: Interval
     span: Span
+    combination: Combination | None = None  # None unless the top level is sum/prod with slots
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,133 @@
+"""Static checks: a parsed `ast.Module` -> a checked `spec.Spec`, or a `SpecError`.
+
+The stages run in order and stop after the first stage that finds errors, because each relies on
+the one before: names (every name means something), declarations (ranges and defaults), types,
+shapes and intervals (per definition, in dependency order), then the nominal and the families.
+All diagnostics of a stage are reported together.
+"""
+
+from __future__ import annotations
+
+from rewardlang import ast
+from rewardlang.check import declarations
+from rewardlang.check.families import FamilyContext, reduce_family, slots
+from rewardlang.check.intervals import IntervalChecker
+from rewardlang.check.names import cycles, resolve, unused
+from rewardlang.check.scope import Scope, collect
+from rewardlang.check.shapes import ShapeChecker, check_reward_scalar
+from rewardlang.check.signals import bind_signals
+from rewardlang.diagnostics import Diagnostic, SpecError
+from rewardlang.spec import RewardDef, SignalDef, Spec, TermDef
+
+
+def check(module: ast.Module, source: str, path: str) -> Spec:
+    out: list[Diagnostic] = []
+    scope, found = collect(module)
+    out += found
+    deps, found = resolve(scope)
+    out += found
+    out += cycles(scope, deps)
+    _stop(out, source)
+
+    env = declarations.env_ref(scope, out)
+    params = declarations.param_defs(scope, out)
+    reward_params = {name: declarations.reward_param_defs(d, out) for name, d in scope.rewards.items()}
+    _stop(out, source)
+
+    signal_shapes, signal_intervals = bind_signals(env, scope, out)
+    ranges = {n: (p.low, p.high) for n, p in params.items()}
+    shapes: dict = {n: () for n in params} | signal_shapes
+    intervals: dict = dict(ranges) | signal_intervals
+    terms = {}
+    for name in _term_order(scope, deps):
+        decl = scope.terms[name]
+        shapes[name] = ShapeChecker(shapes, ranges, out).shape(decl.expr)
+        intervals[name] = IntervalChecker(intervals, ShapeChecker(shapes, ranges, []), out).interval(decl.expr)
+        terms[name] = TermDef(name, decl.expr, shapes[name], intervals[name], decl.span)
+    rewards = {}
+    for name, decl in scope.rewards.items():
+        rparams = reward_params[name]
+        local_ranges = ranges | {p.name: (p.low, p.high) for p in rparams}
+        local_shapes = shapes | {p.name: () for p in rparams}
+        local_intervals = intervals | {p.name: (p.low, p.high) for p in rparams}
+        shape_checker = ShapeChecker(local_shapes, local_ranges, out)
+        check_reward_scalar(name, decl.expr, shape_checker.shape(decl.expr), out)
+        quiet_shapes = ShapeChecker(local_shapes, local_ranges, [])
+        interval = IntervalChecker(local_intervals, quiet_shapes, out).interval(decl.expr)
+        combination = slots(
+            decl.expr,
+            IntervalChecker(local_intervals, quiet_shapes, []).interval,
+            quiet_shapes.shape,
+        )
+        rewards[name] = RewardDef(name, rparams, decl.expr, interval, decl.span, combination)
+    _stop(out, source)
+
+    nominal = declarations.nominal(scope, rewards, params, path, out)
+    ctx = FamilyContext(scope, rewards, params, nominal, out)
+    families = {}
+    for name, decl in scope.families.items():
+        fam = reduce_family(decl, ctx)
+        if fam is not None:
+            families[name] = fam
+    out += unused(scope, deps, _used_by_families(scope, nominal))
+    _stop(out, source)
+
+    signals = {
+        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span) for n, d in scope.signals.items()
+    }
+    return Spec(
+        path=path,
+        source=source,
+        env=env,
+        signals=signals,
+        terms=terms,
+        params=params,
+        rewards=rewards,
+        nominal=nominal,
+        families=families,
+        warnings=tuple(sorted(out, key=lambda d: (d.span.line, d.span.col))),
+    )
+
+
+def _stop(out: list[Diagnostic], source: str) -> None:
+    if any(d.is_error for d in out):
+        raise SpecError(out, source)
+
+
+def _term_order(scope: Scope, deps: dict[str, set[str]]) -> list[str]:
+    """Terms so that each comes after the terms it uses (the graph is acyclic by now)."""
+    order, done = [], set()
+    for root in scope.terms:
+        stack = [(root, False)]
+        while stack:
+            name, expanded = stack.pop()
+            if name in done:
+                continue
+            if expanded:
+                done.add(name)
+                order.append(name)
+                continue
+            stack.append((name, True))
+            stack.extend((d, False) for d in sorted(deps.get(name, ())) if d in scope.terms and d not in done)
+    return order
+
+
+def _used_by_families(scope: Scope, nominal) -> set[str]:
+    """Rewards and params that the nominal and the families refer to."""
+    used = set()
+    if nominal is not None:
+        used.add(nominal.reward)
+        used.update(n for n, _ in nominal.args)
+    for decl in scope.families.values():
+        for arg in decl.args:
+            if isinstance(arg, (ast.AxisRange, ast.AxisList, ast.AxisSample)):
+                used.add(arg.name)
+            elif isinstance(arg, ast.Name):
+                used.add(arg.id)
+            elif isinstance(arg, ast.Call) and isinstance(arg.func, ast.Name):
+                used.add(arg.func.id)
+                used.update(kw.name for kw in arg.kwargs)
+    return used
+
+
+__all__ = ["check"]

@@ -1,0 +1,218 @@
+"""Name resolution: every name in a term or reward refers to something that may appear there.
+
+Also finds the dependency graph between definitions, the cycles in it, and the declarations
+nothing uses.
+"""
+
+from __future__ import annotations
+
+from rewardlang import ast
+from rewardlang.check.builtins import BUILTINS, CONSTANTS, check_call, suggest
+from rewardlang.check.scope import Scope
+from rewardlang.diagnostics import Diagnostic, error, warning
+
+SOURCE_ROOTS = frozenset({"action", "obs", "next_obs", "physics", "data", "info", "model", "sensors"})
+"""Names that read the environment; they belong in `signal` declarations."""
+
+
+def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
+    """Check every name in terms, rewards and signals; return each definition's global uses."""
+    out: list[Diagnostic] = []
+    deps: dict[str, set[str]] = {}
+    for sig in scope.signals.values():
+        _check_signal(sig, scope, out)
+    for term in scope.terms.values():
+        deps[term.name] = _Resolver(scope, {}, out).uses(term.expr)
+    for reward in scope.rewards.values():
+        local = {p.name: p for p in reward.params}
+        deps[reward.name] = _Resolver(scope, local, out).uses(reward.expr)
+    return deps, out
+
+
+class _Resolver:
+    def __init__(self, scope: Scope, local: dict, out: list[Diagnostic]):
+        self.scope, self.local, self.out = scope, local, out
+        self.used: set[str] = set()
+
+    def uses(self, expr: ast.Expr) -> set[str]:
+        self.visit(expr)
+        return self.used
+
+    def visible(self) -> list[str]:
+        names = [n for n in self.scope.globals if self.scope.kind_of(n) != "reward"]
+        return names + list(self.local) + list(CONSTANTS)
+
+    def visit(self, e) -> None:
+        if isinstance(e, ast.Name):
+            self.name(e)
+        elif isinstance(e, ast.Call):
+            self.call(e)
+        elif isinstance(e, ast.Attribute):
+            self.out.append(
+                error(
+                    "E206",
+                    "env sources can only be read in a signal declaration",
+                    e.span,
+                    f"declare `signal s = {_source_text(e)}` and use `s` here",
+                )
+            )
+        elif isinstance(e, ast.Index):
+            self.visit(e.value)
+            self.visit(e.index)
+        elif isinstance(e, ast.Slice):
+            for part in (e.lower, e.upper, e.step):
+                if part is not None:
+                    self.visit(part)
+        elif isinstance(e, ast.BinOp):
+            self.visit(e.left)
+            self.visit(e.right)
+        elif isinstance(e, ast.UnaryOp):
+            self.visit(e.operand)
+        elif isinstance(e, (ast.Tuple, ast.Vector)):
+            for item in e.items:
+                self.visit(item)
+
+    def name(self, e: ast.Name) -> None:
+        n = e.id
+        if n in self.local or n in CONSTANTS:
+            return
+        kind = self.scope.kind_of(n)
+        if kind == "reward":
+            self.out.append(
+                error("E205", f"reward '{n}' cannot be used inside an expression", e.span, "share the part as a term")
+            )
+        elif kind is not None:
+            self.used.add(n)
+        elif n in BUILTINS:
+            self.out.append(error("E205", f"built-in function '{n}' used as a value", e.span, f"call it: {n}(...)"))
+        elif n in SOURCE_ROOTS:
+            self.out.append(
+                error(
+                    "E206",
+                    f"env source '{n}' can only be read in a signal declaration",
+                    e.span,
+                    f"declare `signal s = {n}` and use `s` here",
+                )
+            )
+        else:
+            self.out.append(error("E201", f"unknown name '{n}'", e.span, suggest(n, self.visible())))
+
+    def call(self, e: ast.Call) -> None:
+        func = e.func
+        if isinstance(func, ast.Name) and func.id in BUILTINS:
+            self.out.extend(check_call(e, func.id))
+        elif isinstance(func, ast.Name) and self.scope.kind_of(func.id) == "reward":
+            self.out.append(
+                error(
+                    "E205",
+                    f"reward '{func.id}' cannot be called inside an expression",
+                    func.span,
+                    "share the part as a term",
+                )
+            )
+        elif isinstance(func, ast.Name):
+            self.out.append(
+                error("E204", f"unknown function '{func.id}'", func.span, suggest(func.id, BUILTINS))
+            )
+        else:
+            self.visit(func)
+            return
+        for arg in e.args:
+            self.visit(arg)
+        for kw in e.kwargs:
+            self.visit(kw.value)
+
+
+def _check_signal(sig: ast.SignalDecl, scope: Scope, out: list[Diagnostic]) -> None:
+    """A signal reads env sources only: it may not name the spec's own declarations."""
+    stack = [sig.expr]
+    while stack:
+        e = stack.pop()
+        if isinstance(e, ast.Name) and e.id in scope.globals:
+            out.append(
+                error(
+                    "E205",
+                    f"signal '{sig.name}' reads the {scope.kind_of(e.id)} '{e.id}'; signals read env sources only",
+                    e.span,
+                    "compute it in a term instead",
+                )
+            )
+        elif isinstance(e, ast.Attribute):
+            stack.append(e.value)
+        elif isinstance(e, ast.Call):
+            stack.extend(e.args)
+            stack.extend(kw.value for kw in e.kwargs)
+            if not isinstance(e.func, ast.Name):
+                stack.append(e.func)
+        elif isinstance(e, ast.Index):
+            stack.extend((e.value, e.index))
+        elif isinstance(e, ast.BinOp):
+            stack.extend((e.left, e.right))
+        elif isinstance(e, ast.UnaryOp):
+            stack.append(e.operand)
+        elif isinstance(e, (ast.Tuple, ast.Vector)):
+            stack.extend(e.items)
+
+
+def _source_text(e) -> str:
+    if isinstance(e, ast.Attribute):
+        return f"{_source_text(e.value)}.{e.attr}"
+    if isinstance(e, ast.Name):
+        return e.id
+    return "..."
+
+
+def cycles(scope: Scope, deps: dict[str, set[str]]) -> list[Diagnostic]:
+    """One diagnostic per cycle among terms, at the first term of the cycle in source order."""
+    out, state = [], {}  # state: 1 = on the current path, 2 = done
+    for root in scope.terms:
+        if root in state:
+            continue
+        path, stack = [], [(root, iter(sorted(_term_deps(root, scope, deps))))]
+        state[root] = 1
+        path.append(root)
+        while stack:
+            node, children = stack[-1]
+            child = next(children, None)
+            if child is None:
+                stack.pop()
+                path.pop()
+                state[node] = 2
+            elif state.get(child) == 1:
+                loop = path[path.index(child) :] + [child]
+                first = scope.terms[loop[0]]
+                out.append(
+                    error(
+                        "E203",
+                        f"cycle between definitions: {' -> '.join(loop)}",
+                        first.name_span,
+                        "a term cannot depend on itself",
+                    )
+                )
+            elif child not in state:
+                state[child] = 1
+                path.append(child)
+                stack.append((child, iter(sorted(_term_deps(child, scope, deps)))))
+    return out
+
+
+def _term_deps(name: str, scope: Scope, deps: dict[str, set[str]]) -> set[str]:
+    return {d for d in deps.get(name, ()) if d in scope.terms}
+
+
+def unused(scope: Scope, deps: dict[str, set[str]], also_used: set[str]) -> list[Diagnostic]:
+    """Warnings for signals, terms, params and rewards that nothing refers to."""
+    used = set(also_used)
+    for names in deps.values():
+        used |= names
+    out = []
+    for table, kind in (
+        (scope.signals, "signal"),
+        (scope.terms, "term"),
+        (scope.params, "param"),
+        (scope.rewards, "reward"),
+    ):
+        for name, decl in table.items():
+            if name not in used:
+                out.append(warning("W201", f"{kind} '{name}' is never used", decl.name_span))
+    return out

@@ -1,0 +1,76 @@
+"""`rewardlang check`: parse and check a spec, print its diagnostics (and proven ranges)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from rewardlang.diagnostics import SpecError, print_diagnostics
+from rewardlang.loader import load
+from rewardlang.spec import Spec
+
+
+def run_check(path: Path, as_json: bool = False, show_ranges: bool = False) -> int:
+    """0 when the spec is valid (warnings allowed); spec errors raise, or give 1 with --json."""
+    try:
+        spec = load(path)
+    except SpecError as err:
+        if not as_json:
+            raise
+        print(json.dumps({"ok": False, "diagnostics": [d.to_dict() for d in err.diagnostics]}, indent=2))
+        return 1
+    if as_json:
+        report = {"ok": True, "diagnostics": [d.to_dict() for d in spec.warnings]}
+        if show_ranges:
+            report["ranges"] = _ranges(spec)
+        print(json.dumps(report, indent=2))
+        return 0
+    print_diagnostics(spec.warnings, spec.source)
+    _print_summary(spec, show_ranges)
+    return 0
+
+
+def _number(x: float):
+    """JSON has no infinity: infinite bounds are written as strings."""
+    return x if math.isfinite(x) else ("inf" if x > 0 else "-inf")
+
+
+def _ranges(spec: Spec) -> dict:
+    return {
+        "terms": {
+            n: {"shape": None if t.shape is None else list(t.shape), "interval": [_number(v) for v in t.interval]}
+            for n, t in spec.terms.items()
+        },
+        "rewards": {n: {"interval": [_number(v) for v in r.interval]} for n, r in spec.rewards.items()},
+    }
+
+
+def _print_summary(spec: Spec, show_ranges: bool) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False, soft_wrap=True)
+    counts = (
+        f"{len(spec.signals)} signals, {len(spec.terms)} terms, {len(spec.rewards)} rewards, "
+        f"{len(spec.families)} families"
+    )
+    console.print(f"[green]ok[/green] {spec.path}: {counts}; nominal {_instance(spec.nominal)}")
+    if not show_ranges:
+        return
+    table = Table("kind", "name", "shape", "proven range")
+    for name, t in spec.terms.items():
+        table.add_row("term", name, "unknown" if t.shape is None else str(t.shape), _interval(t.interval))
+    for name, r in spec.rewards.items():
+        table.add_row("reward", name, "()", _interval(r.interval))
+    console.print(table)
+
+
+def _interval(iv) -> str:
+    return f"[{iv[0]:g}, {iv[1]:g}]"
+
+
+def _instance(inst) -> str:
+    if not inst.args:
+        return inst.reward
+    return f"{inst.reward}({', '.join(f'{k}={v:g}' for k, v in inst.args)})"

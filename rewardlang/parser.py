@@ -1,0 +1,310 @@
+"""Source text -> `rewardlang.ast.Module`, with a span on every node.
+
+The grammar (grammar.lark) is parsed by lark's LALR parser in strict mode, so the grammar itself is
+proven free of conflicts when the parser is built. Syntax errors become `SpecError`s that name the
+expected tokens in words; trees deeper than `MAX_DEPTH` are refused before any recursive pass sees
+them, so no input can exhaust the Python stack.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from functools import lru_cache
+from pathlib import Path
+
+from lark import Lark, Token, Transformer, Tree, v_args
+from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
+
+from rewardlang import ast
+from rewardlang.ast import Span
+from rewardlang.diagnostics import Diagnostic, SpecError, error
+
+MAX_DEPTH = 120
+DECL_KEYWORDS = ("env", "signal", "term", "param", "reward", "nominal", "family")
+
+
+@lru_cache(maxsize=1)
+def _lark() -> Lark:
+    grammar = (Path(__file__).parent / "grammar.lark").read_text()
+    return Lark(grammar, parser="lalr", strict=True, propagate_positions=True, maybe_placeholders=True)
+
+
+def parse(text: str, path: str = "<string>") -> ast.Module:
+    """Parse a whole `.rew` file; raises `SpecError` on a syntax error or too-deep nesting."""
+    try:
+        tree = _lark().parse(text)
+    except UnexpectedInput as exc:
+        raise SpecError([_syntax_diagnostic(exc, text, path)], text) from None
+    _check_depth(tree, path)
+    builder = _Builder(path)
+    module = builder.transform(tree)
+    if builder.diagnostics:
+        raise SpecError(builder.diagnostics, text)
+    return module
+
+
+# --- spans -----------------------------------------------------------------------------------
+
+
+def _span(path: str, item) -> Span:
+    """The span of a lark Token or of a Tree's meta."""
+    if getattr(item, "empty", False):
+        return Span.unknown(path)
+    return Span(
+        path,
+        item.line,
+        item.column,
+        item.end_line,
+        item.end_column,
+        item.start_pos,
+        item.end_pos,
+    )
+
+
+def _point(path: str, text: str, pos: int) -> Span:
+    """A one-character span at offset `pos` (clamped to the text)."""
+    pos = max(0, min(pos, len(text)))
+    line = text.count("\n", 0, pos) + 1
+    col = pos - (text.rfind("\n", 0, pos) + 1) + 1
+    return Span(path, line, col, line, col + 1, pos, pos + 1)
+
+
+# --- depth guard -----------------------------------------------------------------------------
+
+
+def _check_depth(tree: Tree, path: str) -> None:
+    stack = [(tree, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise SpecError(
+                [
+                    error(
+                        "E004",
+                        f"expression nested more than {MAX_DEPTH} levels deep",
+                        _span(path, node.meta),
+                        "split it into several terms",
+                    )
+                ]
+            )
+        stack.extend((c, depth + 1) for c in node.children if isinstance(c, Tree))
+
+
+# --- syntax errors ---------------------------------------------------------------------------
+
+_WORDS = {
+    "NAME": "a name",
+    "NUMBER": "a number",
+    "STRING": "a string",
+    "COMPARE": "a comparison",
+    "$END": "end of input",
+}
+_OPERATORS = {"+", "-", "*", "/", "^", "."}
+
+
+def _terminal_word(name: str) -> str:
+    if name in _WORDS:
+        return _WORDS[name]
+    try:
+        pattern = _lark().get_terminal(name).pattern
+    except KeyError:
+        return name.lower()
+    return f"'{pattern.value}'" if pattern.type == "str" else name.lower()
+
+
+def _describe_expected(names: set[str]) -> str:
+    words = {_terminal_word(n) for n in names}
+    parts = []
+    decls = {f"'{k}'" for k in DECL_KEYWORDS}
+    if decls <= words:
+        words -= decls
+        parts.append("a new declaration")
+    ops = {f"'{o}'" for o in _OPERATORS}
+    if len(ops & words) >= 4:
+        words -= ops
+        parts.append("an operator")
+    parts.extend(sorted(words))
+    if len(parts) > 8:
+        parts = parts[:8] + ["..."]
+    return ", ".join(parts)
+
+
+def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic:
+    if isinstance(exc, UnexpectedCharacters):
+        ch = text[exc.pos_in_stream] if exc.pos_in_stream < len(text) else ""
+        span = _point(path, text, exc.pos_in_stream)
+        expected = _describe_expected(set(exc.allowed or ()))
+        hint = f"expected {expected}" if expected else None
+        if ch == '"' or ch == "'":
+            hint = "strings must close on the same line"
+        return error("E001", f"unexpected character {ch!r}", span, hint)
+    if isinstance(exc, UnexpectedToken) and exc.token.type != "$END":
+        tok = exc.token
+        span = _span(path, tok)
+        expected = _describe_expected(set(exc.accepts or exc.expected))
+        return error("E002", f"unexpected {_token_word(tok)}", span, _token_hint(tok, exc, expected))
+    expected = _describe_expected(set(getattr(exc, "expected", ()) or ()))
+    end = len(text.rstrip())
+    return error(
+        "E003",
+        "unexpected end of input",
+        _point(path, text, max(0, end - 1)),
+        f"expected {expected}" if expected else None,
+    )
+
+
+def _token_word(tok: Token) -> str:
+    if tok.type in ("NAME", "NUMBER", "STRING"):
+        return f"{_WORDS[tok.type][2:]} {tok.value!r}"
+    return f"{tok.value!r}"
+
+
+def _token_hint(tok: Token, exc: UnexpectedToken, expected: str) -> str:
+    prev = exc.token_history[-1] if getattr(exc, "token_history", None) else None
+    if tok.value == "*" and prev is not None and prev.value == "*":
+        return "use ^ for powers"
+    if tok.type == "NAME" and "a new declaration" in expected:
+        close = difflib.get_close_matches(tok.value, DECL_KEYWORDS, n=1)
+        if close:
+            return f"did you mean '{close[0]}'?"
+        return "a declaration starts with " + ", ".join(DECL_KEYWORDS)
+    if tok.value in DECL_KEYWORDS:
+        return f"'{tok.value}' is a keyword; expected {expected}"
+    return f"expected {expected}"
+
+
+# --- tree -> AST -----------------------------------------------------------------------------
+
+_ESCAPE = re.compile(r"\\(.)")
+_BINOPS = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "^"}
+
+
+@v_args(meta=True)
+class _Builder(Transformer):
+    """Builds AST nodes bottom-up; number overflows are collected as diagnostics."""
+
+    def __init__(self, path: str):
+        super().__init__()
+        self.path = path
+        self.diagnostics: list[Diagnostic] = []
+
+    def _s(self, meta) -> Span:
+        return _span(self.path, meta)
+
+    # declarations
+    def start(self, meta, decls):
+        return ast.Module(tuple(decls), self._s(meta))
+
+    def env_decl(self, meta, c):
+        return ast.EnvDecl(c[0], self._s(meta))
+
+    def signal_decl(self, meta, c):
+        return ast.SignalDecl(str(c[0]), c[1], _span(self.path, c[0]), self._s(meta))
+
+    def term_decl(self, meta, c):
+        return ast.TermDecl(str(c[0]), c[1], _span(self.path, c[0]), self._s(meta))
+
+    def param_decl(self, meta, c):
+        return ast.ParamDecl(str(c[0]), c[1], c[2], _span(self.path, c[0]), self._s(meta))
+
+    def reward_decl(self, meta, c):
+        return ast.RewardDecl(str(c[0]), c[1], c[2], _span(self.path, c[0]), self._s(meta))
+
+    def reward_decl_plain(self, meta, c):
+        return ast.RewardDecl(str(c[0]), (), c[1], _span(self.path, c[0]), self._s(meta))
+
+    def reward_params(self, meta, c):
+        return tuple(c)
+
+    def reward_param(self, meta, c, default=None):
+        name, typ, rng = c[:3]
+        return ast.RewardParamDecl(str(name), str(typ), rng, default, _span(self.path, typ), self._s(meta))
+
+    def reward_param_default(self, meta, c):
+        return self.reward_param(meta, c[:3], c[3])
+
+    def nominal_decl(self, meta, c):
+        return ast.NominalDecl(c[0], self._s(meta))
+
+    def family_decl(self, meta, c):
+        name, kind, *args = c
+        return ast.FamilyDecl(
+            str(name), str(kind), tuple(args), _span(self.path, name), _span(self.path, kind), self._s(meta)
+        )
+
+    def axis_range(self, meta, c):
+        return ast.AxisRange(str(c[0]), c[1], c[3], None, self._s(meta))
+
+    def axis_range_step(self, meta, c):
+        return ast.AxisRange(str(c[0]), c[1], c[3], c[4], self._s(meta))
+
+    def axis_list(self, meta, c):
+        return ast.AxisList(str(c[0]), c[1], self._s(meta))
+
+    def axis_sample(self, meta, c):
+        return ast.AxisSample(str(c[0]), c[1], self._s(meta))
+
+    # expressions
+    def number(self, meta, c):
+        value = float(c[0])
+        if math.isinf(value):
+            self.diagnostics.append(
+                error("E005", f"number {str(c[0])!r} is too large", self._s(meta), "write inf for infinity")
+            )
+        return ast.Number(value, self._s(meta))
+
+    def name(self, meta, c):
+        return ast.Name(str(c[0]), self._s(meta))
+
+    def string(self, meta, c):
+        return ast.String(_ESCAPE.sub(r"\1", str(c[0])[1:-1]), self._s(meta))
+
+    def compare(self, meta, c):
+        return ast.BinOp(str(c[1]), c[0], c[2], self._s(meta))
+
+    def neg(self, meta, c):
+        return ast.UnaryOp("-", c[0], self._s(meta))
+
+    def pos(self, meta, c):
+        return ast.UnaryOp("+", c[0], self._s(meta))
+
+    def attribute(self, meta, c):
+        return ast.Attribute(c[0], str(c[1]), self._s(meta))
+
+    def call(self, meta, c):
+        func, *rest = c
+        items = rest[0] if rest else ()
+        args = tuple(a for a in items if not isinstance(a, ast.Keyword))
+        kwargs = tuple(a for a in items if isinstance(a, ast.Keyword))
+        return ast.Call(func, args, kwargs, self._s(meta))
+
+    def call_args(self, meta, c):
+        return tuple(c)
+
+    def keyword(self, meta, c):
+        return ast.Keyword(str(c[0]), c[1], self._s(meta))
+
+    def index(self, meta, c):
+        return ast.Index(c[0], c[1], self._s(meta))
+
+    def slice(self, meta, c):
+        return ast.Slice(*c, span=self._s(meta))
+
+    def tuple(self, meta, c):
+        return ast.Tuple(tuple(c), self._s(meta))
+
+    def vector(self, meta, c):
+        return ast.Vector(tuple(c), self._s(meta))
+
+
+def _binop(op: str):
+    def build(self, meta, c):
+        return ast.BinOp(op, c[0], c[1], self._s(meta))
+
+    return build
+
+
+for _rule, _op in _BINOPS.items():
+    setattr(_Builder, _rule, v_args(meta=True)(_binop(_op)))
