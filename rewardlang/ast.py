@@ -151,10 +151,13 @@ class EnvDecl:
 
 @dataclass(frozen=True)
 class SignalDecl:
+    """`signal s = source` with an optional declared range `in [lo, hi]`."""
+
     name: str
     expr: Expr
     name_span: Span = _span()
     span: Span = _span()
+    range: "Expr | None" = None
 
 
 @dataclass(frozen=True)

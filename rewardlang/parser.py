@@ -203,6 +203,9 @@ class _Builder(Transformer):
     def signal_decl(self, meta, c):
         return ast.SignalDecl(str(c[0]), c[1], _span(self.path, c[0]), self._s(meta))
 
+    def signal_decl_ranged(self, meta, c):
+        return ast.SignalDecl(str(c[0]), c[1], _span(self.path, c[0]), self._s(meta), c[2])
+
     def term_decl(self, meta, c):
         return ast.TermDecl(str(c[0]), c[1], _span(self.path, c[0]), self._s(meta))
 

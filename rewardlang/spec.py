@@ -29,6 +29,7 @@ class SignalDef:
     expr: Expr  # over env sources: physics.*, data.*, info.*, action, obs, next_obs
     shape: Shape | None  # None when the env could not be bound
     span: Span
+    range: Interval | None = None  # declared `in [lo, hi]`: what interval analysis assumes
 
 
 @dataclass(frozen=True)

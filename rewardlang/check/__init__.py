@@ -31,13 +31,14 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
 
     env = declarations.env_ref(scope, out)
     params = declarations.param_defs(scope, out)
+    declared = declarations.signal_ranges(scope, out)
     reward_params = {name: declarations.reward_param_defs(d, out) for name, d in scope.rewards.items()}
     _stop(out, source)
 
     signal_shapes, signal_intervals = bind_signals(env, scope, out)
     ranges = {n: (p.low, p.high) for n, p in params.items()}
     shapes: dict = {n: () for n in params} | signal_shapes
-    intervals: dict = dict(ranges) | signal_intervals
+    intervals: dict = dict(ranges) | signal_intervals | declared
     terms = {}
     for name in _term_order(scope, deps):
         decl = scope.terms[name]
@@ -73,7 +74,7 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     _stop(out, source)
 
     signals = {
-        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span) for n, d in scope.signals.items()
+        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span, declared.get(n)) for n, d in scope.signals.items()
     }
     return Spec(
         path=path,

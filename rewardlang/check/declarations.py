@@ -73,6 +73,17 @@ def env_ref(scope: Scope, out: list[Diagnostic]) -> EnvRef | None:
     return EnvRef(t.func.id, tuple(a.value for a in t.args), decl.span)
 
 
+def signal_ranges(scope: Scope, out: list[Diagnostic]) -> dict[str, tuple[float, float]]:
+    """Declared signal ranges (`signal s = source in [lo, hi]`): facts the env guarantees."""
+    ranges = {}
+    for name, decl in scope.signals.items():
+        if decl.range is not None:
+            rng = number_range(decl.range, f"signal '{name}'", out)
+            if rng is not None:
+                ranges[name] = rng
+    return ranges
+
+
 def param_defs(scope: Scope, out: list[Diagnostic]) -> dict[str, ParamDef]:
     params = {}
     for decl in scope.params.values():

@@ -16,11 +16,13 @@ SOURCE_ROOTS = frozenset({"action", "obs", "next_obs", "physics", "data", "info"
 
 
 def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
-    """Check every name in terms, rewards and signals; return each definition's global uses."""
+    """Check every name in terms and rewards; return each definition's global uses.
+
+    Signal expressions are not resolved here: their names are env sources, which the env binding
+    knows (a signal may even share a name with a term: the two live in different worlds).
+    """
     out: list[Diagnostic] = []
     deps: dict[str, set[str]] = {}
-    for sig in scope.signals.values():
-        _check_signal(sig, scope, out)
     for term in scope.terms.values():
         deps[term.name] = _Resolver(scope, {}, out).uses(term.expr)
     for reward in scope.rewards.values():
@@ -121,37 +123,6 @@ class _Resolver:
             self.visit(arg)
         for kw in e.kwargs:
             self.visit(kw.value)
-
-
-def _check_signal(sig: ast.SignalDecl, scope: Scope, out: list[Diagnostic]) -> None:
-    """A signal reads env sources only: it may not name the spec's own declarations."""
-    stack = [sig.expr]
-    while stack:
-        e = stack.pop()
-        if isinstance(e, ast.Name) and e.id in scope.globals:
-            out.append(
-                error(
-                    "E205",
-                    f"signal '{sig.name}' reads the {scope.kind_of(e.id)} '{e.id}'; signals read env sources only",
-                    e.span,
-                    "compute it in a term instead",
-                )
-            )
-        elif isinstance(e, ast.Attribute):
-            stack.append(e.value)
-        elif isinstance(e, ast.Call):
-            stack.extend(e.args)
-            stack.extend(kw.value for kw in e.kwargs)
-            if not isinstance(e.func, ast.Name):
-                stack.append(e.func)
-        elif isinstance(e, ast.Index):
-            stack.extend((e.value, e.index))
-        elif isinstance(e, ast.BinOp):
-            stack.extend((e.left, e.right))
-        elif isinstance(e, ast.UnaryOp):
-            stack.append(e.operand)
-        elif isinstance(e, (ast.Tuple, ast.Vector)):
-            stack.extend(e.items)
 
 
 def _source_text(e) -> str:
