@@ -264,9 +264,11 @@ def analyze(spec: S.Spec) -> Analysis:
             coefficients[r] = coefs
         branches.append(tree)
 
-    names = {("sig", s): s for s in spec.signals}
-    for t in spec.terms:
+    names: dict[tuple, str] = {}
+    for t in spec.terms:  # a term's name reads better than the signal it may alias
         names.setdefault(lowerer.term(t), t)
+    for s in spec.signals:
+        names.setdefault(("sig", s), s)
     branches, stored = _extract(branches, spec, names, rewards)
     return Analysis(spec, rewards, tuple(slots), tuple(branches), stored, folded, coefficients,
                     names)
@@ -303,9 +305,8 @@ def _perturbable(tree, start, reward, lowerer, slots):
 
 
 def _name_of(node: tuple, lowerer: _Lowerer) -> str | None:
-    if node[0] == "sig":
-        return node[1]
-    return next((t for t, n in lowerer.terms.items() if n == node), None)
+    term = next((t for t, n in lowerer.terms.items() if n == node), None)
+    return term or (node[1] if node[0] == "sig" else None)
 
 
 def _extract(branches, spec: S.Spec, names: dict[tuple, str], rewards: tuple[str, ...]):
