@@ -1,0 +1,1 @@
+"""Agents: SimbaV2 with reward conditioning (`simbav2`) and its configuration presets (`config`)."""

@@ -1,0 +1,196 @@
+"""SimbaV2 (hyperspherical SAC with a categorical critic) with RCRL conditioning, as pure functions.
+
+`init_agent` builds the state, `act` samples actions, `make_update` returns the jitted update
+state, metrics = update(state, batch, reward_scale, key). One update does, in SimbaV2's order: an
+actor step against the current critic, a temperature step, a critic step whose target uses the new
+actor and temperature, then Polyak averaging of the target critic. Both networks' hyperspherical
+kernels are projected back onto the unit sphere after every optimizer step.
+"""
+
+from functools import partial
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from rcrl_backend import distributional as dist
+from rcrl_backend import rcrl
+from rcrl_backend.agents.config import AgentConfig
+from rcrl_backend.networks import Actor, Critic, project_to_sphere
+
+LOG_2 = float(np.log(2.0))
+
+
+@flax.struct.dataclass
+class AgentState:
+    """All learnable state; `critic` is {"members": [one param tree per Q], ["embed": table]}."""
+
+    actor: dict
+    critic: dict
+    target_critic: dict
+    log_temp: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    temp_opt: optax.OptState
+    step: jax.Array
+    cfg: AgentConfig = flax.struct.field(pytree_node=False)
+    cond: rcrl.Conditioning = flax.struct.field(pytree_node=False)
+    action_dim: int = flax.struct.field(pytree_node=False)
+
+
+def _actor_net(cfg: AgentConfig, action_dim: int) -> Actor:
+    return Actor(cfg.actor_width, cfg.actor_blocks, action_dim, cfg.c_shift,
+                 cfg.log_std_min, cfg.log_std_max)
+
+
+def _critic_net(cfg: AgentConfig) -> Critic:
+    return Critic(cfg.critic_width, cfg.critic_blocks, cfg.num_atoms, cfg.c_shift)
+
+
+def _optimizer(cfg: AgentConfig) -> optax.GradientTransformation:
+    """Adam with SimbaV2's linear learning-rate decay over the whole run."""
+    return optax.adam(optax.linear_schedule(cfg.lr_init, cfg.lr_end, cfg.lr_decay_steps))
+
+
+def _concat(*parts):
+    return jnp.concatenate([p for p in parts if p is not None], axis=-1)
+
+
+def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
+               cfg: AgentConfig) -> AgentState:
+    """Initial state. Critic members are initialized one at a time and stacked (a jitted init of a
+    vmapped orthogonal ensemble hangs XLA on CPU); the target critic starts as an exact copy."""
+    if not cfg.resolved:
+        raise ValueError("AgentConfig.resolve(...) must fill num_critics, discount, lr_decay_steps")
+    k_actor, k_critic, k_embed = jax.random.split(key, 3)
+    actor_in = jnp.zeros((1, obs_dim + cond.dim))
+    critic_in = jnp.zeros((1, obs_dim + action_dim + cond.dim))
+    actor = project_to_sphere(jax.jit(_actor_net(cfg, action_dim).init)(k_actor, actor_in)["params"])
+    critic_init = jax.jit(_critic_net(cfg).init)
+    members = [project_to_sphere(critic_init(k, critic_in)["params"])
+               for k in jax.random.split(k_critic, cfg.num_critics)]
+    critic = {"members": members}
+    if cond.kind == "embedding":
+        critic["embed"] = rcrl.init_embedding(k_embed, cond)
+    log_temp = jnp.log(jnp.asarray(cfg.temp_init, jnp.float32))
+    tx = _optimizer(cfg)
+    return AgentState(
+        actor=actor, critic=critic, target_critic=jax.tree.map(jnp.copy, critic),
+        log_temp=log_temp, actor_opt=tx.init(actor), critic_opt=tx.init(critic),
+        temp_opt=tx.init(log_temp), step=jnp.zeros((), jnp.int32),
+        cfg=cfg, cond=cond, action_dim=action_dim,
+    )
+
+
+def _policy(state, actor_params, obs, cond_feat, key, deterministic=False):
+    """Tanh-squashed Gaussian: action in (-1, 1) and its log-density (change of variables)."""
+    net = _actor_net(state.cfg, state.action_dim)
+    mean, log_std = net.apply({"params": actor_params}, _concat(obs, cond_feat))
+    if deterministic:
+        return jnp.tanh(mean), None
+    noise = jax.random.normal(key, mean.shape)
+    u = mean + jnp.exp(log_std) * noise
+    log_normal = -0.5 * noise**2 - log_std - 0.5 * np.log(2.0 * np.pi)
+    log_det = 2.0 * (LOG_2 - u - jax.nn.softplus(-2.0 * u))  # log(1 - tanh(u)^2), stably
+    return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
+
+
+def _critic_log_probs(cfg, params, obs, action, cond_feat):
+    """Categorical log-probabilities of every member, (E, B, num_atoms). Members are applied one by
+    one: on CPU, XLA runs a vmapped (batched) matmul and its gradient about 2x slower."""
+    x = _concat(obs, action, cond_feat)
+    net = _critic_net(cfg)
+    return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
+
+
+@partial(jax.jit, static_argnames="deterministic")
+def act(state: AgentState, obs, cond, key, deterministic: bool = False):
+    """Actions in [-1, 1] for normalized observations (..., obs_dim); `cond` broadcasts over them
+    (an index or a standardized vector; ignored without conditioning)."""
+    feat = rcrl.features(state.cond, state.critic.get("embed"), cond, obs.shape[:-1])
+    return _policy(state, state.actor, obs, feat, key, deterministic)[0]
+
+
+@jax.jit
+def is_finite(state: AgentState) -> jax.Array:
+    """True when every parameter and optimizer moment is finite (the divergence guard)."""
+    leaves = jax.tree.leaves((state.actor, state.critic, state.target_critic, state.log_temp,
+                              state.actor_opt, state.critic_opt))
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves if x.dtype.kind == "f"]))
+
+
+def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond, key):
+    """One SimbaV2 update on rewards already relabelled and normalized."""
+    cfg, tx = state.cfg, _optimizer(state.cfg)
+    atoms = dist.support(cfg.v_min, cfg.v_max, cfg.num_atoms)
+    k_actor, k_next = jax.random.split(key)
+    batch_shape = obs.shape[:-1]
+    feat_of = lambda critic: rcrl.features(state.cond, critic.get("embed"), cond, batch_shape)
+    actor_feat = jax.lax.stop_gradient(feat_of(state.critic))  # the actor never trains the table
+    temp = jnp.exp(state.log_temp)
+
+    def actor_loss(actor_params):
+        pi_action, log_prob = _policy(state, actor_params, obs, actor_feat, k_actor)
+        q = dist.expected_value(
+            _critic_log_probs(cfg, state.critic, obs, pi_action, actor_feat), atoms).min(0)
+        return jnp.mean(temp * log_prob - q), (-jnp.mean(log_prob), jnp.mean(q))
+
+    (a_loss, (entropy, q_mean)), grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
+    updates, actor_opt = tx.update(grads, state.actor_opt, state.actor)
+    actor = project_to_sphere(optax.apply_updates(state.actor, updates))
+
+    target_entropy = cfg.target_entropy_coef * state.action_dim
+    temp_loss = lambda log_temp: jnp.exp(log_temp) * (entropy - target_entropy)
+    t_loss, grad = jax.value_and_grad(temp_loss)(state.log_temp)
+    updates, temp_opt = tx.update(grad, state.temp_opt, state.log_temp)
+    log_temp = optax.apply_updates(state.log_temp, updates)
+
+    next_action, next_log_prob = _policy(state, actor, next_obs, actor_feat, k_next)
+    next_lp = _critic_log_probs(cfg, state.target_critic, next_obs, next_action,
+                                feat_of(state.target_critic))
+    pick = jnp.argmin(dist.expected_value(next_lp, atoms), axis=0)  # clipped double-Q
+    next_lp = jnp.take_along_axis(next_lp, pick[None, :, None], axis=0)[0]
+    target = dist.td_target(next_lp, reward, cfg.discount * (1.0 - terminated),
+                            jnp.exp(log_temp) * next_log_prob, atoms)
+
+    def critic_loss(critic_params):
+        lp = _critic_log_probs(cfg, critic_params, obs, action, feat_of(critic_params))
+        return jax.vmap(dist.cross_entropy, in_axes=(None, 0))(target, lp).sum()
+
+    c_loss, grads = jax.value_and_grad(critic_loss)(state.critic)
+    updates, critic_opt = tx.update(grads, state.critic_opt, state.critic)
+    critic = project_to_sphere(optax.apply_updates(state.critic, updates))
+    target_critic = optax.incremental_update(critic, state.target_critic, cfg.tau)
+
+    new_state = state.replace(
+        actor=actor, critic=critic, target_critic=target_critic, log_temp=log_temp,
+        actor_opt=actor_opt, critic_opt=critic_opt, temp_opt=temp_opt, step=state.step + 1)
+    metrics = {"actor_loss": a_loss, "critic_loss": c_loss, "temperature_loss": t_loss,
+               "temperature": jnp.exp(log_temp), "entropy": entropy, "q_mean": q_mean,
+               "reward_mean": reward.mean(), "reward_min": reward.min(),
+               "reward_max": reward.max()}
+    return new_state, metrics
+
+
+def make_update(compiled, family, cfg: AgentConfig, *, donate: bool = True):
+    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
+
+    batch: mapping with obs, next_obs (B, obs_dim) normalized float32, action (B, A) in [-1, 1],
+    terminated (B,) float32 and stored (B, R, k); reward_scale: see `rcrl.make_relabel`. With
+    `donate`, the input state's buffers are reused for the output, so the old state is consumed.
+    """
+    relabel = rcrl.make_relabel(compiled, family, cfg)
+    expected = rcrl.conditioning(family, cfg)
+
+    def update(state: AgentState, batch, reward_scale, key):
+        if state.cfg != cfg or state.cond != expected:
+            raise ValueError("the state was initialized with another config or conditioning")
+        k_relabel, k_sac = jax.random.split(key)
+        reward, cond, is_nominal = relabel(k_relabel, batch["stored"], reward_scale)
+        state, metrics = _sac_step(state, batch["obs"], batch["action"], reward,
+                                   batch["next_obs"], batch["terminated"], cond, k_sac)
+        return state, {**metrics, "nominal_fraction": jnp.mean(is_nominal)}
+
+    return jax.jit(update, donate_argnums=(0,) if donate else ())

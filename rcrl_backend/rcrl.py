@@ -1,0 +1,99 @@
+"""Reward-conditioned RL (RCRL): per-transition reward parameterizations, relabelling, conditioning.
+
+Each transition of an update batch gets psi ~ alpha * delta(psi*) + (1 - alpha) * p_Psi (or a fixed
+nominal part followed by a conditioned part), its reward is recomputed from the stored values with the
+compiled reward function, divided by that parameterization's running reward scale, and the networks
+see a representation of psi: a learned embedding row (finite families) or the family's standardized
+vector (continuous families). Without a family, with alpha = 1, or with `no_condition`, the networks
+get no extra input, which is plain SimbaV2.
+"""
+
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclass(frozen=True)
+class Conditioning:
+    """What the networks are conditioned on: nothing, a row of an embedding table, or a vector."""
+
+    kind: Literal["none", "embedding", "vector"] = "none"
+    num: int = 0
+    dim: int = 0
+
+
+def relabels(family, cfg) -> bool:
+    """Whether updates draw alternative parameterizations at all."""
+    return family is not None and (cfg.split_batch or cfg.alpha < 1.0)
+
+
+def conditioning(family, cfg) -> Conditioning:
+    """The conditioning input implied by a family and the config."""
+    if not relabels(family, cfg) or cfg.no_condition:
+        return Conditioning()
+    if family.size is not None:
+        return Conditioning("embedding", num=family.size + 1, dim=cfg.embed_dim)
+    return Conditioning("vector", dim=family.cond_dim)
+
+
+def init_embedding(key: jax.Array, cond: Conditioning) -> jax.Array:
+    """Embedding rows with unit expected norm, comparable to one standardized input feature."""
+    return jax.random.normal(key, (cond.num, cond.dim)) / jnp.sqrt(cond.dim)
+
+
+def features(cond: Conditioning, table, value, batch_shape) -> jax.Array | None:
+    """Network input features for `value` (an index or a vector), broadcast over `batch_shape`."""
+    if cond.kind == "none":
+        return None
+    if cond.kind == "embedding":
+        return table[jnp.broadcast_to(jnp.asarray(value, jnp.int32), batch_shape)]
+    return jnp.broadcast_to(jnp.asarray(value, jnp.float32), tuple(batch_shape) + (cond.dim,))
+
+
+def make_relabel(compiled, family, cfg):
+    """Build `relabel(key, stored, reward_scale) -> (reward, cond, is_nominal)`.
+
+    stored: (B, R, k) values of each repeated env step; reward_scale: (M,) divisors, one per member
+    of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent step is the sum
+    of the compiled reward over its R env steps, exact for any nonlinear reward.
+    """
+    nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
+
+    def reward_of(psi, stored):
+        return compiled.reward(psi[..., None, :], stored).sum(-1)
+
+    if not relabels(family, cfg):
+
+        def nominal_only(key, stored, reward_scale):
+            batch = stored.shape[0]
+            reward = reward_of(nominal_psi, stored) / reward_scale[0]
+            return reward, jnp.zeros((batch,), jnp.int32), jnp.ones((batch,), bool)
+
+        return nominal_only
+
+    finite = family.size is not None
+    nominal_cond = jnp.asarray(family.nominal_cond, jnp.int32 if finite else jnp.float32)
+
+    def draw(key, batch):
+        """Which rows are nominal, and an alternative (psi, cond) for every row."""
+        k_mix, k_alt = jax.random.split(key)
+        if cfg.split_batch:
+            is_nominal = jnp.arange(batch) < cfg.nominal_batch
+        else:
+            is_nominal = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
+        return is_nominal, family.sample(k_alt, batch)
+
+    def relabel(key, stored, reward_scale):
+        is_nominal, (alt_psi, alt_cond) = draw(key, stored.shape[0])
+        psi = jnp.where(is_nominal[:, None], nominal_psi, alt_psi)
+        if finite:
+            cond = jnp.where(is_nominal, nominal_cond, alt_cond.astype(jnp.int32))
+            scale = reward_scale[cond]
+        else:
+            cond = jnp.where(is_nominal[:, None], nominal_cond, alt_cond)
+            scale = reward_scale[0]
+        return reward_of(psi, stored) / scale, cond, is_nominal
+
+    return relabel
