@@ -1,0 +1,143 @@
+"""N environments stepped in lockstep: action repeat, [-1, 1] actions, time limit, same-step autoreset.
+
+Built on `rewardlang.bindings` (one raw env step + signal extraction per `BoundEnv.step`). One agent
+step repeats its action R times; after every env step the spec's stored values are computed, so a
+transition carries `stored` (R, k) and the agent-step reward of any reward the spec defines is exact.
+An episode that ends inside a repeat leaves padding rows: copies of its last real row, flagged by
+`n_valid` (see `rcrl_backend.replay`).
+
+Autoreset happens in the same step: `next_obs` is the true final observation (what the buffer must
+keep), `obs` is already the first observation of the next episode (what the agent acts on next).
+Vectorized with a plain loop: MuJoCo steps take ~30 us, less than any inter-process copy.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def signal_exprs(spec) -> dict:
+    """The spec's signals as the bindings take them: name -> source expression."""
+    return {name: sig.expr for name, sig in spec.signals.items()}
+
+
+@dataclass
+class VecStep:
+    """What one agent step of N envs returns (leading dim N everywhere)."""
+
+    obs: np.ndarray  # (N, obs_dim) next acting observation (reset obs where an episode ended)
+    next_obs: np.ndarray  # (N, obs_dim) true next observation (final obs where an episode ended)
+    reward: np.ndarray  # (N,) the env's own reward summed over the repeat
+    terminated: np.ndarray  # (N,) bool
+    truncated: np.ndarray  # (N,) bool (time limit; never set together with terminated)
+    stored: np.ndarray  # (N, R, k) float32
+    n_valid: np.ndarray  # (N,) uint8: real rows of `stored`
+    episodes: list  # one `Episode` per env whose episode ended in this step
+
+
+@dataclass
+class Episode:
+    env_index: int
+    length: int  # env steps
+    reward: float  # the env's own return
+    terms: dict  # term name -> raw episode sum
+    contributions: dict  # term name -> episode sum of its contribution to the nominal reward
+
+
+class VecEnv:
+    """N bound envs of one binding, with action repeat R and a time limit in env steps."""
+
+    def __init__(self, binding, compiled, num_envs: int, seed: int, action_repeat: int,
+                 max_episode_steps: int = 1000, track_terms: bool = True):
+        signals = signal_exprs(compiled.spec)
+        self.envs = [binding.make(signals, seed + i) for i in range(num_envs)]
+        self.compiled = compiled
+        self.num_envs = num_envs
+        self.repeat = int(action_repeat)
+        self.max_episode_steps = int(max_episode_steps)
+        self.low = np.asarray(binding.action_low, np.float64)
+        self.high = np.asarray(binding.action_high, np.float64)
+        self.track_terms = track_terms
+        self.seed = seed
+        self.obs = np.zeros((num_envs,) + tuple(binding.obs_shape), np.float32)
+        self.elapsed = np.zeros(num_envs, np.int64)
+        self._sums: list[dict] = [{} for _ in range(num_envs)]
+        self._rewards = np.zeros(num_envs)
+        self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0}  # seconds: env step + extraction, store, term sums
+
+    def reset(self, seeds=None) -> np.ndarray:
+        """Start a new episode in every env; `seeds` (one per env) makes it reproducible."""
+        for i, env in enumerate(self.envs):
+            self.obs[i] = env.reset(None if seeds is None else int(seeds[i]))
+            self._start_episode(i)
+        return self.obs.copy()
+
+    def to_native(self, action: np.ndarray) -> np.ndarray:
+        """[-1, 1] -> the env's native bounds (clipped first: a policy's tanh can hit +-1 exactly)."""
+        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        return self.low + (a + 1.0) * 0.5 * (self.high - self.low)
+
+    def step(self, action: np.ndarray) -> VecStep:
+        n, R = self.num_envs, self.repeat
+        native = self.to_native(action)
+        k = self.compiled.stored.size
+        stored = np.zeros((n, R, k), np.float32)
+        n_valid = np.zeros(n, np.uint8)
+        reward = np.zeros(n)
+        terminated = np.zeros(n, bool)
+        truncated = np.zeros(n, bool)
+        next_obs = self.obs.copy()
+        for i, env in enumerate(self.envs):
+            for j in range(R):
+                t0 = time.perf_counter()
+                step = env.step(native[i])
+                t1 = time.perf_counter()
+                stored[i, j] = self.compiled.store(step.signals)
+                t2 = time.perf_counter()
+                if self.track_terms:
+                    self._accumulate(i, step.signals)
+                self.timers["env"] += t1 - t0
+                self.timers["store"] += t2 - t1
+                self.timers["terms"] += time.perf_counter() - t2
+                self.elapsed[i] += 1
+                reward[i] += step.reward
+                next_obs[i] = step.obs
+                n_valid[i] = j + 1
+                terminated[i] = bool(step.terminated)
+                truncated[i] = not terminated[i] and (
+                    bool(step.truncated) or self.elapsed[i] >= self.max_episode_steps
+                )
+                if terminated[i] or truncated[i]:
+                    stored[i, j + 1 :] = stored[i, j]
+                    break
+        self._rewards += reward
+        episodes = []
+        obs = next_obs.copy()
+        for i in np.flatnonzero(terminated | truncated):
+            episodes.append(self._finish_episode(int(i)))
+            obs[i] = self.envs[i].reset(None)
+            self._start_episode(int(i))
+        self.obs = obs
+        return VecStep(obs.copy(), next_obs, reward, terminated, truncated, stored, n_valid, episodes)
+
+    def _start_episode(self, i: int) -> None:
+        self.elapsed[i] = 0
+        self._rewards[i] = 0.0
+        self._sums[i] = {}
+
+    def _accumulate(self, i: int, signals) -> None:
+        sums = self._sums[i]
+        for prefix, values in (("term", self.compiled.term_values(signals)),
+                               ("contrib", self.compiled.nominal_contributions(signals))):
+            for name, value in values.items():
+                key = (prefix, name)
+                sums[key] = sums.get(key, 0.0) + float(np.sum(value))
+
+    def _finish_episode(self, i: int) -> Episode:
+        sums = self._sums[i]
+        terms = {name: v for (kind, name), v in sums.items() if kind == "term"}
+        contribs = {name: v for (kind, name), v in sums.items() if kind == "contrib"}
+        return Episode(i, int(self.elapsed[i]), float(self._rewards[i]), terms, contribs)

@@ -1,0 +1,174 @@
+"""Deterministic evaluation episodes, one per env of a `VecEnv`, each under its own conditioning.
+
+The return of an episode under a reward psi is recomputed from the stored values of every env step
+(masked sum, see `rcrl_backend.replay`), so one rollout can be judged under the nominal reward or
+any family member; the env's own return and the per-term sums come along for the nominal check.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from rcrl_backend.agents.simbav2 import act
+
+
+def masked_reward_np(compiled, psi: np.ndarray, stored: np.ndarray, n_valid: np.ndarray) -> np.ndarray:
+    """psi (..., p) per transition, stored (..., R, k) -> (...) agent-step rewards, padding rows zero."""
+    rows = compiled.reward_np(np.asarray(psi)[..., None, :], stored)
+    mask = np.arange(stored.shape[-2]) < np.asarray(n_valid)[..., None]
+    return np.where(mask, rows, 0.0).sum(-1)
+
+
+def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) -> dict:
+    """Run one episode in every env of `env` (E envs); cond (E,) or (E, d); psi (E, p).
+
+    Returns per-episode arrays: `return` (under each env's psi), `env_return` (the env's own),
+    `length` (env steps), and `terms` / `contributions`: a list of per-term dicts.
+    """
+    n = env.num_envs
+    obs = env.reset(seeds)
+    key = jax.random.key(0)  # unused by deterministic actions
+    done = np.zeros(n, bool)
+    ret = np.zeros(n)
+    out = {"return": np.zeros(n), "env_return": np.zeros(n), "length": np.zeros(n, np.int64),
+           "terms": [{} for _ in range(n)], "contributions": [{} for _ in range(n)]}
+    while not done.all():
+        action = np.asarray(act(agent_state, obs_norm(obs), cond, key, True))
+        step = env.step(action)
+        ret += np.where(done, 0.0, masked_reward_np(compiled, psi, step.stored, step.n_valid))
+        for ep in step.episodes:
+            i = ep.env_index
+            if not done[i]:
+                out["return"][i], out["env_return"][i], out["length"][i] = ret[i], ep.reward, ep.length
+                out["terms"][i], out["contributions"][i] = ep.terms, ep.contributions
+        done |= step.terminated | step.truncated
+        obs = step.obs
+    return out
+
+
+def summary(result: dict) -> dict:
+    """Mean/std of the returns and the mean of every term's episode sum, for a metrics record."""
+    rec = {"return": float(np.mean(result["return"])), "return_std": float(np.std(result["return"])),
+           "env_return": float(np.mean(result["env_return"])), "length": float(np.mean(result["length"]))}
+    for field, prefix in (("terms", "term/"), ("contributions", "contrib/")):
+        names = sorted({k for d in result[field] for k in d})
+        for name in names:
+            rec[prefix + name] = float(np.mean([d.get(name, 0.0) for d in result[field]]))
+    return rec
+
+
+def run_eval(run_dir, *, family: str | None, episodes: int, out, error) -> int:
+    """`rewardlang eval`: zero-shot steering sweep over a finite family's members.
+
+    With the family the run was conditioned on, each member is evaluated under its own conditioning
+    (steering by the reward alone); with any other finite family, or an unconditioned run, the agent
+    acts under the nominal conditioning and each member only judges the same behaviour.
+    Writes RUN/eval/sweep-<family>.{json,csv,png} and prints the table.
+    """
+    import json
+    from pathlib import Path
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from rcrl_backend import checkpoint
+    from rcrl_backend.envs import VecEnv
+    from rcrl_backend.normalize import ObsNormalizer
+    from rcrl_backend.train import EVAL_SEED, compile_run_spec, make_setup, read_run_files
+
+    last = checkpoint.latest(Path(run_dir) / "checkpoints")
+    if last is None or not (Path(run_dir) / "config.json").exists():
+        raise error(f"{run_dir} is not a run directory with a checkpoint")
+    cfg, source, info = read_run_files(Path(run_dir))
+    try:
+        compiled = compile_run_spec(source, info)
+    except ValueError as err:
+        raise error(str(err)) from None
+    name = family or cfg.family
+    finite = [f for f in compiled.families if compiled.family(f).members is not None]
+    if name is None:
+        raise error(f"the run has no family; pass --family (finite families: {', '.join(finite) or 'none'})")
+    if name not in compiled.families:
+        raise error(f"the spec has no family '{name}' (families: {', '.join(compiled.families) or 'none'})")
+    fam = compiled.family(name)
+    if fam.members is None:
+        raise error(f"family '{name}' is continuous; eval sweeps finite families ({', '.join(finite) or 'none'})")
+    setup = make_setup(compiled, cfg)
+    steered = name == cfg.family and setup.cond.kind == "embedding"
+    from rcrl_backend.agents.simbav2 import init_agent
+
+    obs_dim = int(np.prod(setup.binding.obs_shape))
+    action_dim = int(np.prod(setup.binding.action_shape))
+    template = init_agent(jax.random.key(0), obs_dim, action_dim, setup.cond, setup.cfg.agent)
+    agent, arrays, meta = checkpoint.load(last, template)
+    obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
+    obs_norm.load_state_dict({k[len("obs_norm/"):]: v for k, v in arrays.items() if k.startswith("obs_norm/")})
+
+    m = len(fam.members)
+    rows = np.repeat(np.arange(m), episodes)
+    cond = rows.astype(np.int32) if steered else np.broadcast_to(
+        np.asarray(setup.nominal_cond), (len(rows),) + np.shape(setup.nominal_cond)).copy()
+    env = VecEnv(setup.binding, compiled, len(rows), cfg.seed + EVAL_SEED, setup.repeat, cfg.max_episode_steps)
+    seeds = cfg.seed * 7919 + EVAL_SEED + np.tile(np.arange(episodes), m)
+    result = rollout(agent, env, compiled, obs_norm, cond, fam.members[rows], seeds)
+
+    table = []
+    for r in range(m):
+        sel = rows == r
+        entry = {"member": r, "label": fam.labels[r], "return": float(result["return"][sel].mean()),
+                 "return_std": float(result["return"][sel].std()),
+                 "length": float(result["length"][sel].mean())}
+        for term in sorted({k for d in result["terms"] for k in d}):
+            per_step = [d.get(term, 0.0) / max(n, 1) for d, n, s in zip(result["terms"], result["length"], sel) if s]
+            entry[f"term_mean/{term}"] = float(np.mean(per_step))
+        table.append(entry)
+
+    out = Path(out) if out else Path(run_dir) / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"sweep-{name}"
+    doc = {"run": str(run_dir), "checkpoint": last.name, "env_steps": meta["env_steps"], "family": name,
+           "conditioning": "member" if steered else "nominal", "episodes": episodes, "members": table}
+    stem.with_suffix(".json").write_text(json.dumps(doc, indent=2))
+    keys = list(table[0])
+    stem.with_suffix(".csv").write_text(
+        "\n".join([",".join(keys)] + [",".join(json.dumps(e[k]) for k in keys) for e in table]) + "\n")
+    _plot(table, stem.with_suffix(".png"), name, steered)
+
+    view = Table(title=f"{run_dir}: family '{name}', conditioning on "
+                       f"{'each member' if steered else 'the nominal'}, {episodes} episodes each")
+    for col in ("#", "member", "return", "std", "length"):
+        view.add_column(col, justify="right" if col != "member" else "left")
+    for e in table:
+        view.add_row(str(e["member"]), e["label"], f"{e['return']:.1f}", f"{e['return_std']:.1f}", f"{e['length']:.0f}")
+    console = Console()
+    console.print(view)
+    console.print(f"wrote {stem}.json, .csv, .png", markup=False, highlight=False)
+    return 0
+
+
+def _plot(table: list[dict], path, family: str, steered: bool) -> None:
+    """Return per member, and each term's per-step mean per member (the behaviour it steers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    terms = [k for k in table[0] if k.startswith("term_mean/")]
+    fig, axes = plt.subplots(1, 1 + bool(terms), figsize=(6 + 5 * bool(terms), 4), squeeze=False)
+    x = np.arange(len(table))
+    ax = axes[0, 0]
+    ax.errorbar(x, [e["return"] for e in table], yerr=[e["return_std"] for e in table], fmt="o-", capsize=3)
+    ax.set_xticks(x, [e["label"] for e in table], rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("return under the member's reward")
+    ax.set_title(f"{family}: conditioned on {'each member' if steered else 'the nominal'}")
+    if terms:
+        ax = axes[0, 1]
+        for t in terms:
+            ax.plot(x, [e[t] for e in table], "o-", label=t.split("/", 1)[1])
+        ax.set_xticks(x, [e["label"] for e in table], rotation=60, ha="right", fontsize=7)
+        ax.set_ylabel("term value per env step (mean)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
