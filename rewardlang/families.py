@@ -24,13 +24,11 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import ndtri
 
 from rewardlang import spec as S
 from rewardlang.analysis import Analysis
 
 _SQRT12 = math.sqrt(12.0)
-_EPS = 1e-7
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,13 +51,13 @@ class Family:
 
 
 def _uniforms(key, n: int, m: int, stratified: bool) -> jax.Array:
-    """(n, m) uniforms in (0, 1); stratified: one per 1/n stratum per column, shuffled."""
+    """(n, m) uniforms in [0, 1); stratified: one per 1/n stratum per column, shuffled."""
     k_rank, k_jitter = jax.random.split(key)
     u = jax.random.uniform(k_jitter, (n, m))
     if stratified:
         ranks = jnp.argsort(jax.random.uniform(k_rank, (n, m)), axis=0).astype(jnp.float32)
         u = (ranks + u) / n
-    return jnp.clip(u, _EPS, 1 - _EPS)
+    return u
 
 
 def perturbation_sampler(kind: S.PerturbFamily, m: int):
@@ -68,10 +66,7 @@ def perturbation_sampler(kind: S.PerturbFamily, m: int):
         sigma = float(kind.sigma)
 
         def draw(key, n):
-            if kind.stratified:
-                log_delta = sigma * ndtri(_uniforms(key, n, m, True))
-            else:
-                log_delta = sigma * jax.random.normal(key, (n, m))
+            log_delta = sigma * jax.random.normal(key, (n, m))
             return log_delta, log_delta / sigma
 
         return draw, lambda log_delta: log_delta / sigma
