@@ -1,0 +1,84 @@
+"""Canonical IR: stable under formatting, sensitive to content, and lossless through an artifact."""
+
+import json
+
+import numpy as np
+
+import rewardlang
+from rewardlang import ir as IR
+from rewardlang.compiler import load_artifact, write_artifact
+from rewardlang.loader import loads
+
+SPEC = """
+env dmc("hopper", "hop")
+signal height = physics.height()
+signal speed  = physics.speed()
+term standing = tolerance(height, bounds=(0.6, 2.0))
+term hopping  = tolerance(speed, bounds=(2.0, inf), margin=1.0, value_at_margin=0.5, sigmoid="linear")
+reward hop = prod(standing ^ 1.0, hopping ^ 1.0)
+reward stand_at(h: real in [0.3, 0.7]) = tolerance(height, bounds=(h, h), margin=0.1)
+nominal hop
+family prc    = perturb(hop, loguniform(0.25, 4.0), stratified, size=8)
+family height = grid(stand_at, h = 0.30 .. 0.70 step 0.1)
+"""
+
+REFORMATTED = """# the same spec, laid out differently
+env dmc( "hopper" , "hop" )
+
+signal height = physics.height()     # torso height
+signal speed = physics.speed()
+term standing = tolerance(height,
+                          bounds = (0.6, 2.0))
+term hopping = tolerance(speed, sigmoid="linear", margin=1, bounds=(2, inf), value_at_margin=0.5)
+reward hop = prod(standing^1, hopping^1)
+reward stand_at(h: real in [0.3, 0.7]) = tolerance(height, bounds=(h, h), margin=0.1)
+nominal hop
+family prc = perturb(hop, loguniform(0.25, 4), stratified, size=8)
+family height = grid(stand_at, h = 0.3 .. 0.7 step 0.1)
+"""
+
+
+def test_hash_ignores_whitespace_comments_and_keyword_order():
+    a, b = rewardlang.compile(loads(SPEC)), rewardlang.compile(loads(REFORMATTED))
+    assert IR.canonical_json(a.ir) == IR.canonical_json(b.ir)
+    assert a.hash == b.hash and len(a.hash) == 64
+
+
+def test_hash_changes_with_content_and_seed():
+    base = rewardlang.compile(loads(SPEC))
+    changed = rewardlang.compile(loads(SPEC.replace("(0.6, 2.0)", "(0.65, 2.0)")))
+    assert changed.hash != base.hash
+    assert rewardlang.compile(loads(SPEC), seed=1).hash != base.hash
+
+
+def test_canonical_json_has_sorted_keys_and_no_nan_literals():
+    text = IR.canonical_json(rewardlang.compile(loads(SPEC)).ir)
+    assert "Infinity" not in text and '"inf"' in text
+    data = json.loads(text)
+    assert list(data) == sorted(data)
+    assert data["terms"][1]["expr"][0] == "Call"
+
+
+def test_expressions_round_trip_through_the_ir():
+    spec = loads(SPEC)
+    for term in spec.terms.values():
+        encoded = IR.encode_expr(term.expr)
+        assert IR.encode_expr(IR.decode_expr(encoded, term.span)) == encoded
+
+
+def test_artifact_rebuilds_the_same_compiled_spec(tmp_path):
+    spec = loads(SPEC, "hop.rew")
+    c = rewardlang.compile(spec, seed=3)
+    path = write_artifact(c, tmp_path)
+    assert path.name.endswith(".ir.json")
+    assert (tmp_path / path.name.replace(".ir.json", ".sha256")).read_text().startswith(c.hash)
+    back = load_artifact(tmp_path)
+    assert back.hash == c.hash and back.spec.source == spec.source
+    assert back.spec.rewards["hop"].span == spec.rewards["hop"].span
+    np.testing.assert_array_equal(back.family("prc").members, c.family("prc").members)
+    rng = np.random.default_rng(0)
+    sig = {"height": rng.uniform(0, 2, 20), "speed": rng.uniform(0, 3, 20)}
+    np.testing.assert_array_equal(back.store(sig), c.store(sig))
+    psi = c.family("height").members
+    np.testing.assert_array_equal(back.reward_np(psi[:, None], c.store(sig)),
+                                  c.reward_np(psi[:, None], c.store(sig)))
