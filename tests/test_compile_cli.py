@@ -1,0 +1,43 @@
+"""`rewardlang compile`: artifact files, JSON summary, exit codes."""
+
+import json
+
+from typer.testing import CliRunner
+
+from rewardlang.cli import app
+from rewardlang.compiler import load_artifact
+
+runner = CliRunner()
+HOPPER = "specs/dmc/hopper_hop.rew"
+
+
+def test_compile_writes_artifact_and_summary(tmp_path):
+    result = runner.invoke(app, ["compile", HOPPER, "-o", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["hopper_hop.ir.json", "hopper_hop.sha256", "summary.json", "summary.txt"]
+    text = (tmp_path / "summary.txt").read_text()
+    for word in ("signals", "stored", "psi", "families", "proven ranges", "prc"):
+        assert word in text
+    compiled = load_artifact(tmp_path)
+    assert compiled.hash in (tmp_path / "hopper_hop.sha256").read_text()
+
+
+def test_compile_json_summary():
+    result = runner.invoke(app, ["compile", HOPPER, "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout[result.stdout.index("{"):])
+    assert data["stored"]["size"] == sum(s["size"] for s in data["stored"]["slots"])
+    assert data["psi"]["slots"][0]["label"] == "selector"
+    fams = {f["name"]: f for f in data["families"]}
+    assert fams["prc"]["size"] == 1024 and fams["prc"]["cond_dim"] == 0
+    assert all(len(t["interval"]) == 2 for t in data["terms"])
+
+
+def test_compile_reports_spec_errors_and_usage_errors(tmp_path):
+    bad = tmp_path / "bad.rew"
+    bad.write_text('env gym("HalfCheetah-v5")\nsignal vx = info.x_velocity\nreward r = vxx\n')
+    result = runner.invoke(app, ["compile", str(bad)])
+    assert result.exit_code == 1
+    assert "bad.rew:3:12" in result.output
+    assert runner.invoke(app, ["compile", str(tmp_path / "missing.rew")]).exit_code == 2
