@@ -135,10 +135,11 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
     if isinstance(exc, UnexpectedCharacters):
         ch = text[exc.pos_in_stream] if exc.pos_in_stream < len(text) else ""
         span = _point(path, text, exc.pos_in_stream)
-        expected = _describe_expected(set(exc.allowed or ()))
-        hint = f"expected {expected}" if expected else None
-        if ch == '"' or ch == "'":
+        hint = None
+        if ch in "\"'":
             hint = "strings must close on the same line"
+        elif not ch.isascii():
+            hint = "names and operators are ASCII; non-ASCII text can only appear in comments and strings"
         return error("E001", f"unexpected character {ch!r}", span, hint)
     if isinstance(exc, UnexpectedToken) and exc.token.type != "$END":
         tok = exc.token

@@ -223,12 +223,13 @@ def nominal(scope: Scope, rewards: dict, params: dict, path: str, out: list[Diag
     if len(scope.rewards) == 1:
         decl = next(iter(scope.rewards.values()))
         return instance(ast.Name(decl.name, decl.name_span), scope, rewards, params, out)
-    where = ast.Span(path, 1, 1, 1, 2, 0, 1)
     if not scope.rewards:
+        where = ast.Span(path, 1, 1, 1, 2, 0, 1)
         out.append(error("E102", "the spec declares no reward", where, "add `reward r = ...`"))
     else:
+        first = next(iter(scope.rewards.values()))
         out.append(
-            error("E102", "several rewards but no nominal", where, f"add `nominal {next(iter(scope.rewards))}`")
+            error("E102", "several rewards but no nominal", first.name_span, f"add `nominal {first.name}`")
         )
     return None
 

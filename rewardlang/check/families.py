@@ -294,8 +294,9 @@ def _grid(decl: ast.FamilyDecl, ctx: FamilyContext) -> GridFamily | None:
                 )
                 break
         axes.append((arg.name, tuple(v for v, _ in values)))
-    if not axes:
+    if len(decl.args) < 2:
         ctx.out.append(error("E606", "grid needs at least one axis", decl.span, f"e.g. {_usage('grid')}"))
+    if not axes:
         return None
     total = math.prod(len(v) for _, v in axes)
     if total > MAX_GRID:
@@ -401,8 +402,9 @@ def _sample(decl: ast.FamilyDecl, ctx: FamilyContext) -> SampleFamily | None:
                 error("E605", f"the nominal {arg.name} = {v:g} is outside the support of {_dist_text(dist)}", arg.span)
             )
         axes.append((arg.name, dist))
-    if not axes:
+    if len(decl.args) < 2:
         ctx.out.append(error("E606", "sample needs at least one axis", decl.span, f"e.g. {_usage('sample')}"))
+    if not axes:
         return None
     _require_bound(decl, reward, {n for n, _ in axes}, ctx)
     return SampleFamily(reward.name, tuple(axes))

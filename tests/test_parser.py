@@ -1,0 +1,189 @@
+"""The grammar and parser: every construct of the language, precedence, spans, syntax errors."""
+
+from pathlib import Path
+
+import pytest
+
+from rewardlang import ast
+from rewardlang.diagnostics import SpecError, render
+from rewardlang.parser import MAX_DEPTH, _lark, parse
+
+DESIGN_EXAMPLE = Path(__file__).parent / "specs" / "design_example.rew"
+
+
+def expr_of(source: str) -> ast.Expr:
+    """The expression of a one-term file `term t = <source>`."""
+    (decl,) = parse(f"term t = {source}").decls
+    return decl.expr
+
+
+def syntax_error(text: str):
+    with pytest.raises(SpecError) as info:
+        parse(text, "bad.rew")
+    (diag,) = info.value.diagnostics
+    return diag
+
+
+def test_grammar_is_strict_lalr():
+    parser = _lark()
+    assert parser.options.parser == "lalr"
+    assert parser.options.strict and parser.options.propagate_positions
+
+
+def test_design_example_parses_into_declarations():
+    module = parse(DESIGN_EXAMPLE.read_text(), str(DESIGN_EXAMPLE))
+    kinds = [type(d).__name__ for d in module.decls]
+    assert kinds == (
+        ["EnvDecl"]
+        + ["SignalDecl"] * 3
+        + ["TermDecl"] * 3
+        + ["RewardDecl"] * 2
+        + ["ParamDecl", "NominalDecl"]
+        + ["FamilyDecl"] * 3
+    )
+    env = module.decls[0]
+    assert env.target == ast.Call(ast.Name("dmc"), (ast.String("hopper"), ast.String("hop")))
+    stand_at = module.decls[8]
+    (h,) = stand_at.params
+    assert (h.name, h.type, h.default) == ("h", "real", None)
+    assert h.range == ast.Vector((ast.Number(0.3), ast.Number(0.7)))
+    prc, height, tasks = module.decls[-3:]
+    assert (prc.kind, height.kind, tasks.kind) == ("perturb", "grid", "set")
+    assert prc.args[2] == ast.Name("stratified")
+    assert prc.args[3] == ast.Keyword("size", ast.Number(1024))
+    assert height.args[1] == ast.AxisRange("h", ast.Number(0.3), ast.Number(0.7), ast.Number(0.05))
+    assert tasks.args[1] == ast.Call(ast.Name("stand_at"), (), (ast.Keyword("h", ast.Number(0.5)),))
+
+
+def test_power_is_right_associative_and_binds_tighter_than_unary_minus():
+    x, two = ast.Name("x"), ast.Number(2)
+    assert expr_of("-x ^ 2") == ast.UnaryOp("-", ast.BinOp("^", x, two))
+    assert expr_of("x ^ 2 ^ 3") == ast.BinOp("^", x, ast.BinOp("^", two, ast.Number(3)))
+    assert expr_of("2 ^ -x") == ast.BinOp("^", two, ast.UnaryOp("-", x))
+
+
+def test_arithmetic_precedence_and_left_associativity():
+    a, b, c = ast.Name("a"), ast.Name("b"), ast.Name("c")
+    assert expr_of("a - b - c") == ast.BinOp("-", ast.BinOp("-", a, b), c)
+    assert expr_of("a + b * c") == ast.BinOp("+", a, ast.BinOp("*", b, c))
+    assert expr_of("a / b * c") == ast.BinOp("*", ast.BinOp("/", a, b), c)
+    assert expr_of("a * -b") == ast.BinOp("*", a, ast.UnaryOp("-", b))
+    assert expr_of("(a + b) * c") == ast.BinOp("*", ast.BinOp("+", a, b), c)
+    assert expr_of("a < b + 1") == ast.BinOp("<", a, ast.BinOp("+", b, ast.Number(1)))
+    assert expr_of("a >= b") == ast.BinOp(">=", a, b)
+
+
+def test_sources_attributes_indices_slices_and_string_keys():
+    data = ast.Name("data")
+    assert expr_of("data.qpos[0]") == ast.Index(ast.Attribute(data, "qpos"), ast.Number(0))
+    assert expr_of("data.qvel[1:3]") == ast.Index(
+        ast.Attribute(data, "qvel"), ast.Slice(ast.Number(1), ast.Number(3))
+    )
+    assert expr_of("v[::2]") == ast.Index(ast.Name("v"), ast.Slice(None, None, ast.Number(2)))
+    assert expr_of("v[:-1]") == ast.Index(ast.Name("v"), ast.Slice(None, ast.UnaryOp("-", ast.Number(1))))
+    named = expr_of('physics.named.data.xpos["torso"]')
+    assert named.index == ast.String("torso")
+    assert named.value == ast.Attribute(ast.Attribute(ast.Attribute(ast.Name("physics"), "named"), "data"), "xpos")
+    assert expr_of("physics.height()") == ast.Call(ast.Attribute(ast.Name("physics"), "height"))
+
+
+def test_literals_vectors_tuples_strings_and_keywords():
+    assert expr_of("[1, 2.5, -3,]") == ast.Vector((ast.Number(1), ast.Number(2.5), ast.UnaryOp("-", ast.Number(3))))
+    assert expr_of("(1, inf)") == ast.Tuple((ast.Number(1), ast.Name("inf")))
+    assert expr_of("(1,)") == ast.Tuple((ast.Number(1),))
+    assert expr_of("[]") == ast.Vector(())
+    assert expr_of(r"'a\'b'") == ast.String("a'b")
+    assert expr_of(".5e1") == ast.Number(5.0)
+    call = expr_of('tolerance(x, bounds=(0, 1), sigmoid="linear")')
+    assert call.args == (ast.Name("x"),)
+    assert [k.name for k in call.kwargs] == ["bounds", "sigmoid"]
+
+
+def test_every_family_axis_form():
+    (decl,) = parse("family f = grid(r, p = 0 .. 1 step 0.5, q in [1, 2])").decls
+    assert decl.args[1] == ast.AxisRange("p", ast.Number(0), ast.Number(1), ast.Number(0.5))
+    assert decl.args[2] == ast.AxisList("q", ast.Vector((ast.Number(1), ast.Number(2))))
+    (decl,) = parse("family f = sample(r, p ~ uniform(0, 1))").decls
+    assert decl.args[1] == ast.AxisSample("p", ast.Call(ast.Name("uniform"), (ast.Number(0), ast.Number(1))))
+    (decl,) = parse("family f = grid(r, p = 0..1)").decls
+    assert decl.args[1].step is None  # the checker reports the missing step
+
+
+def test_declarations_span_lines_comments_and_optional_parts():
+    text = "# header\nparam k = 1 in [0, 2]  # trailing\nsignal s = obs in [-1, 1]\nreward r(a: real in [0, 1] = 0.5, b: real in [0, 1]) =\n    a * k\n      + b\n"
+    param, signal, reward = parse(text).decls
+    assert param.value == ast.Number(1)
+    assert signal.range == ast.Vector((ast.UnaryOp("-", ast.Number(1)), ast.Number(1)))
+    assert [p.default for p in reward.params] == [ast.Number(0.5), None]
+    assert reward.expr.span.line == 5 and reward.expr.span.end_line == 6
+
+
+def test_spans_point_at_the_source_text():
+    text = "term standing = tolerance(height,\n    bounds=(0.6, 2.0))\n"
+    (decl,) = parse(text, "f.rew").decls
+    assert (decl.name_span.line, decl.name_span.col, decl.name_span.end_col) == (1, 6, 14)
+    height = decl.expr.args[0]
+    assert height.span == ast.Span("f.rew", 1, 27, 1, 33, 26, 32)
+    bounds = decl.expr.kwargs[0]
+    assert (bounds.span.line, bounds.span.col) == (2, 5)
+    assert text[bounds.value.span.start : bounds.value.span.end] == "(0.6, 2.0)"
+
+
+def test_unexpected_character():
+    d = syntax_error("term a = 1 $ 2")
+    assert (d.code, d.span.line, d.span.col) == ("E001", 1, 12)
+    d = syntax_error("term a = x\nterm b = é")
+    assert (d.code, d.span.line, d.span.col) == ("E001", 2, 10)
+    assert "ASCII" in d.hint
+
+
+def test_unexpected_token_names_what_was_expected():
+    d = syntax_error("term a = x ** 2")
+    assert (d.code, d.span.col, d.hint) == ("E002", 13, "use ^ for powers")
+    d = syntax_error("term a = x\nsigal b = 1")
+    assert (d.code, d.span.line, d.span.col) == ("E002", 2, 1)
+    assert d.hint == "did you mean 'signal'?"
+    d = syntax_error("term = 3")
+    assert d.message == "unexpected '='" and d.hint == "expected a name"
+
+
+def test_unexpected_end_of_input():
+    d = syntax_error("term a = tolerance(x,\n")
+    assert (d.code, d.span.line) == ("E003", 1)
+    assert "a name" in d.hint
+
+
+def test_number_too_large_for_a_float():
+    d = syntax_error("term a = 1e999")
+    assert (d.code, d.span.col, d.span.end_col) == ("E005", 10, 15)
+
+
+@pytest.mark.parametrize(
+    "expr",
+    [
+        "-" * 5000 + "x",
+        "+".join(["x"] * 5000),
+        "^".join(["x"] * 5000),
+        "sum(" * 3000 + "x" + ")" * 3000,
+        "[" * 3000 + "x" + "]" * 3000,
+    ],
+    ids=["unary", "left-deep", "right-deep", "calls", "vectors"],
+)
+def test_deep_nesting_is_a_diagnostic_not_a_crash(expr):
+    d = syntax_error(f"term a = {expr}")
+    assert d.code == "E004" and str(MAX_DEPTH) in d.message
+
+
+def test_redundant_parentheses_do_not_count_as_depth():
+    assert expr_of("(" * 5000 + "x" + ")" * 5000) == ast.Name("x")
+
+
+def test_render_shows_location_source_line_caret_and_hint():
+    text = "term a = x\nterm b = y ** 2\n"
+    with pytest.raises(SpecError) as info:
+        parse(text, "spec.rew")
+    lines = render(info.value.diagnostics[0], text).splitlines()
+    assert lines[0] == "spec.rew:2:13: error[E002]: unexpected '*'"
+    assert lines[1].endswith("| term b = y ** 2")
+    assert lines[2].index("^") == lines[1].index("|") + 2 + 12
+    assert lines[3] == "  hint: use ^ for powers"
