@@ -57,7 +57,7 @@ class Emitter:
         """The node's value with trailing axes added so it broadcasts against `shape`."""
         text = self.value(node)
         own = self.shapes(node)
-        if own == shape or node[0] == "num" or not shape:
+        if own == shape or _literal(node) or not shape:
             return text
         return f"{text}[..., {', '.join(['None'] * (len(shape) - len(own)))}]"
 
@@ -143,6 +143,15 @@ class Emitter:
         parts = [self.expanded(n, shape) for n in (x, lo, hi, margin)]
         return (f"tolerance(xp, {', '.join(parts)}, {sigmoid!r}, "
                 f"{self.expanded(vam, shape)})")
+
+
+def _literal(node: tuple) -> bool:
+    """A number or arithmetic on numbers (`-1`): a Python float, broadcasting as it is."""
+    if node[0] == "num":
+        return True
+    if node[0] == "neg":
+        return _literal(node[2])
+    return node[0] == "bin" and _literal(node[2]) and _literal(node[3])
 
 
 def _axes(shape: tuple) -> str:
