@@ -1,0 +1,92 @@
+"""Signal extraction overhead: stepping a BoundEnv (a spec's signals read after every env step)
+against stepping the raw env, in the same process, as a ratio.
+
+    python benchmarks/extraction_overhead.py                       # the default specs
+    python benchmarks/extraction_overhead.py specs/dmc/dog_run.rew --steps 1000
+
+Both loops take the same random actions and reset at episode ends. Rounds alternate raw and bound
+stepping so that machine noise hits both alike; the ratio is the median over rounds of bound/raw
+time. A second ratio adds `compiled.store(signals)`, the per-step cost the trainer pays on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import rewardlang
+from rewardlang.bindings import bind
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = ["dmc/cheetah_run", "dmc/hopper_hop", "dmc/walker_walk", "dmc/humanoid_walk",
+           "gym/half_cheetah", "gym/hopper", "gym/humanoid"]
+
+
+def raw_loop(env, actions) -> float:
+    raw, is_dmc = env.raw, hasattr(env.raw, "physics")
+    start = time.perf_counter()
+    for a in actions:
+        if is_dmc:
+            if raw.step(a).last():
+                raw.reset()
+        else:
+            _, _, terminated, truncated, _ = raw.step(a)
+            if terminated or truncated:
+                raw.reset()
+    return time.perf_counter() - start
+
+
+def bound_loop(env, actions, store=None) -> float:
+    start = time.perf_counter()
+    for a in actions:
+        step = env.step(a)
+        if store is not None:
+            store(step.signals)
+        if step.terminated or step.truncated:
+            env.reset()
+    return time.perf_counter() - start
+
+
+def measure(path: Path, steps: int, rounds: int) -> dict:
+    spec = rewardlang.load(path)
+    compiled = rewardlang.compile(spec)
+    binding = bind(spec.env)
+    signals = {name: s.expr for name, s in spec.signals.items()}
+    raw_env, bound_env = binding.make({}, seed=0), binding.make(signals, seed=0)
+    raw_env.reset(seed=0)
+    bound_env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(binding.action_low, binding.action_high,
+                                               (steps, *binding.action_shape))
+    bound_loop(bound_env, actions[:100], compiled.store)  # warm up both paths
+    raw_loop(raw_env, actions[:100])
+    raw, bound, stored = [], [], []
+    for _ in range(rounds):
+        raw.append(raw_loop(raw_env, actions))
+        bound.append(bound_loop(bound_env, actions))
+        stored.append(bound_loop(bound_env, actions, compiled.store))
+    raw, bound, stored = map(np.asarray, (raw, bound, stored))
+    return {"spec": f"{path.parent.name}/{path.stem}", "signals": len(signals),
+            "raw_us": float(np.median(raw) / steps * 1e6),
+            "ratio": float(np.median(bound / raw)), "ratio_with_store": float(np.median(stored / raw))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("specs", nargs="*", type=Path)
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    paths = args.specs or [ROOT / "specs" / f"{name}.rew" for name in DEFAULT]
+    print("| spec | signals | raw env step (us) | bound / raw | bound + store / raw |")
+    print("| --- | --- | --- | --- | --- |")
+    for path in paths:
+        r = measure(path, args.steps, args.rounds)
+        print(f"| {r['spec']} | {r['signals']} | {r['raw_us']:.1f} | {r['ratio']:.3f} | {r['ratio_with_store']:.3f} |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+"""A spec's reward on any gymnasium env, for use outside the trainer.
+
+    env = RewardSpecWrapper(gymnasium.make("Hopper-v5"), "specs/gym/hopper.rew", family="prc")
+    obs, reward, terminated, truncated, info = env.step(action)   # reward: the spec's nominal
+    info["reward_terms"], info["stored"], info["psi"], info["family_rewards"]
+
+    env = VectorRewardView(gymnasium.make("Hopper-v5"), "specs/gym/hopper.rew")
+    obs, r_vec, ... = env.step(action)      # MO-Gymnasium style: one entry per term of the sum
+    env.unwrapped.reward_space, env.reward_weights    # r_vec @ reward_weights == nominal reward
+
+Wrap each env of a `gymnasium.vector.SyncVectorEnv` to get batched rewards and stacked infos.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+from rewardlang import ast
+from rewardlang.diagnostics import SpecError, error
+from rewardlang.spec import Spec
+
+E_ENV_MISMATCH = "E806"
+E_NOT_LINEAR = "E807"
+
+
+class RewardSpecWrapper(gymnasium.Wrapper):
+    """Replace the env's reward by a spec's nominal reward, exposing its parts in `info`.
+
+    `info` gets `env_reward` (the env's own), `reward_terms` (each term under nominal params),
+    `stored` (the per-step vector the replay would keep) and `psi` (the nominal parameters).
+    With `family=` a finite family's name, `family_rewards` holds every member's reward (row 0 is
+    the nominal), so counterfactual rewards come for free on the same step.
+    """
+
+    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0):
+        import rewardlang
+        from rewardlang.bindings import bind
+
+        super().__init__(env)
+        self.spec = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
+        self.compiled = rewardlang.compile(self.spec, seed=seed)
+        self._check_env(env)
+        signals = {name: s.expr for name, s in self.spec.signals.items()}
+        self._bound = bind(self.spec.env).wrap(env, signals)
+        self._members = None
+        if family is not None:
+            self._members = self.compiled.family(family).members
+            if self._members is None:
+                raise ValueError(f"family '{family}' is continuous: family_rewards needs a finite family")
+
+    def _check_env(self, env: gymnasium.Env) -> None:
+        ref = self.spec.env
+        env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+        if ref is None or ref.kind != "gym" or ref.args[0] != env_id:
+            wanted = f"{ref.kind}({', '.join(map(repr, ref.args))})" if ref else "no env"
+            raise SpecError([error(E_ENV_MISMATCH, f"the spec is written for {wanted}, not gym('{env_id}')",
+                                   ref.span if ref else ast.Span.unknown(self.spec.path))])
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._bound.observe_reset(obs)
+        return obs, info
+
+    def step(self, action):
+        obs, env_reward, terminated, truncated, info = self.env.step(action)
+        signals = self._bound.observe(action, obs, info)
+        stored = self.compiled.store(signals)
+        psi = self.compiled.nominal_psi
+        info = dict(info, env_reward=env_reward, stored=stored, psi=psi,
+                    reward_terms={k: np.asarray(v) for k, v in self.compiled.term_values(signals).items()})
+        if self._members is not None:
+            info["family_rewards"] = self.compiled.reward_np(self._members, stored)
+        reward = float(self.compiled.reward_np(psi, stored))
+        return obs, reward, terminated, truncated, info
+
+
+class VectorRewardView(RewardSpecWrapper):
+    """The reward vector of a linear spec (`sum(w * t, ...)`): one unweighted entry per term.
+
+    `reward_space` bounds each entry by its term's proven static range; `reward_weights` are the
+    nominal weights, so `reward @ reward_weights` is the spec's nominal reward.
+    """
+
+    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, seed: int = 0):
+        super().__init__(env, spec, seed=seed)
+        self.reward_terms, weights = zip(*linear_terms(self.spec))
+        self.reward_weights = np.asarray(weights, dtype=np.float32)
+        lo, hi = zip(*(self.spec.terms[t].interval for t in self.reward_terms))
+        self.reward_space = gymnasium.spaces.Box(np.asarray(lo, np.float32), np.asarray(hi, np.float32))
+        self.unwrapped.reward_space = self.reward_space
+        self.reward_dim = len(self.reward_terms)
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        terms = info["reward_terms"]
+        vector = np.array([np.sum(terms[t]) for t in self.reward_terms], dtype=np.float32)
+        return obs, vector, terminated, truncated, info
+
+
+def linear_terms(spec: Spec) -> list[tuple[str, float]]:
+    """(term, weight) of the nominal reward `sum(w * t, ...)`; SpecError if it is not that shape."""
+    reward = spec.rewards[spec.nominal.reward]
+    expr = reward.expr
+    if not (isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name) and expr.func.id == "sum"
+            and len(expr.args) > 1):
+        raise SpecError([error(E_NOT_LINEAR, f"reward '{reward.name}' is not a sum of weighted terms",
+                               reward.span, "a vector reward needs `sum(w1 * t1, w2 * t2, ...)`")])
+    return [_weighted_term(arg, spec, reward.span) for arg in expr.args]
+
+
+def _weighted_term(arg: ast.Expr, spec: Spec, span: ast.Span) -> tuple[str, float]:
+    sign = 1.0
+    if isinstance(arg, ast.UnaryOp) and arg.op == "-":
+        sign, arg = -1.0, arg.operand
+    if isinstance(arg, ast.Name) and arg.id in spec.terms:
+        return arg.id, sign
+    if isinstance(arg, ast.BinOp) and arg.op == "*":
+        for w, t in ((arg.left, arg.right), (arg.right, arg.left)):
+            weight = _number(w)
+            if weight is not None and isinstance(t, ast.Name) and t.id in spec.terms:
+                return t.id, sign * weight
+    raise SpecError([error(E_NOT_LINEAR, "not a weighted term (`w * term`)", getattr(arg, "span", span))])
+
+
+def _number(expr: ast.Expr) -> float | None:
+    if isinstance(expr, ast.Number):
+        return expr.value
+    if isinstance(expr, ast.UnaryOp) and expr.op == "-" and isinstance(expr.operand, ast.Number):
+        return -expr.operand.value
+    return None

@@ -1,0 +1,56 @@
+"""Every shipped spec's nominal reward equals its env's own reward on real random rollouts.
+
+With action repeat R, one agent step's reward is the sum of the env's rewards over its R env steps
+and the spec's is the sum of its reward over the stored rows of those steps, as in the trainer.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rewardlang
+from rewardlang.bindings import bind
+from rewardlang.bindings.rollout import random_rollout
+
+SPECS = sorted((Path(__file__).parent.parent / "specs").glob("*/*.rew"))
+SLOW_ENVS = ("dog", "humanoid")  # hundreds of microseconds per env step
+
+
+def is_slow(path: Path) -> bool:
+    return path.stem.startswith(SLOW_ENVS)
+
+
+def agent_step_error(path: Path, steps: int, repeat: int, seed: int = 0) -> float:
+    spec = rewardlang.load(path)
+    compiled = rewardlang.compile(spec)
+    binding = bind(spec.env)
+    env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
+    rollout = random_rollout(binding, env, steps, seed, repeat=repeat)
+    spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(rollout.signals))
+    per_agent_step = np.zeros((2, steps))
+    np.add.at(per_agent_step[0], rollout.agent_step, spec_reward)
+    np.add.at(per_agent_step[1], rollout.agent_step, rollout.env_reward)
+    return float(np.max(np.abs(per_agent_step[0] - per_agent_step[1])))
+
+
+def test_every_task_of_the_library_is_shipped():
+    names = {f"{p.parent.name}/{p.stem}" for p in SPECS}
+    assert {"dmc/cheetah_run", "dmc/hopper_hop", "dmc/hopper_stand", "dmc/walker_walk", "dmc/walker_run",
+            "dmc/humanoid_walk", "dmc/humanoid_run", "dmc/cartpole_swingup", "dmc/dog_stand", "dmc/dog_walk",
+            "dmc/dog_trot", "dmc/dog_run", "gym/half_cheetah", "gym/hopper", "gym/walker2d", "gym/ant",
+            "gym/humanoid"} <= names
+
+
+@pytest.mark.parametrize("repeat", [1, 2])
+@pytest.mark.parametrize("path", SPECS, ids=lambda p: p.stem)
+def test_nominal_matches_env(path, repeat):
+    steps = 100 if is_slow(path) else 500
+    assert agent_step_error(path, steps, repeat) <= 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("repeat", [1, 2])
+@pytest.mark.parametrize("path", [p for p in SPECS if is_slow(p)], ids=lambda p: p.stem)
+def test_nominal_matches_env_long(path, repeat):
+    assert agent_step_error(path, 1000, repeat, seed=1) <= 1e-5
