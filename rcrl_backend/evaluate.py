@@ -75,8 +75,9 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error) -> int:
     from rcrl_backend import checkpoint
     from rcrl_backend.envs import VecEnv
     from rcrl_backend.normalize import ObsNormalizer
-    from rcrl_backend.train import EVAL_SEED, compile_run_spec, make_setup, read_run_files
+    from rcrl_backend.train import EVAL_SEED, compile_run_spec, make_setup, read_run_files, use_compilation_cache
 
+    use_compilation_cache()
     last = checkpoint.latest(Path(run_dir) / "checkpoints")
     if last is None or not (Path(run_dir) / "config.json").exists():
         raise error(f"{run_dir} is not a run directory with a checkpoint")

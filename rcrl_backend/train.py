@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcrl_backend import checkpoint, rcrl
-from rcrl_backend.agents.simbav2 import act, init_agent, is_finite, make_update
+from rcrl_backend.agents.simbav2 import act, init_agent, make_update
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.evaluate import rollout, summary
@@ -110,6 +110,26 @@ def member_reward_fn(compiled, members: np.ndarray):
     return rewards
 
 
+def all_finite(tree) -> bool:
+    """Every floating-point leaf finite; checked on the host (no compile, ~ms for millions)."""
+    for leaf in jax.tree.leaves(tree):
+        value = np.asarray(leaf) if not (isinstance(leaf, jax.Array) and
+                                         jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)) else None
+        if value is not None and value.dtype.kind == "f" and not np.isfinite(value).all():
+            return False
+    return True
+
+
+def use_compilation_cache() -> None:
+    """Reuse compiled updates across runs and resumes (the first compile takes ~15 s on CPU)."""
+    import os
+
+    if jax.config.jax_compilation_cache_dir is None:
+        path = os.environ.get("REWARDLANG_JAX_CACHE") or str(Path.home() / ".cache" / "rewardlang" / "jax")
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # eager init compiles ~100 tiny ops
+
+
 class Trainer:
     """All mutable state of one run, with the loop that advances it."""
 
@@ -167,7 +187,7 @@ class Trainer:
 
     def save(self) -> Path:
         t = time.perf_counter()
-        if not bool(is_finite(self.agent)):
+        if not all_finite(self.agent):
             raise Diverged("non-finite parameters")
         path = checkpoint.save(self.run_dir / "checkpoints", self.env_steps, self.agent, self.state_arrays(),
                                self.meta(), keep=self.cfg.keep_checkpoints)
@@ -476,6 +496,7 @@ def _train_in(run_dir: Path, setup: Setup, resume_from: Path | None, init=None,
 def run_train(spec_path: Path, *, preset: str, config_file: Path | None, options: dict, out: Path | None,
               resume: bool, force: bool, error) -> int:
     """`rewardlang train`: validate everything first, so bad input never touches the disk."""
+    use_compilation_cache()
     if resume:
         if out is None:
             raise error("--resume needs --out RUN, the run directory to continue")
@@ -539,6 +560,7 @@ def run_finetune(run_dir: Path, *, reward: str, steps: int, out: Path | None, se
     the family holds it), the target becomes the nominal reward, exploration starts from the
     transferred policy, and the observation normalizer carries over.
     """
+    use_compilation_cache()
     last = checkpoint.latest(run_dir / "checkpoints")
     if last is None or not (run_dir / "config.json").exists():
         raise error(f"{run_dir} is not a run directory with a checkpoint")

@@ -1,0 +1,213 @@
+"""Real short training runs through the CLI: outputs, replayed rewards, per-member statistics,
+determinism, resume after SIGKILL, Ctrl-C, run-directory protection and bad input."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import rewardlang
+from rewardlang.cli import app
+from rcrl_backend.evaluate import masked_reward_np
+from rcrl_backend.metrics import read_jsonl
+from rcrl_backend.normalize import RewardNormalizer
+
+CHEETAH = "specs/dmc/cheetah_run.rew"
+HOPPER = "specs/gym/hopper.rew"
+TINY = {"agent": {"warmup_steps": 100, "critic_width": 64, "actor_width": 32, "batch_size": 32},
+        "eval_every": 400, "eval_episodes": 2, "log_every": 100, "checkpoint_every": 400,
+        "buffer_capacity": 5000, "max_episode_steps": 100}
+
+
+def _config(tmp_path: Path, **over) -> Path:
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps({**TINY, **over}))
+    return path
+
+
+def _train(*args) -> "object":
+    result = CliRunner().invoke(app, ["train", *map(str, args)])
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result
+
+
+def _deterministic(records):
+    return [{k: v for k, v in r.items() if not k.startswith("perf/")} for r in records]
+
+
+@pytest.fixture(scope="module")
+def rcrl_run(tmp_path_factory):
+    """RCRL-PRC on dm_control cheetah-run, 800 env steps (400 agent steps, 600 updates)."""
+    tmp = tmp_path_factory.mktemp("rcrl")
+    result = _train(CHEETAH, "--family", "prc", "--preset", "cpu-small", "--config", _config(tmp),
+                    "--steps", 800, "--out", tmp / "run")
+    assert result.exit_code == 0, result.output
+    return tmp / "run"
+
+
+def _replay(run: Path):
+    with np.load(sorted((run / "checkpoints").glob("step_*"))[-1] / "state.npz") as f:
+        return {k: f[k] for k in f.files}
+
+
+def test_rcrl_run_writes_metrics_events_and_checkpoints(rcrl_run):
+    records = read_jsonl(rcrl_run / "metrics.jsonl")
+    kinds = {r["kind"] for r in records}
+    assert kinds == {"train", "episode", "eval"}
+    episodes = [r for r in records if r["kind"] == "episode"]
+    assert len(episodes) == 8 and all(r["length"] == 100 for r in episodes)
+    assert {"term/running", "contrib/running"} <= set(episodes[0])
+    evals = [r for r in records if r["kind"] == "eval"]
+    assert [r["step"] for r in evals] == [400, 800]
+    assert abs(evals[-1]["return"] - evals[-1]["env_return"]) < 1e-4
+    train = [r for r in records if r["kind"] == "train" and "critic_loss" in r]
+    assert train[-1]["updates"] == 602  # from the step the buffer holds 100 transitions
+    fractions = [r["nominal_fraction"] for r in train]
+    assert abs(np.mean(fractions) - 0.5) < 0.05  # alpha = 0.5 of every batch under the nominal
+    header = (rcrl_run / "episode.csv").read_text().splitlines()[0].split(",")
+    assert "term/running" in header and "contrib/running" in header
+    assert list((rcrl_run / "tb").glob("events.out.tfevents.*"))
+    assert (rcrl_run / "checkpoints" / "latest").read_text() == "step_000000000800"
+
+
+def test_replayed_nominal_reward_equals_the_env_reward(rcrl_run):
+    """From the buffer of the finished run: the nominal reward recomputed from the stored values of
+    each repeated env step sums, per episode, to the env's own episode return."""
+    state = _replay(rcrl_run)
+    compiled = rewardlang.compile(rewardlang.load(CHEETAH), seed=0)
+    r = masked_reward_np(compiled, compiled.nominal_psi, state["replay/stored"], state["replay/n_valid"])
+    per_episode = r.reshape(-1, 50).sum(1)  # 100 env steps = 50 agent steps per episode
+    env_returns = [e["return"] for e in read_jsonl(rcrl_run / "metrics.jsonl") if e["kind"] == "episode"]
+    np.testing.assert_allclose(per_episode, env_returns, atol=1e-4)
+
+
+def test_per_member_reward_statistics_match_a_replay_of_the_buffer(rcrl_run):
+    """Every one of the 1025 prc members has its own return statistics, updated at collection time
+    with that member's reward; replaying the buffer through a fresh normalizer gives them back."""
+    state = _replay(rcrl_run)
+    compiled = rewardlang.compile(rewardlang.load(CHEETAH), seed=0)
+    members = compiled.family("prc").members
+    rewards = masked_reward_np(compiled, members[:, None, :], state["replay/stored"][None],
+                               state["replay/n_valid"][None])  # (M, T)
+    cfg = json.loads((rcrl_run / "config.json").read_text())
+    norm = RewardNormalizer(len(members), 1, cfg["agent"]["discount"], cfg["agent"]["g_max"])
+    for t in range(rewards.shape[1]):
+        norm.update(rewards[:, t : t + 1], np.array([(t + 1) % 50 == 0]))
+    np.testing.assert_allclose(norm.rms.var, state["reward_norm/rms_var"], rtol=1e-4)
+    np.testing.assert_allclose(norm.ret_max, state["reward_norm/ret_max"], rtol=1e-5)
+    scale = np.maximum(np.sqrt(norm.rms.var + 1e-8), norm.ret_max / cfg["agent"]["g_max"])
+    assert len(np.unique(np.round(scale, 6))) > 1000  # members really differ
+
+
+def test_same_seed_same_metrics(rcrl_run, tmp_path):
+    again = _train(CHEETAH, "--family", "prc", "--preset", "cpu-small", "--config", _config(tmp_path),
+                   "--steps", 800, "--out", tmp_path / "again")
+    assert again.exit_code == 0, again.output
+    assert _deterministic(read_jsonl(tmp_path / "again" / "metrics.jsonl")) == \
+        _deterministic(read_jsonl(rcrl_run / "metrics.jsonl"))
+
+
+def test_gym_baseline_run(tmp_path):
+    """alpha = 1 on gymnasium Hopper-v5: plain SimbaV2, one reward statistic, episodic env."""
+    result = _train(HOPPER, "--preset", "cpu-small", "--config", _config(tmp_path), "--steps", 400,
+                    "--out", tmp_path / "hop")
+    assert result.exit_code == 0, result.output
+    cfg = json.loads((tmp_path / "hop" / "config.json").read_text())
+    assert cfg["family"] is None and cfg["agent"]["num_critics"] == 2
+    state = _replay(tmp_path / "hop")
+    assert state["reward_norm/ret_max"].shape == (1,) and state["replay/stored"].shape[1:] == (1, 3)
+    train = [r for r in read_jsonl(tmp_path / "hop" / "metrics.jsonl") if "nominal_fraction" in r]
+    assert train and all(r["nominal_fraction"] == 1.0 for r in train)
+
+
+def test_existing_run_dir_is_protected_and_bad_input_is_a_usage_error(rcrl_run, tmp_path):
+    before = (rcrl_run / "metrics.jsonl").read_text()
+    result = _train(CHEETAH, "--out", rcrl_run, "--steps", 100)
+    assert result.exit_code == 2 and "--resume" in result.output
+    assert (rcrl_run / "metrics.jsonl").read_text() == before
+    result = _train(CHEETAH, "--family", "nope", "--out", tmp_path / "x")
+    assert result.exit_code == 2 and "prc" in result.output and not (tmp_path / "x").exists()
+    result = _train(CHEETAH, "--resume", "--out", tmp_path / "missing")
+    assert result.exit_code == 2 and "nothing to resume" in result.output
+    result = _train(CHEETAH, "--preset", "huge", "--out", tmp_path / "y")
+    assert result.exit_code == 2 and "cpu-small" in result.output
+    assert CliRunner().invoke(app, ["eval", str(tmp_path / "none")]).exit_code == 2
+    result = CliRunner().invoke(app, ["finetune", str(rcrl_run), "--reward", "run_att(v=3)", "--steps", "10"])
+    assert result.exit_code == 1 and "run_att" in result.output
+
+
+def test_eval_sweeps_a_family_and_finetune_retargets(rcrl_run, tmp_path):
+    result = CliRunner().invoke(app, ["eval", str(rcrl_run), "--family", "target_speed", "--episodes", "1",
+                                      "--out", str(tmp_path / "ev")])
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "ev" / "sweep-target_speed.json").read_text())
+    assert doc["conditioning"] == "nominal" and len(doc["members"]) == 14
+    assert (tmp_path / "ev" / "sweep-target_speed.png").stat().st_size > 0
+    result = CliRunner().invoke(app, ["finetune", str(rcrl_run), "--reward", "run_at(v=3)", "--steps", "400",
+                                      "--out", str(tmp_path / "ft")])
+    assert result.exit_code == 0, result.output
+    info = json.loads((tmp_path / "ft" / "run.json").read_text())
+    compiled = rewardlang.compile(rewardlang.load(CHEETAH), seed=0)
+    target = compiled.psi_of(rewardlang.loads(
+        Path(CHEETAH).read_text().replace("nominal run", "nominal run_at(v=3)"), CHEETAH).nominal)
+    np.testing.assert_allclose(info["retarget"]["psi"], target)
+    evals = [r for r in read_jsonl(tmp_path / "ft" / "metrics.jsonl") if r["kind"] == "eval"]
+    assert evals and evals[-1]["return"] != evals[-1]["env_return"]  # judged under the target reward
+
+
+def _cli(*args) -> list[str]:
+    return [str(Path(sys.executable).parent / "rewardlang"), *map(str, args)]
+
+
+def _wait_for_checkpoint(run: Path, proc, timeout=240.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if (run / "checkpoints" / "latest").exists():
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    raise AssertionError("no checkpoint appeared")
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_loses_at_most_one_interval(tmp_path):
+    cfg = _config(tmp_path, checkpoint_every=200, eval_every=10_000)
+    run = tmp_path / "run"
+    proc = subprocess.Popen(_cli("train", CHEETAH, "--family", "prc", "--preset", "cpu-small", "--config", cfg,
+                                 "--steps", 2000, "--out", run), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    _wait_for_checkpoint(run, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
+    steps_before = max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
+    assert steps_before - saved["env_steps"] <= 200 + 100  # one checkpoint interval (+ a log interval)
+    done = subprocess.run(_cli("train", CHEETAH, "--resume", "--out", run), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    records = read_jsonl(run / "metrics.jsonl")
+    train_steps = [r["step"] for r in records if r["kind"] == "train"]
+    assert train_steps == sorted(set(train_steps)) and train_steps[-1] == 2000
+    assert json.loads((run / "checkpoints" / "step_000000002000" / "meta.json").read_text())["env_steps"] == 2000
+
+
+@pytest.mark.slow
+def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
+    cfg = _config(tmp_path, checkpoint_every=200)
+    run = tmp_path / "run"
+    proc = subprocess.Popen(_cli("train", CHEETAH, "--preset", "cpu-small", "--config", cfg, "--steps", 100_000,
+                                 "--out", run), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_checkpoint(run, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err
+    meta = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
+    assert meta["env_steps"] == max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
