@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dm_control.rl.control import PhysicsError
+
 import rewardlang
 from rewardlang.bindings import bind
 from rewardlang.bindings.rollout import random_rollout
@@ -54,3 +56,34 @@ def test_nominal_matches_env(path, repeat):
 @pytest.mark.parametrize("path", [p for p in SPECS if is_slow(p)], ids=lambda p: p.stem)
 def test_nominal_matches_env_long(path, repeat):
     assert agent_step_error(path, 1000, repeat, seed=1) <= 1e-5
+
+
+def random_state_error(path: Path, states: int, seed: int = 0) -> float:
+    """dm_control specs on random physics states, far from where random actions go (fast running,
+    standing tall, flying): each state is set after a random-action step, then the task's reward is
+    compared with the spec's on the signals read from that state."""
+    spec = rewardlang.load(path)
+    compiled = rewardlang.compile(spec)
+    binding = bind(spec.env)
+    env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
+    env.reset(seed=seed)
+    physics, rng = env.raw.physics, np.random.default_rng(seed)
+    qpos0 = physics.data.qpos.copy()
+    error = 0.0
+    for _ in range(states):
+        env.step(rng.uniform(binding.action_low, binding.action_high))
+        try:
+            with physics.reset_context():
+                physics.data.qpos[:] = qpos0 + rng.normal(0, 0.5, qpos0.shape)
+                physics.data.qvel[:] = rng.normal(0, rng.choice([1.0, 5.0, 15.0]), physics.data.qvel.shape)
+        except PhysicsError:  # a state too entangled to simulate (the dog's many contacts)
+            env.reset()
+            continue
+        spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(env.read_signals()))
+        error = max(error, abs(float(spec_reward) - env.raw.task.get_reward(physics)))
+    return error
+
+
+@pytest.mark.parametrize("path", [p for p in SPECS if p.parent.name == "dmc"], ids=lambda p: p.stem)
+def test_nominal_matches_env_on_random_states(path):
+    assert random_state_error(path, 50 if is_slow(path) else 200) <= 1e-5

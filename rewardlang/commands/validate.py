@@ -115,7 +115,7 @@ def _family(spec, compiled, name, stored, nominal, seed, report):
         row["members"] = [_member_row(spec, compiled, fam, i, labels[i], rewards[i]) for i in range(len(psi))]
     means = np.where(finite.all(axis=1), rewards.mean(axis=1), np.nan)
     row["member_means"] = _quantiles(means)
-    row["duplicates"] = _duplicates(rewards, labels)
+    row["duplicates"] = _duplicates(rewards[1:], labels[1:])
     row["correlation"] = _correlation(rewards)
     _scale_warnings(name, rewards, labels, report)
     if row["nonfinite_members"]:
@@ -150,7 +150,7 @@ def _quantiles(values: np.ndarray) -> dict:
 
 
 def _duplicates(rewards: np.ndarray, labels: list[str]) -> list[list[str]]:
-    """Groups of members whose rewards are identical on the data (to 1e-9)."""
+    """Groups of alternatives whose rewards are identical on the data (to 1e-9): ARC de-dup."""
     groups: dict[bytes, list[str]] = {}
     for label, r in zip(labels, np.round(rewards, 9)):
         groups.setdefault(r.tobytes(), []).append(label)
@@ -209,6 +209,8 @@ def print_report(report: Report) -> None:
     from rich.table import Table
 
     console = Console()
+    if not console.is_terminal:
+        console.width = max(console.width, 120)
     verdict = "[green]ok[/]" if report.max_abs_error <= TOLERANCE else "[red]MISMATCH[/]"
     console.print(f"[bold]{report.spec}[/]  {report.env}  {report.steps} env steps, {report.episodes} episode(s), "
                   f"seed {report.seed}")
