@@ -40,11 +40,11 @@ class RewardSpecWrapper(gymnasium.Wrapper):
         from rewardlang.bindings import bind
 
         super().__init__(env)
-        self.spec = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
-        self.compiled = rewardlang.compile(self.spec, seed=seed)
+        self.reward_spec = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
+        self.compiled = rewardlang.compile(self.reward_spec, seed=seed)
         self._check_env(env)
-        signals = {name: s.expr for name, s in self.spec.signals.items()}
-        self._bound = bind(self.spec.env).wrap(env, signals)
+        signals = {name: s.expr for name, s in self.reward_spec.signals.items()}
+        self._bound = bind(self.reward_spec.env).wrap(env, signals)
         self._members = None
         if family is not None:
             self._members = self.compiled.family(family).members
@@ -52,12 +52,12 @@ class RewardSpecWrapper(gymnasium.Wrapper):
                 raise ValueError(f"family '{family}' is continuous: family_rewards needs a finite family")
 
     def _check_env(self, env: gymnasium.Env) -> None:
-        ref = self.spec.env
+        ref = self.reward_spec.env
         env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
         if ref is None or ref.kind != "gym" or ref.args[0] != env_id:
             wanted = f"{ref.kind}({', '.join(map(repr, ref.args))})" if ref else "no env"
             raise SpecError([error(E_ENV_MISMATCH, f"the spec is written for {wanted}, not gym('{env_id}')",
-                                   ref.span if ref else ast.Span.unknown(self.spec.path))])
+                                   ref.span if ref else ast.Span.unknown(self.reward_spec.path))])
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -86,9 +86,9 @@ class VectorRewardView(RewardSpecWrapper):
 
     def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, seed: int = 0):
         super().__init__(env, spec, seed=seed)
-        self.reward_terms, weights = zip(*linear_terms(self.spec))
+        self.reward_terms, weights = zip(*linear_terms(self.reward_spec))
         self.reward_weights = np.asarray(weights, dtype=np.float32)
-        lo, hi = zip(*(self.spec.terms[t].interval for t in self.reward_terms))
+        lo, hi = zip(*(self.reward_spec.terms[t].interval for t in self.reward_terms))
         self.reward_space = gymnasium.spaces.Box(np.asarray(lo, np.float32), np.asarray(hi, np.float32))
         self.unwrapped.reward_space = self.reward_space
         self.reward_dim = len(self.reward_terms)

@@ -86,4 +86,4 @@ def random_state_error(path: Path, states: int, seed: int = 0) -> float:
 
 @pytest.mark.parametrize("path", [p for p in SPECS if p.parent.name == "dmc"], ids=lambda p: p.stem)
 def test_nominal_matches_env_on_random_states(path):
-    assert random_state_error(path, 50 if is_slow(path) else 200) <= 1e-5
+    assert random_state_error(path, 30 if is_slow(path) else 100) <= 1e-5

@@ -1,0 +1,60 @@
+"""The gymnasium wrapper in a plain gymnasium loop: nominal reward, info contents, vector view."""
+
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+
+import rewardlang
+from rewardlang.diagnostics import SpecError
+from rewardlang.gym import RewardSpecWrapper, VectorRewardView
+
+SPECS = Path(__file__).parent.parent / "specs" / "gym"
+
+
+def test_wrapper_returns_the_spec_reward_and_its_parts():
+    env = RewardSpecWrapper(gymnasium.make("Hopper-v5"), SPECS / "hopper.rew", family="prc")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (11,)
+    for _ in range(200):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert abs(reward - info["env_reward"]) <= 1e-5
+        assert set(info["reward_terms"]) == {"forward", "healthy", "control_cost"}
+        assert info["stored"].shape == (env.compiled.stored.size,)
+        np.testing.assert_array_equal(info["psi"], env.compiled.nominal_psi)
+        assert info["family_rewards"].shape == (1025,)
+        assert info["family_rewards"][0] == pytest.approx(reward)
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+
+def test_vector_reward_view_weights_give_the_nominal():
+    env = VectorRewardView(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")
+    assert env.reward_terms == ("forward", "control_cost")
+    np.testing.assert_allclose(env.reward_weights, [1.0, -0.1])
+    assert env.unwrapped.reward_space.shape == (2,) and env.reward_dim == 2
+    assert env.reward_space.low[1] == 0.0  # control cost is a sum of squares
+    env.reset(seed=1)
+    for _ in range(100):
+        _, vector, _, _, info = env.step(env.action_space.sample())
+        assert vector.shape == (2,) and vector.dtype == np.float32
+        assert abs(float(vector @ env.reward_weights) - info["env_reward"]) <= 1e-5
+
+
+def test_wrapped_envs_vectorize():
+    envs = gymnasium.vector.SyncVectorEnv(
+        [lambda: RewardSpecWrapper(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")] * 2)
+    envs.reset(seed=0)
+    _, rewards, _, _, infos = envs.step(envs.action_space.sample())
+    assert rewards.shape == (2,)
+    np.testing.assert_allclose(rewards, infos["env_reward"], atol=1e-5)
+
+
+def test_wrong_env_or_nonlinear_spec_is_a_spec_error():
+    with pytest.raises(SpecError):
+        RewardSpecWrapper(gymnasium.make("Walker2d-v5"), SPECS / "hopper.rew")
+    spec = rewardlang.loads('env gym("HalfCheetah-v5")\nsignal vx = info.x_velocity\n'
+                            'term fwd = vx\nreward r = prod(abs(fwd) ^ 1.0)\n')
+    with pytest.raises(SpecError):
+        VectorRewardView(gymnasium.make("HalfCheetah-v5"), spec)

@@ -1,0 +1,64 @@
+"""`rewardlang validate`: the report's figures, exit codes, JSON and the heatmap."""
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from rewardlang.cli import app
+from rewardlang.commands.validate import run_validate
+
+SPECS = Path(__file__).parent.parent / "specs"
+CHEETAH = (SPECS / "dmc" / "cheetah_run.rew").read_text()
+
+
+def validate_json(path, capsys, steps=300):
+    code = run_validate(path, steps=steps, seed=0, as_json=True)
+    return code, json.loads(capsys.readouterr().out)
+
+
+def test_shipped_spec_report(capsys):
+    code, report = validate_json(SPECS / "dmc" / "cheetah_run.rew", capsys)
+    assert code == 0 and report["ok"]
+    assert report["max_abs_error"] <= 1e-5 and report["steps"] == 300
+    (term,) = report["terms"]
+    assert term["name"] == "running" and term["static"] == [0.0, 1.0]
+    assert 0 <= term["min"] <= term["max"] <= 1
+    prc, speeds = report["families"]
+    assert (prc["kind"], prc["size"], prc["evaluated"]) == ("perturb", 1024, 1025)
+    assert "members" not in prc  # summarized, not listed
+    assert [m["label"] for m in speeds["members"]][:2] == ["nominal", "run_at(v=0)"]
+    # slow random running: the far targets are all zero on the data, hence identical
+    assert any("run_at(v=12)" in group for group in speeds["duplicates"])
+
+
+def test_gym_spec_and_heatmap(capsys, tmp_path):
+    plot = tmp_path / "corr.png"
+    assert run_validate(SPECS / "gym" / "hopper.rew", steps=300, plot=plot) == 0
+    assert "max |spec - env|" in capsys.readouterr().out
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_mismatch_exits_1(tmp_path, capsys):
+    wrong = tmp_path / "cheetah_wrong.rew"
+    wrong.write_text(CHEETAH.replace("margin=10, value_at_margin=0", "margin=5, value_at_margin=0", 1))
+    code, report = validate_json(wrong, capsys)
+    assert code == 1 and report["max_abs_error"] > 1e-5
+
+
+def test_nonfinite_member_exits_1(tmp_path, capsys):
+    spec = tmp_path / "nan.rew"
+    spec.write_text(CHEETAH + "\nterm ratio = running / running\nreward odd = sum(1.0 * ratio)\n"
+                    "family extra = set(run, odd)\n")
+    code, report = validate_json(spec, capsys)
+    assert code == 1 and report["max_abs_error"] <= 1e-5
+    assert report["families"][-1]["nonfinite_members"] == 1
+
+
+def test_cli_constant_term_warning(tmp_path):
+    spec = tmp_path / "const.rew"
+    spec.write_text(CHEETAH + "\nterm always = tolerance(speed, bounds=(-100, 100))\n"
+                    "reward both = prod(running ^ 1.0, always ^ 1.0)\nfamily extra = set(both)\n")
+    result = CliRunner().invoke(app, ["validate", str(spec), "--steps", "200"])
+    assert result.exit_code == 0
+    assert "term 'always' is constant" in result.output
