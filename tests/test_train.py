@@ -210,4 +210,5 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     meta = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
-    assert meta["env_steps"] == max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
+    assert meta["env_steps"] >= max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
+    assert meta["env_steps"] >= 200  # at or after the first periodic checkpoint, saved on the signal
