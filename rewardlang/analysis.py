@@ -18,6 +18,7 @@ import numpy as np
 from rewardlang import ast, spec as S
 from rewardlang.codegen.lower import (CONSTANTS, Shapes, call_parts, children, contains, lower,
                                       num, rebuild, render)
+from rewardlang.codegen.emit import NONNEGATIVE_POWER
 from rewardlang.codegen.numpy import evaluate_constant
 from rewardlang.diagnostics import SpecError, error
 
@@ -284,7 +285,11 @@ def _count_terms(rdef: S.RewardDef) -> int:
 
 
 def _perturbable(tree, start, reward, lowerer, slots):
-    """Rewrite `sum(w_i * t_i)` to `sum(psi_i * t_i)` (`prod(t_i ^ psi_i)`), psi_i nominally w_i."""
+    """Rewrite `sum(w_i * t_i)` to `sum(psi_i * t_i)` (`prod(t_i ^ psi_i)`), psi_i nominally w_i.
+
+    Perturbed exponents apply to terms the checker proved nonnegative, so they use the
+    nonnegative-base power.
+    """
     combiner, args = combination(tree)
     new_args, coefs = [], []
     for i, arg in enumerate(args):
@@ -300,7 +305,7 @@ def _perturbable(tree, start, reward, lowerer, slots):
             value, scaled = 1.0, ("bin", "*", slot, coef)
         coefs.append((start + i, value))
         new_args.append(("bin", "*", scaled, base) if combiner == "sum"
-                        else ("bin", "^", base, scaled))
+                        else ("bin", NONNEGATIVE_POWER, base, scaled))
     return (tree[0], tree[1], *new_args), tuple(coefs)
 
 

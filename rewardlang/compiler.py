@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -50,6 +50,7 @@ class CompiledSpec:
     _terms: object = field(repr=False)
     _contributions: tuple = field(repr=False)
     _families: dict = field(repr=False)
+    _specialized: dict = field(default_factory=dict, repr=False)
 
     @property
     def psi_size(self) -> int:
@@ -66,6 +67,18 @@ class CompiledSpec:
     def reward(self, psi, stored):
         """Pure JAX: psi (..., p), stored (..., k) -> (...) float32; jit- and vmap-able."""
         return self._reward(psi, stored)
+
+    def reward_for(self, rewards) -> Callable:
+        """`reward` evaluating only the named rewards' branches: the same values for any psi
+        that selects one of them (e.g. `family.rewards`), less work when the spec has others."""
+        key = tuple(r for r in self.analysis.rewards if r in set(rewards))
+        if key not in self._specialized:
+            branches = [(i, self.analysis.branches[i]) for i, r in enumerate(self.analysis.rewards)
+                        if r in key]
+            self._specialized[key] = jax_codegen.reward_function(
+                branches, 0, [(s.offset, s.shape) for s in self.stored.slots],
+                lambda s: tuple(self.spec.signals[s].shape or ()))
+        return self._specialized[key]
 
     def reward_np(self, psi, stored) -> np.ndarray:
         """The NumPy twin of `reward`, in float64."""
@@ -116,8 +129,8 @@ def compile(spec: S.Spec, seed: int = 0) -> CompiledSpec:  # noqa: A001 - the la
                       for s in spec.signals.values()),
         stored=an.stored, psi_slots=an.psi_slots, nominal_psi=nominal.astype(np.float32),
         warnings=tuple(_duplicate_members(an, families, spec)), analysis=an,
-        _reward=jax_codegen.reward_function(list(an.branches), 0, slots, shape_of),
-        _reward_np=np_codegen.reward_function(list(an.branches), 0, slots, shape_of),
+        _reward=jax_codegen.reward_function(list(enumerate(an.branches)), 0, slots, shape_of),
+        _reward_np=np_codegen.reward_function(list(enumerate(an.branches)), 0, slots, shape_of),
         _store=np_codegen.store_function(nodes, shape_of),
         _terms=np_codegen.values_function(term_nodes, shape_of) if term_nodes else None,
         _contributions=_contributions(spec, an, shape_of),

@@ -43,6 +43,7 @@ class Family:
     cond_dim: int  # 0: cond is an int32 row index; else the standardized vector's length
     nominal_cond: Any
     slots: tuple[int, ...]  # the psi slots this family varies
+    rewards: tuple[str, ...]  # the rewards its rows (nominal included) select
     _draw: Callable = field(repr=False)
 
     def sample(self, key: jax.Array, n: int):
@@ -84,16 +85,17 @@ def _seed_key(seed: int, name: str) -> jax.Array:
     return jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(name.encode()))
 
 
-def _finite(name, kind_name, rows: np.ndarray, labels: list[str], slots) -> Family:
+def _finite(name, kind_name, rows: np.ndarray, labels: list[str], slots, an: Analysis) -> Family:
     members = jnp.asarray(rows, jnp.float32)
     size = rows.shape[0] - 1
+    rewards = tuple(an.rewards[i] for i in sorted({int(s) for s in rows[:, 0]}))
 
     def draw(key, n):
         idx = jax.random.randint(key, (n,), 1, size + 1, dtype=jnp.int32)
         return members[idx], idx
 
     return Family(name, kind_name, size, np.asarray(rows, np.float32), labels, 0, 0,
-                  tuple(slots), draw)
+                  tuple(int(s) for s in slots), rewards, draw)
 
 
 def _fmt(x: float) -> str:
@@ -121,7 +123,7 @@ def _perturb(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray, seed: int) -> 
         rows = np.vstack([nominal[None], np.asarray(psi_of(log_delta), np.float64)])
         deltas = np.exp(np.asarray(log_delta, np.float64))
         labels = ["nominal"] + ["delta=(" + ", ".join(_fmt(d) for d in row) + ")" for row in deltas]
-        return _finite(fam.name, "perturb", rows, labels, slots)
+        return _finite(fam.name, "perturb", rows, labels, slots, an)
 
     def draw(key, n):
         log_delta, cond = draw_log(key, n)
@@ -129,7 +131,7 @@ def _perturb(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray, seed: int) -> 
 
     nominal_cond = np.asarray(standardize(np.zeros(len(slots))), np.float32)
     return Family(fam.name, "perturb", None, None, None, len(slots), nominal_cond,
-                  tuple(int(s) for s in slots), draw)
+                  tuple(int(s) for s in slots), _continuous_rewards(an, kind.reward), draw)
 
 
 def _axis_slot(an: Analysis, reward: str, name: str) -> int:
@@ -152,7 +154,7 @@ def _from_instances(fam, kind_name, insts, an: Analysis, nominal) -> Family:
     rows = np.vstack([nominal[None]] + [an.psi_of(i)[None] for i in insts])
     labels = ["nominal"] + [_instance_label(i) for i in insts]
     varied = tuple(j for j in range(rows.shape[1]) if np.unique(rows[:, j]).size > 1)
-    return _finite(fam.name, kind_name, rows, labels, varied)
+    return _finite(fam.name, kind_name, rows, labels, varied, an)
 
 
 def _axis_sampler(dist: S.Distribution):
@@ -200,7 +202,11 @@ def _sample(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray) -> Family:
         return psi, cond
 
     return Family(fam.name, "sample", None, None, None, len(slots), nominal_cond, tuple(slots),
-                  draw)
+                  _continuous_rewards(an, kind.reward), draw)
+
+
+def _continuous_rewards(an: Analysis, reward: str) -> tuple[str, ...]:
+    return tuple(r for r in an.rewards if r in (reward, an.spec.nominal.reward))
 
 
 def build_family(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray, seed: int) -> Family:

@@ -183,6 +183,16 @@ def test_jit_vmap_and_broadcasting_over_action_repeat():
                                rtol=1e-5, atol=1e-6)
 
 
+def test_reward_for_a_family_equals_the_full_reward():
+    c = rewardlang.compile(loads(DESIGN_EXAMPLE))
+    fam = c.family("prc")
+    assert fam.rewards == ("hop",) and c.family("height").rewards == ("hop", "stand_at")
+    rng = np.random.default_rng(7)
+    stored = rng.uniform(0, 1, (200, c.stored.size)).astype(np.float32)
+    rows = fam.members[rng.integers(0, fam.size + 1, 200)]
+    np.testing.assert_array_equal(c.reward_for(fam.rewards)(rows, stored), c.reward(rows, stored))
+
+
 def test_unselected_branch_with_inf_does_not_leak_nan():
     spec = loads("""
 env gym("HalfCheetah-v5")

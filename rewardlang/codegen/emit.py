@@ -19,6 +19,7 @@ from rewardlang.diagnostics import SpecError, error
 from rewardlang.ast import Span
 
 COMPARISONS = ("==", "!=", "<", "<=", ">", ">=")
+NONNEGATIVE_POWER = "^+"  # t ^ e where the checker proved t >= 0 (perturbed `prod` exponents)
 _ARITH = {"+": "+", "-": "-", "*": "*", "/": "/"}
 
 
@@ -88,9 +89,11 @@ class Emitter:
     def _binary(self, op: str, left: tuple, right: tuple) -> str:
         shape = self._joint((left, right))
         a, b = self.expanded(left, shape), self.expanded(right, shape)
-        if op == "^":
+        if op in ("^", NONNEGATIVE_POWER):
             if right[0] == "num" and float(right[1]).is_integer() and abs(right[1]) <= 64:
                 return a if right[1] == 1 else f"{a} ** {int(right[1])}"
+            if op == NONNEGATIVE_POWER:  # exp(e log t): several times faster than XLA's pow
+                return f"xp.where({b} == 0, 1.0, xp.exp({b} * xp.log({a})))"
             return f"xp.power({a}, {b})"
         if op in COMPARISONS or op in _ARITH:
             return f"({a} {op} {b})"
@@ -115,7 +118,7 @@ class Emitter:
         if fname == "sum":
             return "(" + " + ".join(vals) + ")"
         if fname == "prod":
-            return "(" + " * ".join(vals) + ")"
+            return self._product(args, shape)
         if fname == "mean":
             return f"(({' + '.join(vals)}) / {len(vals)})"
         if fname in ("min", "max"):
@@ -130,6 +133,20 @@ class Emitter:
             c = vals[0] if cond[0] == "bin" and cond[1] in COMPARISONS else f"({vals[0]} != 0)"
             return f"xp.where({c}, {vals[1]}, {vals[2]})"
         raise SpecError([error("E204", f"unknown function '{fname}'", Span.unknown())])
+
+    def _product(self, args: tuple, shape: tuple) -> str:
+        """prod(t_i ^ e_i, ...) with psi exponents on nonnegative t_i as exp(sum e_i log t_i):
+        one exp per evaluation instead of one pow per term (t ^ 0 stays 1, also at t = 0)."""
+        powers = [a for a in args if a[0] == "bin" and a[1] == NONNEGATIVE_POWER
+                  and a[3][0] != "num"]
+        if len(powers) < 2:
+            return "(" + " * ".join(self.expanded(a, shape) for a in args) + ")"
+        logs = []
+        for _, _, base, exponent in powers:
+            t, e = self.expanded(base, shape), self.expanded(exponent, shape)
+            logs.append(f"xp.where({e} == 0, 0.0, {e} * xp.log({t}))")
+        rest = [self.expanded(a, shape) for a in args if a not in powers]
+        return " * ".join([f"xp.exp({' + '.join(logs)})"] + rest)
 
     def _tolerance(self, args: tuple, kwargs: dict) -> str:
         names = ("x", "bounds", "margin", "sigmoid", "value_at_margin")

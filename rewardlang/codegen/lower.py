@@ -171,7 +171,8 @@ def render(node: tuple, names: Callable[[tuple], str | None] = lambda n: None) -
     if tag == "neg":
         return f"-{r(node[2])}"
     if tag == "bin":
-        return f"({r(node[2])} {node[1]} {r(node[3])})"
+        op = "^" if node[1] == "^+" else node[1]
+        return f"({r(node[2])} {op} {r(node[3])})"
     if tag == "tuple":
         return "(" + ", ".join(r(c) for c in node[2:]) + ")"
     if tag == "vec":

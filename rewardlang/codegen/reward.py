@@ -20,9 +20,10 @@ def stored_leaf(offset: int, shape: tuple) -> str:
     return view if len(shape) == 1 else f"{view}.reshape(stored.shape[:-1] + {shape!r})"
 
 
-def reward_source(branches: list[tuple], selector: int, slots: list[tuple[int, tuple]],
-                  signal_shape, dtype: str, finish: str) -> str:
-    """`branches[i]` is the lowered reward for selector value i over psi/stored leaves."""
+def reward_source(branches: list[tuple[int, tuple]], selector: int,
+                  slots: list[tuple[int, tuple]], signal_shape, dtype: str, finish: str) -> str:
+    """`branches` pairs a selector value with the lowered reward over psi/stored leaves; a psi
+    whose selector matches no pair gets the last branch."""
     shapes = Shapes(signal_shape, lambda i: slots[i][1])
     loaded: dict[tuple, str] = {}
     prologue = [f"psi = xp.asarray(psi, dtype={dtype})", f"stored = xp.asarray(stored, dtype={dtype})"]
@@ -36,12 +37,12 @@ def reward_source(branches: list[tuple], selector: int, slots: list[tuple[int, t
         return loaded[node]
 
     body = Emitter(shapes, leaf)
-    values = [body.value(b) for b in branches]
-    out = values[-1]
+    values = [(i, body.value(b)) for i, b in branches]
+    out = values[-1][1]
     if len(values) > 1:
         sel = leaf(("psi", selector))
-        for i in range(len(values) - 2, -1, -1):
-            out = f"xp.where({sel} == {float(i)!r}, {values[i]}, {out})"
+        for i, value in reversed(values[:-1]):
+            out = f"xp.where({sel} == {float(i)!r}, {value}, {out})"
     epilogue = [f"r = {out}",
                 f"return {finish}(r, xp.broadcast_shapes(psi.shape[:-1], stored.shape[:-1]))"]
     return function("reward", "psi, stored", prologue, body, epilogue)
