@@ -230,6 +230,9 @@ class Trainer:
         t3 = time.perf_counter()
         mask = (np.arange(self.setup.repeat) < step.n_valid[:, None]).astype(np.float32)
         rewards = np.asarray(self.member_rewards(step.stored, mask), np.float64)
+        if not np.isfinite(rewards).all():
+            member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
+            raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
         self.reward_norm.update(rewards, step.terminated | step.truncated)
         t4 = time.perf_counter()
         self.obs = step.obs
@@ -332,6 +335,8 @@ class Trainer:
                                     ups=(self.updates - updates0) / elapsed, ev=self.last_eval)
             if self.stop_requested:
                 path = self.save()
+                if progress:
+                    progress.stop()
                 _say(console, f"interrupted at env step {self.env_steps}; saved {path}; "
                               f"continue with --resume")
                 return EXIT_INTERRUPTED
@@ -344,6 +349,8 @@ class Trainer:
         except Diverged as err:
             last = checkpoint.latest(self.run_dir / "checkpoints")
             kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+            if progress:
+                progress.stop()
             _say(console, f"error: training diverged at env step {self.env_steps} ({err}); {kept}")
             return EXIT_DIVERGED
         finally:
@@ -370,7 +377,7 @@ def _progress(console):
 
 def _say(console, text: str) -> None:
     if console is not None:
-        console.print(text, markup=False, highlight=False)
+        console.print(text, markup=False, highlight=False, soft_wrap=True)
     else:
         print(text)
 
@@ -489,7 +496,7 @@ def _train_in(run_dir: Path, setup: Setup, resume_from: Path | None, init=None,
     if code == EXIT_OK:
         last = trainer.last_eval
         console.print(f"done: {trainer.env_steps} env steps, {trainer.updates} updates, last eval return "
-                      f"{last:.1f}; run directory {run_dir}", markup=False, highlight=False)
+                      f"{last:.1f}; run directory {run_dir}", markup=False, highlight=False, soft_wrap=True)
     return code
 
 
@@ -598,5 +605,6 @@ def run_finetune(run_dir: Path, *, reward: str, steps: int, out: Path | None, se
                                           if k.startswith("obs_norm/")})
 
     where = f"row {cond} of family '{cfg0.family}'" if cond else "the nominal row"
-    _console().print(f"finetuning {run_dir} on {reward}, conditioned on {where}", markup=False, highlight=False)
+    _console().print(f"finetuning {run_dir} on {reward}, conditioned on {where}", markup=False, highlight=False,
+                     soft_wrap=True)
     return _train_in(out, setup, None, init=transfer, policy_warmup=True)

@@ -212,3 +212,13 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     meta = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
     assert meta["env_steps"] >= max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
     assert meta["env_steps"] >= 200  # at or after the first periodic checkpoint, saved on the signal
+
+
+def test_divergence_stops_with_exit_3_and_keeps_the_last_good_checkpoint(tmp_path):
+    """An absurd learning rate overflows the temperature within a few updates."""
+    cfg = _config(tmp_path, checkpoint_every=100, eval_every=10_000,
+                  agent={**TINY["agent"], "lr_init": 1e12, "lr_end": 1e12})
+    result = _train(CHEETAH, "--preset", "cpu-small", "--config", cfg, "--steps", 2000, "--out", tmp_path / "run")
+    assert result.exit_code == 3 and "diverged" in result.output and "step_000000000100" in result.output
+    kept = [p.name for p in (tmp_path / "run" / "checkpoints").glob("step_*")]
+    assert kept == ["step_000000000100"]
