@@ -4,9 +4,11 @@ against stepping the raw env, in the same process, as a ratio.
     python benchmarks/extraction_overhead.py                       # the default specs
     python benchmarks/extraction_overhead.py specs/dmc/dog_run.rew --steps 1000
 
-Both loops take the same random actions and reset at episode ends. Rounds alternate raw and bound
-stepping so that machine noise hits both alike; the ratio is the median over rounds of bound/raw
-time. A second ratio adds `compiled.store(signals)`, the per-step cost the trainer pays on top.
+Both loops take the same random actions and reset at episode ends. Short rounds alternate raw and
+bound stepping so that machine noise hits both alike, and each loop keeps its fastest round (noise
+only ever adds time): the ratio is fastest bound / fastest raw. A second ratio adds
+`compiled.store(signals)` per step, the cost the trainer pays on top when it stores one env step at
+a time.
 """
 
 from __future__ import annotations
@@ -69,15 +71,15 @@ def measure(path: Path, steps: int, rounds: int) -> dict:
         stored.append(bound_loop(bound_env, actions, compiled.store))
     raw, bound, stored = map(np.asarray, (raw, bound, stored))
     return {"spec": f"{path.parent.name}/{path.stem}", "signals": len(signals),
-            "raw_us": float(np.median(raw) / steps * 1e6),
-            "ratio": float(np.median(bound / raw)), "ratio_with_store": float(np.median(stored / raw))}
+            "raw_us": float(raw.min() / steps * 1e6),
+            "ratio": float(bound.min() / raw.min()), "ratio_with_store": float(stored.min() / raw.min())}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("specs", nargs="*", type=Path)
-    parser.add_argument("--steps", type=int, default=2000)
-    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=500, help="env steps per round")
+    parser.add_argument("--rounds", type=int, default=20)
     args = parser.parse_args()
     paths = args.specs or [ROOT / "specs" / f"{name}.rew" for name in DEFAULT]
     print("| spec | signals | raw env step (us) | bound / raw | bound + store / raw |")

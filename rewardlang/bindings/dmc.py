@@ -62,6 +62,13 @@ def flat(observation: Mapping) -> np.ndarray:
     return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in observation.values()])
 
 
+def flattener(observation: Mapping):
+    """`flat`, or a plain concatenate where every entry is already a float64 vector (most tasks)."""
+    if all(isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype == np.float64 for v in observation.values()):
+        return lambda obs: np.concatenate(tuple(obs.values()))
+    return flat
+
+
 def physics_methods(physics) -> dict[str, object]:
     """Public methods the task's Physics subclass adds, plus a few of mujoco.Physics's own."""
     from dm_control import mujoco
@@ -82,24 +89,31 @@ class DmcEnv(BoundEnv):
         self._methods = physics_methods(self._physics)
         spec = self.raw.action_spec()
         self._action = np.zeros(spec.shape)
-        self._obs = flat(self.raw.reset().observation)
+        first = self.raw.reset().observation
+        self._flat = flattener(first)
+        self._obs = flat(first)
         self._next_obs = self._obs
+        self._ended = False
 
     # -- stepping --------------------------------------------------------------------------
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is not None:
             self.raw.task.random.seed(seed)
-        self._obs = flat(self.raw.reset().observation)
+        self._obs = self._flat(self.raw.reset().observation)
+        self._ended = False
         return self._obs
 
     def step(self, action: np.ndarray) -> Step:
+        if self._ended:  # dm_control would silently start a new episode and return no reward
+            raise RuntimeError("the episode has ended: call reset() before step()")
         self._action = np.array(action, dtype=np.float64)
         ts = self.raw.step(self._action)
-        self._next_obs = flat(ts.observation)
+        self._next_obs = self._flat(ts.observation)
         signals = self.read_signals()
         self._obs = self._next_obs
-        terminated = ts.last() and ts.discount == 0
+        self._ended = ts.last()
+        terminated = self._ended and ts.discount == 0
         return Step(self._next_obs, float(ts.reward), terminated, ts.last() and not terminated, signals)
 
     # -- sources ---------------------------------------------------------------------------

@@ -22,11 +22,11 @@ from rewardlang.diagnostics import Diagnostic, SpecError
 Getter = Callable[[], np.ndarray]
 Resolver = Callable[[ast.Expr], "Getter | None"]
 
-E_UNKNOWN_ENV = "E701"
-E_UNKNOWN_SOURCE = "E702"
-E_BAD_INDEX = "E703"
-E_BAD_CALL = "E704"
-E_BAD_SIGNAL = "E705"
+E_UNKNOWN_ENV = "E801"
+E_UNKNOWN_SOURCE = "E802"
+E_BAD_INDEX = "E803"
+E_BAD_CALL = "E804"
+E_BAD_SIGNAL = "E805"
 
 _ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv,
                "^": np.power}
@@ -81,14 +81,16 @@ def is_named_index(expr: ast.Index) -> bool:
 
 
 def compile_source(expr: ast.Expr, resolve: Resolver) -> tuple[Getter, tuple[int, ...]]:
-    """Compile a signal expression to a getter returning a fresh float64 array, and its shape.
+    """Compile a signal expression to a getter returning a fresh float64 value, and its shape.
 
     Arrays with more than one axis (`data.cfrc_ext`) are flattened in C order, so every signal is
-    a scalar or a vector. The getter copies, so values stay valid after the next physics step.
+    a scalar (an immutable `np.float64`) or a vector (a copy, valid after the next physics step).
     """
     get = _compile(expr, resolve)
     probe = np.asarray(get(), dtype=np.float64)
-    if probe.ndim <= 1:
+    if probe.ndim == 0:
+        return (lambda: np.float64(get())), ()
+    if probe.ndim == 1:
         return (lambda: np.array(get(), dtype=np.float64)), probe.shape
     return (lambda: np.array(get(), dtype=np.float64).ravel()), (probe.size,)
 
