@@ -26,7 +26,7 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
         preset: str = typer.Option("simbav2", "--preset", help="simbav2 | cpu-small"),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON/YAML file of config overrides."),
         out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<spec>-<family>-s<seed>)."),
-        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out (default runs/<spec>-<family>-s<seed>) from its last checkpoint."),
         force: bool = typer.Option(False, "--force", help="Start over in an existing run directory."),
         no_condition: bool = typer.Option(False, "--no-condition", help="Relabel without conditioning (ablation)."),
         explore_family: bool = typer.Option(False, "--explore-family", help="Act under a member drawn per episode."),

@@ -309,6 +309,10 @@ class Trainer:
     def run(self, writer: MetricsWriter, console=None) -> int:
         """Train until `cfg.steps` env steps; returns an exit code (see module docstring)."""
         cfg = self.cfg
+        if self.env_steps >= cfg.steps:
+            _say(console, f"the run is already at {self.env_steps} env steps (--steps {cfg.steps}); "
+                          f"pass a larger --steps to continue it")
+            return EXIT_OK
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         start, steps0, updates0 = time.perf_counter(), self.env_steps, self.updates
         self._log_mark = (start, steps0, updates0)
@@ -500,13 +504,17 @@ def _train_in(run_dir: Path, setup: Setup, resume_from: Path | None, init=None,
     return code
 
 
+def default_run_dir(spec_path: Path, family: str | None, seed: int) -> Path:
+    name = Path(spec_path).stem if Path(spec_path).suffix == ".rew" else Path(spec_path).name
+    return Path("runs") / f"{name}-{family or 'baseline'}-s{seed}"
+
+
 def run_train(spec_path: Path, *, preset: str, config_file: Path | None, options: dict, out: Path | None,
               resume: bool, force: bool, error) -> int:
     """`rewardlang train`: validate everything first, so bad input never touches the disk."""
     use_compilation_cache()
     if resume:
-        if out is None:
-            raise error("--resume needs --out RUN, the run directory to continue")
+        out = out or default_run_dir(spec_path, options.get("family"), options.get("seed") or 0)
         last = checkpoint.latest(out / "checkpoints")
         if last is None or not (out / "config.json").exists():
             raise error(f"nothing to resume in {out}: no complete checkpoint")
@@ -534,8 +542,7 @@ def run_train(spec_path: Path, *, preset: str, config_file: Path | None, options
         setup = make_setup(compiled, cfg)
     except ValueError as err:
         raise error(str(err)) from None
-    name = Path(spec_path).stem if Path(spec_path).suffix == ".rew" else Path(spec_path).name
-    out = out or Path("runs") / f"{name}-{cfg.family or 'baseline'}-s{cfg.seed}"
+    out = out or default_run_dir(spec_path, cfg.family, cfg.seed)
     _prepare_dir(out, force, error)
     write_run_files(out, setup.cfg, compiled.spec.source, compiled.spec.path, compiled.seed, compiled.hash)
     return _train_in(out, setup, None)

@@ -1,0 +1,123 @@
+"""Learning benchmark: SimbaV2 baseline vs SimbaV2+RCRL-PRC under a fixed env-step budget.
+
+Every (task, variant, seed) is one real `rcrl_backend` run in `--out/<task>-<variant>-s<seed>`
+(a finished run is reused, so an interrupted benchmark continues where it stopped). Scores are the
+nominal evaluation returns (deterministic episodes) normalized per task by (random, optimal)
+reference returns: `final` is the last evaluation, `auc` the mean over all evaluations (the
+normalized area under the learning curve). Aggregates are IQM with 95% stratified-bootstrap
+intervals over runs x tasks (rliable).
+
+    python benchmarks/learning.py --tasks cheetah_run,hopper --seeds 0,1 --steps 100000 --preset cpu-small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+TASKS = {  # spec, (random, optimal) return used to normalize
+    "cheetah_run": ("specs/dmc/cheetah_run.rew", (0.0, 1000.0)),
+    "walker_walk": ("specs/dmc/walker_walk.rew", (0.0, 1000.0)),
+    "hopper_hop": ("specs/dmc/hopper_hop.rew", (0.0, 1000.0)),
+    "half_cheetah": ("specs/gym/half_cheetah.rew", (-289.415, 10574.0)),  # the paper's v4 scores
+    "hopper": ("specs/gym/hopper.rew", (18.791, 3226.0)),
+}
+VARIANTS = {"baseline": {"family": None}, "rcrl-prc": {"family": "prc"}}
+
+
+def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
+    """Train (or reuse) one run; its eval records."""
+    from rcrl_backend import checkpoint
+    from rcrl_backend.config import build
+    from rcrl_backend.metrics import MetricsWriter, read_jsonl
+    from rcrl_backend.train import Trainer, load_compiled, make_setup, write_run_files
+
+    run_dir = args.out / f"{task}-{variant}-s{seed}"
+    last = checkpoint.latest(run_dir / "checkpoints")
+    if last is not None and json.loads((last / "meta.json").read_text())["env_steps"] >= args.steps:
+        return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
+    overrides = {"seed": seed, "steps": args.steps, "eval_every": args.eval_every,
+                 "eval_episodes": args.eval_episodes, "checkpoint_every": args.steps,
+                 "log_every": args.eval_every, **VARIANTS[variant]}
+    if args.warmup is not None:
+        overrides["agent"] = {"warmup_steps": args.warmup}
+    cfg = build(args.preset, overrides)
+    compiled = load_compiled(Path(TASKS[task][0]), seed)
+    setup = make_setup(compiled, cfg)
+    write_run_files(run_dir, setup.cfg, compiled.spec.source, compiled.spec.path, compiled.seed, compiled.hash)
+    trainer = Trainer(setup, run_dir, progress=False)
+    writer = MetricsWriter(run_dir)
+    trainer.evaluate(writer)  # step 0: the untrained policy, the curve's first point
+    code = trainer.run(writer)
+    writer.close()
+    if code != 0:
+        raise SystemExit(f"{run_dir} stopped with exit code {code}")
+    return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
+
+
+def scores(evals: list[dict], task: str) -> tuple[float, float]:
+    lo, hi = TASKS[task][1]
+    returns = (np.array([r["return"] for r in sorted(evals, key=lambda r: r["step"])]) - lo) / (hi - lo)
+    return float(returns[-1]), float(returns.mean())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default="cheetah_run,hopper", help=f"comma list of {', '.join(TASKS)}")
+    ap.add_argument("--seeds", default="0,1,2,3,4")
+    ap.add_argument("--steps", type=int, default=100_000, help="env steps per run")
+    ap.add_argument("--eval-every", type=int, default=10_000)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--warmup", type=int, default=None, help="override the preset's warm-up transitions")
+    ap.add_argument("--preset", default="cpu-small")
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/learning"))
+    ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    args = ap.parse_args()
+
+    from rliable import library as rly
+    from rliable import metrics as rly_metrics
+
+    from rcrl_backend.train import use_compilation_cache
+
+    use_compilation_cache()
+    tasks = args.tasks.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    table = {v: {"final": np.zeros((len(seeds), len(tasks))), "auc": np.zeros((len(seeds), len(tasks)))}
+             for v in VARIANTS}
+    raw = {}
+    for j, task in enumerate(tasks):
+        for variant in VARIANTS:
+            for i, seed in enumerate(seeds):
+                evals = run_one(task, variant, seed, args)
+                table[variant]["final"][i, j], table[variant]["auc"][i, j] = scores(evals, task)
+                raw[f"{task}/{variant}/s{seed}"] = [(r["step"], r["return"]) for r in evals]
+
+    iqm = lambda x: np.array([rly_metrics.aggregate_iqm(x)])  # noqa: E731
+    summary = {}
+    for kind in ("final", "auc"):
+        point, interval = rly.get_interval_estimates({v: table[v][kind] for v in VARIANTS}, iqm, reps=args.reps)
+        summary[kind] = {v: {"iqm": float(point[v][0]), "ci95": [float(interval[v][0, 0]), float(interval[v][1, 0])]}
+                         for v in VARIANTS}
+    print(f"tasks {tasks}, seeds {seeds}, {args.steps} env steps, preset {args.preset}, "
+          f"{args.eval_episodes} eval episodes every {args.eval_every}")
+    print("| variant | final IQM [95% CI] | AUC IQM [95% CI] |")
+    print("| --- | --- | --- |")
+    for v in VARIANTS:
+        f, a = summary["final"][v], summary["auc"][v]
+        print(f"| {v} | {f['iqm']:.3f} [{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | "
+              f"{a['iqm']:.3f} [{a['ci95'][0]:.3f}, {a['ci95'][1]:.3f}] |")
+    print("\nper task, mean normalized final return over seeds:")
+    for j, task in enumerate(tasks):
+        print(f"  {task}: " + ", ".join(f"{v} {table[v]['final'][:, j].mean():.3f}" for v in VARIANTS))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "summary.json").write_text(json.dumps(
+        {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary,
+         "normalized": {v: {k: table[v][k].tolist() for k in table[v]} for v in VARIANTS},
+         "curves": raw}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
