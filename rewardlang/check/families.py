@@ -234,7 +234,7 @@ def _size(kw: ast.Keyword, out: list[Diagnostic]) -> int | None:
     value = constant(kw.value, "size", out)
     if value is None:
         return None
-    if not (value >= 1 and value == int(value) and value <= 10_000_000):
+    if not (1 <= value <= 10_000_000 and value == int(value)):
         out.append(error("E606", f"size must be a positive integer, got {value:g}", kw.value.span))
         return None
     return int(value)
@@ -342,10 +342,11 @@ def _axis_values(arg, out: list[Diagnostic]) -> list[tuple[float, object]] | Non
     if lo > hi:
         out.append(error("E401", f"grid axis '{arg.name}' is empty: {lo:g} > {hi:g}", arg.span))
         return None
-    n = math.floor((hi - lo) / step + 1e-9) + 1
-    if n > MAX_GRID:
-        out.append(error("E407", f"grid axis '{arg.name}' has {n} values; at most {MAX_GRID}", arg.span))
+    count = (hi - lo) / step + 1e-9
+    if not count < MAX_GRID:
+        out.append(error("E407", f"grid axis '{arg.name}' has more than {MAX_GRID} values", arg.span))
         return None
+    n = math.floor(count) + 1
     span = arg.span
     return [(round(lo + i * step, 12), span) for i in range(n)]
 

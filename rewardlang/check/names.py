@@ -116,8 +116,11 @@ class _Resolver:
             self.out.append(
                 error("E204", f"unknown function '{func.id}'", func.span, suggest(func.id, BUILTINS))
             )
-        else:
+        elif isinstance(func, ast.Attribute):
             self.visit(func)
+            return
+        else:
+            self.out.append(error("E204", "only built-in functions can be called", func.span))
             return
         for arg in e.args:
             self.visit(arg)
