@@ -22,9 +22,10 @@ def project(probs: jax.Array, target_atoms: jax.Array, atoms: jax.Array) -> jax.
     b the fractional atom index, which puts all the mass on i when b lands exactly on it. Total mass
     is conserved. probs, target_atoms: (..., N) -> (..., N).
     """
-    delta = atoms[1] - atoms[0]
-    b = (jnp.clip(target_atoms, atoms[0], atoms[-1]) - atoms[0]) / delta
-    index = jnp.arange(atoms.shape[0], dtype=b.dtype)
+    last = atoms.shape[0] - 1
+    b = (target_atoms - atoms[0]) * (last / (atoms[-1] - atoms[0]))
+    b = jnp.clip(b, 0.0, last)  # clipping the index, not the value, keeps the ends exact
+    index = jnp.arange(last + 1, dtype=b.dtype)
     weight = jnp.maximum(0.0, 1.0 - jnp.abs(b[..., :, None] - index))
     return jnp.einsum("...j,...ji->...i", probs, weight)
 

@@ -58,18 +58,21 @@ def _concat(*parts):
     return jnp.concatenate([p for p in parts if p is not None], axis=-1)
 
 
+@partial(jax.jit, static_argnums=(0, 2))
+def _init_params(net, key, input_dim: int):
+    """One network's parameters, already on the sphere (jitted once per architecture)."""
+    return project_to_sphere(net.init(key, jnp.zeros((1, input_dim)))["params"])
+
+
 def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
                cfg: AgentConfig) -> AgentState:
-    """Initial state. Critic members are initialized one at a time and stacked (a jitted init of a
-    vmapped orthogonal ensemble hangs XLA on CPU); the target critic starts as an exact copy."""
+    """Initial state. Critic members are initialized one at a time (a jitted init of a vmapped
+    orthogonal ensemble hangs XLA on CPU); the target critic starts as an exact copy."""
     if not cfg.resolved:
         raise ValueError("AgentConfig.resolve(...) must fill num_critics, discount, lr_decay_steps")
     k_actor, k_critic, k_embed = jax.random.split(key, 3)
-    actor_in = jnp.zeros((1, obs_dim + cond.dim))
-    critic_in = jnp.zeros((1, obs_dim + action_dim + cond.dim))
-    actor = project_to_sphere(jax.jit(_actor_net(cfg, action_dim).init)(k_actor, actor_in)["params"])
-    critic_init = jax.jit(_critic_net(cfg).init)
-    members = [project_to_sphere(critic_init(k, critic_in)["params"])
+    actor = _init_params(_actor_net(cfg, action_dim), k_actor, obs_dim + cond.dim)
+    members = [_init_params(_critic_net(cfg), k, obs_dim + action_dim + cond.dim)
                for k in jax.random.split(k_critic, cfg.num_critics)]
     critic = {"members": members}
     if cond.kind == "embedding":

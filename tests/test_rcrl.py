@@ -1,0 +1,123 @@
+"""RCRL relabelling and conditioning against the real compiler: mixture, rewards, input shapes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rewardlang
+from rcrl_backend import rcrl
+from rcrl_backend.agents.config import AgentConfig
+
+SPEC = """
+env gym("HalfCheetah-v5")
+signal vx = info.x_velocity
+signal a  = action
+term forward      = vx
+term control_cost = sum(a ^ 2)
+reward run = sum(1.0 * forward, -0.1 * control_cost)
+reward track(v: real in [0.0, 10.0]) = -abs(forward - v) - 0.1 * control_cost
+nominal run
+family prc   = perturb(run, loguniform(0.25, 4.0), stratified, size=8)
+family cont  = perturb(run, loguniform(0.25, 4.0))
+family speed = sample(track, v ~ uniform(0.0, 10.0))
+"""
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    return rewardlang.compile(rewardlang.loads(SPEC), seed=0)
+
+
+def stored_batch(compiled, batch, repeat=2, seed=0):
+    rng = np.random.default_rng(seed)
+    return jnp.asarray(rng.normal(size=(batch, repeat, compiled.stored.size)), jnp.float32)
+
+
+@pytest.mark.parametrize("alpha", [0.25, 0.5, 0.75])
+def test_nominal_fraction_is_about_alpha(compiled, alpha):
+    relabel = jax.jit(rcrl.make_relabel(compiled, compiled.family("prc"), AgentConfig(alpha=alpha)))
+    _, cond, is_nominal = relabel(jax.random.key(1), stored_batch(compiled, 8192), jnp.ones(9))
+    assert abs(float(is_nominal.mean()) - alpha) < 0.02
+    np.testing.assert_array_equal(np.asarray(cond == 0), np.asarray(is_nominal))
+
+
+def test_split_batch_is_a_nominal_part_then_a_conditioned_part(compiled):
+    cfg = AgentConfig(nominal_batch=32, conditioned_batch=64)
+    relabel = rcrl.make_relabel(compiled, compiled.family("prc"), cfg)
+    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 96), jnp.ones(9))
+    assert bool(is_nominal[:32].all()) and not bool(is_nominal[32:].any())
+    assert bool((cond[32:] >= 1).all())
+
+
+def test_recomputed_reward_equals_compiled_reward_per_member_and_scale(compiled):
+    family = compiled.family("prc")
+    stored = stored_batch(compiled, 256, repeat=3)
+    scale = jnp.linspace(1.0, 3.0, 9)
+    relabel = rcrl.make_relabel(compiled, family, AgentConfig(alpha=0.5))
+    reward, cond, _ = relabel(jax.random.key(2), stored, scale)
+    members = family.members[np.asarray(cond)]  # (B, p), row 0 the nominal
+    expected = compiled.reward_np(members[:, None, :], np.asarray(stored)).sum(-1)
+    np.testing.assert_allclose(reward, expected / np.asarray(scale)[np.asarray(cond)],
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_nominal_reward_on_known_inputs(compiled):
+    # forward 2.0 and cost 3.0 in each of two repeated steps: 2 * (1.0 * 2.0 - 0.1 * 3.0) = 3.4
+    stored = jnp.tile(jnp.array([2.0, 3.0]), (4, 2, 1))
+    relabel = rcrl.make_relabel(compiled, None, AgentConfig())
+    reward, cond, is_nominal = relabel(jax.random.key(0), stored, jnp.array([2.0]))
+    np.testing.assert_allclose(reward, 1.7, rtol=1e-6)
+    assert bool(is_nominal.all()) and bool((cond == 0).all())
+
+
+def test_alpha_one_is_the_nominal_reward(compiled):
+    stored = stored_batch(compiled, 64)
+    base = rcrl.make_relabel(compiled, None, AgentConfig())
+    one = rcrl.make_relabel(compiled, compiled.family("prc"), AgentConfig(alpha=1.0))
+    np.testing.assert_array_equal(base(jax.random.key(0), stored, jnp.ones(9))[0],
+                                  one(jax.random.key(5), stored, jnp.ones(9))[0])
+
+
+def test_continuous_family_nominal_rows_use_the_nominal_reward_and_vector(compiled):
+    family = compiled.family("speed")
+    relabel = rcrl.make_relabel(compiled, family, AgentConfig(alpha=0.5))
+    stored = stored_batch(compiled, 128)
+    reward, cond, is_nominal = relabel(jax.random.key(3), stored, jnp.array([2.0]))
+    assert cond.shape == (128, family.cond_dim)
+    nominal = compiled.reward_np(compiled.nominal_psi, np.asarray(stored)).sum(-1) / 2.0
+    mask = np.asarray(is_nominal)
+    np.testing.assert_allclose(np.asarray(reward)[mask], nominal[mask], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(cond)[mask], np.broadcast_to(family.nominal_cond,
+                                                                       (mask.sum(), 1)))
+    assert not np.allclose(np.asarray(reward)[~mask], nominal[~mask])
+
+
+def test_conditioning_kinds(compiled):
+    cfg = AgentConfig()
+    assert rcrl.conditioning(None, cfg) == rcrl.Conditioning()
+    assert rcrl.conditioning(compiled.family("prc"), AgentConfig(alpha=1.0)).kind == "none"
+    assert rcrl.conditioning(compiled.family("prc"), AgentConfig(no_condition=True)).kind == "none"
+    assert rcrl.conditioning(compiled.family("prc"), cfg) == rcrl.Conditioning("embedding", 9, 32)
+    cont = compiled.family("cont")
+    assert rcrl.conditioning(cont, cfg) == rcrl.Conditioning("vector", dim=cont.cond_dim)
+
+
+def test_conditioning_features_shapes_and_broadcast(compiled):
+    emb = rcrl.Conditioning("embedding", num=9, dim=4)
+    table = rcrl.init_embedding(jax.random.key(0), emb)
+    assert table.shape == (9, 4)
+    assert rcrl.features(emb, table, jnp.arange(5) % 9, (5,)).shape == (5, 4)
+    np.testing.assert_array_equal(rcrl.features(emb, table, 0, (3,)), jnp.tile(table[0], (3, 1)))
+    vec = rcrl.Conditioning("vector", dim=2)
+    assert rcrl.features(vec, None, jnp.zeros((5, 2)), (5,)).shape == (5, 2)
+    assert rcrl.features(vec, None, jnp.zeros(2), (3,)).shape == (3, 2)
+    assert rcrl.features(rcrl.Conditioning(), None, 0, (5,)) is None
+
+
+def test_no_condition_still_relabels(compiled):
+    cfg = AgentConfig(no_condition=True)
+    assert rcrl.conditioning(compiled.family("prc"), cfg).kind == "none"
+    relabel = rcrl.make_relabel(compiled, compiled.family("prc"), cfg)
+    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 2048), jnp.ones(9))
+    assert abs(float(is_nominal.mean()) - 0.5) < 0.05 and int(cond.max()) > 0
