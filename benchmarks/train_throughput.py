@@ -1,9 +1,10 @@
 """End-to-end training throughput, env collection included, with a breakdown of where time goes.
 
 For the baseline (no family) and RCRL (a finite family, alpha 0.5), in the same process: fill the
-warm-up buffer, run one training step to compile everything, then time `--window` agent steps of
+warm-up buffer, run a few training steps to compile everything, then time `--window` agent steps of
 the real loop (act, env steps with signal extraction, stored values, per-member reward statistics,
-replay, `utd` updates). Reports env steps/s and each part's share of the window, and RCRL's
+replay, `utd` updates), alternating between the two variants in `--rounds` chunks so that load from
+other processes hits both alike. Reports env steps/s, each part's share of the time, and RCRL's
 end-to-end time relative to the baseline's.
 
     python benchmarks/train_throughput.py --spec specs/dmc/cheetah_run.rew --family prc --preset cpu-small
@@ -20,46 +21,54 @@ from pathlib import Path
 import numpy as np
 
 
-def measure(compiled, family: str | None, preset: str, window: int, seed: int) -> dict:
+def make_trainer(compiled, family: str | None, preset: str, seed: int, tmp: Path):
+    """A trainer with a full warm-up buffer and everything compiled."""
     from rcrl_backend.config import build
     from rcrl_backend.metrics import MetricsWriter
     from rcrl_backend.train import Trainer, make_setup
 
     cfg = build(preset, {"family": family, "seed": seed, "steps": 10**7, "eval_every": 10**9,
                          "log_every": 10**9, "checkpoint_every": 10**9, "buffer_capacity": 100_000})
-    setup = make_setup(compiled, cfg)
-    with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(setup, Path(tmp), progress=False)
-        writer = MetricsWriter(Path(tmp), tensorboard=False)
-        while trainer.replay.size < cfg.agent.warmup_steps:
-            trainer.collect(writer)
-        for _ in range(3):  # compile act and update, outside the timed window
-            trainer.collect(writer)
-            trainer.train_updates()
-        trainer._timers = dict.fromkeys(trainer._timers, 0.0)
-        trainer.env.timers = dict.fromkeys(trainer.env.timers, 0.0)
-        steps0, updates0, t0 = trainer.env_steps, trainer.updates, time.perf_counter()
-        for _ in range(window):
-            trainer.collect(writer)
-            trainer.train_updates()
-        wall = time.perf_counter() - t0
-        writer.close()
-    env_t = trainer.env.timers
+    trainer = Trainer(make_setup(compiled, cfg), tmp, progress=False)
+    writer = MetricsWriter(tmp, tensorboard=False)
+    while trainer.replay.size < cfg.agent.warmup_steps + 3:
+        trainer.collect(writer)
+        trainer.train_updates()
+    return trainer, writer
+
+
+def timed(trainer, writer, steps: int, totals: dict) -> None:
+    """Run `steps` agent steps of the real loop and add where the time went to `totals`."""
+    trainer._timers = dict.fromkeys(trainer._timers, 0.0)
+    trainer.env.timers = dict.fromkeys(trainer.env.timers, 0.0)
+    steps0, updates0, t0 = trainer.env_steps, trainer.updates, time.perf_counter()
+    for _ in range(steps):
+        trainer.collect(writer)
+        trainer.train_updates()
+    wall = time.perf_counter() - t0
+    env_t, loop_t = trainer.env.timers, trainer._timers
     parts = {
         "env step + extraction": env_t["env"],
         "stored values": env_t["store"],
         "per-term episode sums": env_t["terms"],
-        "vector-env bookkeeping": trainer._timers["env"] - sum(env_t.values()),
-        "act": trainer._timers["act"],
-        "member rewards + normalizer": trainer._timers["normalize"],
-        "replay add": trainer._timers["replay"],
-        "updates (sample + jitted update)": trainer._timers["update"],
+        "vector-env bookkeeping": loop_t["env"] - sum(env_t.values()),
+        "act": loop_t["act"],
+        "member rewards + normalizer": loop_t["normalize"],
+        "replay add": loop_t["replay"],
+        "updates (sample + jitted update)": loop_t["update"],
     }
     parts["other loop overhead"] = wall - sum(parts.values())
-    return {"family": family, "members": int(len(setup.members)), "wall_s": wall,
-            "env_steps_per_s": (trainer.env_steps - steps0) / wall,
-            "updates_per_s": (trainer.updates - updates0) / wall,
-            "agent_steps": window, "shares": {k: v / wall for k, v in parts.items()}}
+    for k, v in {**parts, "wall": wall, "env_steps": trainer.env_steps - steps0,
+                 "updates": trainer.updates - updates0}.items():
+        totals[k] = totals.get(k, 0.0) + v
+
+
+def summarize(totals: dict, members: int, family) -> dict:
+    wall = totals["wall"]
+    shares = {k: v / wall for k, v in totals.items() if k not in ("wall", "env_steps", "updates")}
+    return {"family": family, "members": members, "wall_s": wall,
+            "env_steps_per_s": totals["env_steps"] / wall, "updates_per_s": totals["updates"] / wall,
+            "shares": shares}
 
 
 def main() -> None:
@@ -67,7 +76,8 @@ def main() -> None:
     ap.add_argument("--spec", default="specs/dmc/cheetah_run.rew")
     ap.add_argument("--family", default="prc")
     ap.add_argument("--preset", default="cpu-small")
-    ap.add_argument("--window", type=int, default=500, help="timed agent steps")
+    ap.add_argument("--window", type=int, default=500, help="timed agent steps per variant")
+    ap.add_argument("--rounds", type=int, default=5, help="alternations between the variants")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args()
@@ -79,7 +89,17 @@ def main() -> None:
 
     use_compilation_cache()
     compiled = rewardlang.compile(rewardlang.load(args.spec), seed=args.seed)
-    results = [measure(compiled, fam, args.preset, args.window, args.seed) for fam in (None, args.family)]
+    families = (None, args.family)
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = [make_trainer(compiled, fam, args.preset, args.seed, Path(tmp) / str(fam)) for fam in families]
+        totals = [{}, {}]
+        chunk = max(args.window // args.rounds, 1)
+        for _ in range(args.rounds):
+            for (trainer, writer), tot in zip(runs, totals):
+                timed(trainer, writer, chunk, tot)
+        for _, writer in runs:
+            writer.close()
+    results = [summarize(tot, len(tr.setup.members), fam) for (tr, _), tot, fam in zip(runs, totals, families)]
     base, rcrl = results
     print(f"{args.spec}, preset {args.preset}, {args.window} timed agent steps, jax {jax.__version__}, "
           f"{jax.devices()[0].platform}")

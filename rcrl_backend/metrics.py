@@ -22,6 +22,7 @@ KINDS = ("train", "episode", "eval")
 class MetricsWriter:
     def __init__(self, run_dir: Path, resume_step: int | None = None, tensorboard: bool = True):
         self.dir = Path(run_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.dir / "metrics.jsonl"
         self.records: dict[str, list[dict]] = {k: [] for k in KINDS}
         if resume_step is not None and self.jsonl.exists():
