@@ -147,8 +147,9 @@ def bench(spec_path, hand, loop, coef_slots, args, rng) -> dict:
     t, out = interleaved({
         "compiled JAX reward": lambda: jax_stats(members, stored, args.chunk),
         FAMILY: lambda: jax_family(members, stored, args.chunk),
-        "hand-vectorized NumPy": lambda: hand(coefs, stored, args.chunk),
-        "compiled NumPy twin (float64)": lambda: numpy_twin_stats(compiled, members, sub, args.chunk),
+        "hand-vectorized NumPy": lambda: hand(coefs, stored, args.numpy_chunk),
+        "compiled NumPy twin (float64)": lambda: numpy_twin_stats(compiled, members, sub,
+                                                                  args.numpy_chunk),
         "Python loop (reward wrapper)": lambda: loop(coefs.astype(np.float64), sub_loop),
     }, args.repeats)
     s_jax, s_np = out["compiled JAX reward"][0], out["hand-vectorized NumPy"][0]
@@ -156,20 +157,24 @@ def bench(spec_path, hand, loop, coef_slots, args, rng) -> dict:
     scale = np.abs(s_np).max() + 1.0
     assert np.abs(s_jax - s_np).max() / scale < 1e-3, "JAX and hand NumPy disagree"
     assert np.abs(out[FAMILY][0] - s_np).max() / scale < 1e-3
-    assert np.abs(s_twin - hand(coefs, sub, args.chunk)[0]).max() / scale < 1e-3
-    assert np.abs(s_loop - hand(coefs, sub_loop, args.chunk)[0]).max() / scale < 1e-3
+    assert np.abs(s_twin - hand(coefs, sub, args.numpy_chunk)[0]).max() / scale < 1e-3
+    assert np.abs(s_loop - hand(coefs, sub_loop, args.numpy_chunk)[0]).max() / scale < 1e-3
 
     ns = {k: 1e9 * t[k] / (evals[k] * len(members)) for k in t}
     return {"spec": spec_path, "transitions": len(stored), "members": len(members),
             "stored_k": compiled.stored.size, "ns_per_eval": ns,
-            "speedup_vs": {k: v / ns["compiled JAX reward"] for k, v in ns.items()}}
+            "vs_reward": {k: v / ns["compiled JAX reward"] for k, v in ns.items()},
+            "vs_reward_for": {k: v / ns[FAMILY] for k, v in ns.items()}}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--transitions", type=int, default=1_000_000)
     p.add_argument("--members", type=int, default=1024)
-    p.add_argument("--chunk", type=int, default=4096)
+    p.add_argument("--chunk", type=int, default=512,
+                   help="Transitions per JAX kernel call: (members, chunk) rewards stay in cache.")
+    p.add_argument("--numpy-chunk", type=int, default=4096,
+                   help="Transitions per NumPy step (larger amortizes NumPy's per-call cost).")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--loop-transitions", type=int, default=200)
     p.add_argument("--twin-transitions", type=int, default=50_000)
@@ -183,10 +188,11 @@ def main() -> None:
     for r in results:
         print(f"\n{r['spec']}: {r['transitions']:,} transitions x {r['members']} members, "
               f"k={r['stored_k']}")
-        print(f"| implementation | ns / evaluation | compiled JAX is ... x faster |")
-        print("| --- | ---: | ---: |")
+        print("| implementation | ns / evaluation | / compiled.reward | / reward_for |")
+        print("| --- | ---: | ---: | ---: |")
         for name, ns in r["ns_per_eval"].items():
-            print(f"| {name} | {ns:.3g} | {r['speedup_vs'][name]:.3g} |")
+            print(f"| {name} | {ns:.3g} | {r['vs_reward'][name]:.3g} | "
+                  f"{r['vs_reward_for'][name]:.3g} |")
     if args.out:
         args.out.write_text(json.dumps(results, indent=1) + "\n")
 

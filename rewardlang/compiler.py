@@ -85,7 +85,7 @@ class CompiledSpec:
         return self._reward_np(psi, stored)
 
     def term_values(self, signals: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Every term under nominal params."""
+        """Every term under nominal params (global params as the nominal instance binds them)."""
         return dict(zip(self.spec.terms, self._terms(signals))) if self.spec.terms else {}
 
     def nominal_contributions(self, signals) -> dict[str, np.ndarray]:
@@ -121,7 +121,8 @@ def compile(spec: S.Spec, seed: int = 0) -> CompiledSpec:  # noqa: A001 - the la
     slots = [(slot.offset, slot.shape) for slot in an.stored.slots]
     nominal = an.psi_of(spec.nominal)
     families = {name: build_family(fam, an, nominal, seed) for name, fam in spec.families.items()}
-    term_nodes = [lower_nominal(spec, t.expr, None, {}) for t in spec.terms.values()]
+    term_nodes = [lower_nominal(spec, t.expr, None, dict(spec.nominal.args))
+                  for t in spec.terms.values()]
     ir = IR.encode_spec(spec, seed)
     return CompiledSpec(
         spec=spec, ir=ir, hash=IR.content_hash(ir), seed=seed,

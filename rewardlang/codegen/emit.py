@@ -104,6 +104,8 @@ class Emitter:
         if fname == "tolerance":
             return self._tolerance(args, kwargs)
         shape = self._joint(args)
+        if fname == "prod" and len(args) > 1:
+            return self._product(args, shape)
         vals = [self.expanded(a, shape) for a in args]
         if fname in ELEMENTWISE:
             return f"xp.{fname}({vals[0]})"
@@ -117,8 +119,6 @@ class Emitter:
             return f"xp.{fname}({vals[0]}, axis={_axes(own)})" if own else vals[0]
         if fname == "sum":
             return "(" + " + ".join(vals) + ")"
-        if fname == "prod":
-            return self._product(args, shape)
         if fname == "mean":
             return f"(({' + '.join(vals)}) / {len(vals)})"
         if fname in ("min", "max"):
