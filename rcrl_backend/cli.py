@@ -50,12 +50,16 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
         run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
         family: Optional[str] = typer.Option(None, "--family", help="Finite family to sweep (default: the run's)."),
         episodes: int = typer.Option(10, "--episodes", help="Deterministic episodes per member."),
+        members: int = typer.Option(33, "--members", help="Sweep at most this many evenly spaced members."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
     ) -> None:
         """Zero-shot steering sweep: return of every family member under its own conditioning."""
         from rcrl_backend.evaluate import run_eval
 
-        run(lambda: run_eval(existing(run_dir), family=family, episodes=episodes, out=out, error=UsageError))
+        if members < 1 or episodes < 1:
+            raise typer.BadParameter("--members and --episodes must be at least 1")
+        run(lambda: run_eval(existing(run_dir), family=family, episodes=episodes, out=out, error=UsageError,
+                             max_members=members))
 
     @app.command()
     def finetune(

@@ -58,13 +58,14 @@ def summary(result: dict) -> dict:
     return rec
 
 
-def run_eval(run_dir, *, family: str | None, episodes: int, out, error) -> int:
+def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_members: int = 33) -> int:
     """`rewardlang eval`: zero-shot steering sweep over a finite family's members.
 
     With the family the run was conditioned on, each member is evaluated under its own conditioning
     (steering by the reward alone); with any other finite family, or an unconditioned run, the agent
     acts under the nominal conditioning and each member only judges the same behaviour.
-    Writes RUN/eval/sweep-<family>.{json,csv,png} and prints the table.
+    Families with more than `max_members` rows are swept at that many evenly spaced rows (row 0,
+    the nominal, always included). Writes RUN/eval/sweep-<family>.{json,csv,png}, prints the table.
     """
     import json
     from pathlib import Path
@@ -106,8 +107,9 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error) -> int:
     obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
     obs_norm.load_state_dict({k[len("obs_norm/"):]: v for k, v in arrays.items() if k.startswith("obs_norm/")})
 
-    m = len(fam.members)
-    rows = np.repeat(np.arange(m), episodes)
+    picked = np.unique(np.linspace(0, len(fam.members) - 1, min(max_members, len(fam.members))).round().astype(int))
+    m = len(picked)
+    rows = np.repeat(picked, episodes)
     cond = rows.astype(np.int32) if steered else np.broadcast_to(
         np.asarray(setup.nominal_cond), (len(rows),) + np.shape(setup.nominal_cond)).copy()
     env = VecEnv(setup.binding, compiled, len(rows), cfg.seed + EVAL_SEED, setup.repeat, cfg.max_episode_steps)
@@ -115,9 +117,9 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error) -> int:
     result = rollout(agent, env, compiled, obs_norm, cond, fam.members[rows], seeds)
 
     table = []
-    for r in range(m):
+    for r in picked:
         sel = rows == r
-        entry = {"member": r, "label": fam.labels[r], "return": float(result["return"][sel].mean()),
+        entry = {"member": int(r), "label": fam.labels[r], "return": float(result["return"][sel].mean()),
                  "return_std": float(result["return"][sel].std()),
                  "length": float(result["length"][sel].mean())}
         for term in sorted({k for d in result["terms"] for k in d}):

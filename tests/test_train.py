@@ -128,6 +128,17 @@ def test_gym_baseline_run(tmp_path):
     assert train and all(r["nominal_fraction"] == 1.0 for r in train)
 
 
+def test_explore_family_acts_under_sampled_members(tmp_path):
+    """RCRL (Explore): each episode acts under a member drawn from the family."""
+    result = _train(CHEETAH, "--family", "prc", "--explore-family", "--num-envs", 2, "--preset", "cpu-small",
+                    "--config", _config(tmp_path), "--steps", 400, "--out", tmp_path / "ex")
+    assert result.exit_code == 0, result.output
+    conds = _replay(tmp_path / "ex")["act_cond"]
+    assert conds.shape == (2,) and (conds >= 1).all() and conds[0] != conds[1]
+    result = _train(CHEETAH, "--family", "prc", "--explore-family", "--no-condition", "--out", tmp_path / "nc")
+    assert result.exit_code == 2 and "conditioned" in result.output
+
+
 def test_existing_run_dir_is_protected_and_bad_input_is_a_usage_error(rcrl_run, tmp_path):
     before = (rcrl_run / "metrics.jsonl").read_text()
     result = _train(CHEETAH, "--out", rcrl_run, "--steps", 100)
@@ -151,6 +162,11 @@ def test_eval_sweeps_a_family_and_finetune_retargets(rcrl_run, tmp_path):
     doc = json.loads((tmp_path / "ev" / "sweep-target_speed.json").read_text())
     assert doc["conditioning"] == "nominal" and len(doc["members"]) == 14
     assert (tmp_path / "ev" / "sweep-target_speed.png").stat().st_size > 0
+    result = CliRunner().invoke(app, ["eval", str(rcrl_run), "--episodes", "1", "--members", "3",
+                                      "--out", str(tmp_path / "ev")])
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "ev" / "sweep-prc.json").read_text())
+    assert doc["conditioning"] == "member" and [m["member"] for m in doc["members"]] == [0, 512, 1024]
     result = CliRunner().invoke(app, ["finetune", str(rcrl_run), "--reward", "run_at(v=3)", "--steps", "400",
                                       "--out", str(tmp_path / "ft")])
     assert result.exit_code == 0, result.output
