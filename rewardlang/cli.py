@@ -73,6 +73,26 @@ def compile_(
     _run(lambda: run_compile(_existing(spec), out=out, as_json=json, seed=seed))
 
 
+@app.command()
+def validate(
+    spec: Path = typer.Argument(..., help="A .rew file."),
+    steps: int = typer.Option(2000, "--steps", help="Env steps to roll."),
+    seed: int = typer.Option(0, "--seed"),
+    json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Write a member-correlation heatmap PNG."),
+) -> None:
+    """Roll the env with random actions and check the spec against the env's own reward."""
+    from rewardlang.commands.validate import run_validate
+
+    _run(lambda: run_validate(_existing(spec), steps=steps, seed=seed, as_json=json, plot=plot))
+
+
+# train / eval / finetune live in the backend; they are registered here, the only module above both.
+from rcrl_backend.cli import register as _register_backend_commands  # noqa: E402
+
+_register_backend_commands(app, _run, _existing, UsageError)
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

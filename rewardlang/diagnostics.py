@@ -58,7 +58,6 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -175,16 +174,6 @@ def print_diagnostics(diags: Iterable[Diagnostic], source: str | None = None) ->
             console.print(Text(line, style="cyan" if line.lstrip().startswith(("^", "hint:")) else ""))
 
 
-def to_json(diags: Iterable[Diagnostic]) -> str:
-    return json.dumps([d.to_dict() for d in diags], indent=2)
-
-
-def exit_summary(diags: list[Diagnostic]) -> str:
-    n_err = sum(d.is_error for d in diags)
-    n_warn = len(diags) - n_err
-    return f"{n_err} error(s), {n_warn} warning(s)"
-
-
 __all__ = [
     "Diagnostic",
     "SpecError",
@@ -194,6 +183,4 @@ __all__ = [
     "warning",
     "render",
     "print_diagnostics",
-    "to_json",
-    "exit_summary",
 ]

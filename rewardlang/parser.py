@@ -15,7 +15,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from lark import Lark, Token, Transformer, Tree, v_args
-from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken
+from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
 from rewardlang import ast
 from rewardlang.ast import Span
@@ -37,7 +37,7 @@ def parse(text: str, path: str = "<string>") -> ast.Module:
         tree = _lark().parse(text)
     except UnexpectedInput as exc:
         raise SpecError([_syntax_diagnostic(exc, text, path)], text) from None
-    _check_depth(tree, path)
+    _check_depth(tree, path, text)
     builder = _Builder(path)
     module = builder.transform(tree)
     if builder.diagnostics:
@@ -74,7 +74,7 @@ def _point(path: str, text: str, pos: int) -> Span:
 # --- depth guard -----------------------------------------------------------------------------
 
 
-def _check_depth(tree: Tree, path: str) -> None:
+def _check_depth(tree: Tree, path: str, text: str) -> None:
     stack = [(tree, 1)]
     while stack:
         node, depth = stack.pop()
@@ -87,7 +87,8 @@ def _check_depth(tree: Tree, path: str) -> None:
                         _span(path, node.meta),
                         "split it into several terms",
                     )
-                ]
+                ],
+                text,
             )
         stack.extend((c, depth + 1) for c in node.children if isinstance(c, Tree))
 

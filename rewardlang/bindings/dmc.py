@@ -114,7 +114,7 @@ class DmcEnv(BoundEnv):
         self._obs = self._next_obs
         self._ended = ts.last()
         terminated = self._ended and ts.discount == 0
-        return Step(self._next_obs, float(ts.reward), terminated, ts.last() and not terminated, signals)
+        return Step(self._next_obs, float(ts.reward), terminated, self._ended and not terminated, signals)
 
     # -- sources ---------------------------------------------------------------------------
 
@@ -130,14 +130,14 @@ class DmcEnv(BoundEnv):
         return None
 
     def _name(self, expr: ast.Name) -> Getter:
-        physics = self._physics
+        data = self._physics.data
         getters = {
             "action": lambda: self._action,
             "obs": lambda: self._obs,
             "next_obs": lambda: self._next_obs,
-            "control": physics.control,
-            "qpos": lambda: physics.data.qpos,
-            "qvel": lambda: physics.data.qvel,
+            "control": self._physics.control,
+            "qpos": lambda: data.qpos,
+            "qvel": lambda: data.qvel,
         }
         if expr.id in getters:
             return getters[expr.id]

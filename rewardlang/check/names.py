@@ -117,7 +117,15 @@ class _Resolver:
                 error("E204", f"unknown function '{func.id}'", func.span, suggest(func.id, BUILTINS))
             )
         elif isinstance(func, ast.Attribute):
-            self.visit(func)
+            call = f"{_source_text(func)}({'...' if e.args or e.kwargs else ''})"
+            self.out.append(
+                error(
+                    "E206",
+                    "env sources can only be read in a signal declaration",
+                    e.span,
+                    f"declare `signal s = {call}` and use `s` here",
+                )
+            )
             return
         else:
             self.out.append(error("E204", "only built-in functions can be called", func.span))

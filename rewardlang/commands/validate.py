@@ -53,7 +53,7 @@ def run_validate(path: Path, steps: int = 2000, seed: int = 0, as_json: bool = F
     if plot is not None:
         write_heatmap(rewards, plot)
     if as_json:
-        print(json.dumps({**report.__dict__, "ok": report.ok}, indent=1, default=float))
+        print(json.dumps(_finite({**report.__dict__, "ok": report.ok}), indent=1))
     else:
         print_report(report)
     return 0 if report.ok else 1
@@ -182,6 +182,17 @@ def _scale_warnings(name, rewards, labels, report) -> None:
             f"{len(far)} member(s) of family '{name}' differ from the nominal's reward scale by over "
             f"{SCALE_RATIO:g}x (worst: {labels[worst]}, {_g(ratio[worst])}x)",
             "per-member reward normalization keeps training stable; otherwise rescale that reward"))
+
+
+def _finite(value):
+    """JSON without NaN/inf: non-finite numbers become null."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _warn(message: str, hint: str) -> dict:
