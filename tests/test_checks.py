@@ -149,6 +149,11 @@ def test_unknown_names_suggest_the_closest_visible_name():
     assert (d.code, d.hint) == ("E201", "did you mean 'standing'?")
 
 
+def test_unused_reward_parameter_is_a_warning():
+    spec = loads(PREAMBLE + "reward r(h: real in [0, 1] = 0.5) = sum(standing)")
+    assert [(w.code, w.span.col) for w in spec.warnings if "'h'" in w.message] == [("W201", 10)]
+
+
 def test_reward_parameters_may_not_shadow_globals():
     assert "E202" in codes(PREAMBLE + "reward r(standing: real in [0, 1]) = standing")
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from rewardlang import ast
 from rewardlang.check.builtins import BUILTINS, CONSTANTS, check_call, suggest
 from rewardlang.check.scope import Scope
+from rewardlang.check.static import names_in
 from rewardlang.diagnostics import Diagnostic, error, warning
 
 SOURCE_ROOTS = frozenset({"action", "obs", "next_obs", "physics", "data", "info", "model", "sensors"})
@@ -28,6 +29,10 @@ def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
     for reward in scope.rewards.values():
         local = {p.name: p for p in reward.params}
         deps[reward.name] = _Resolver(scope, local, out).uses(reward.expr)
+        read = set(names_in(reward.expr))
+        for p in reward.params:
+            if p.name not in read:
+                out.append(warning("W201", f"parameter '{p.name}' of reward '{reward.name}' is never used", p.span))
     return deps, out
 
 

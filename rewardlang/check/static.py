@@ -101,6 +101,8 @@ def names_in(e) -> list[str]:
             stack.extend(reversed(node.items))
         elif isinstance(node, ast.Index):
             stack.extend((node.index, node.value))
+        elif isinstance(node, ast.Slice):
+            stack.extend(p for p in (node.step, node.upper, node.lower) if p is not None)
     return found
 
 
