@@ -4,9 +4,11 @@ against stepping the raw env, in the same process, as a ratio.
     python benchmarks/extraction_overhead.py                       # the default specs
     python benchmarks/extraction_overhead.py specs/dmc/dog_run.rew --steps 1000
 
-Both loops take the same random actions and reset at episode ends. Short rounds alternate raw and
-bound stepping so that machine noise hits both alike, and each loop keeps its fastest round (noise
-only ever adds time): the ratio is fastest bound / fastest raw. A second ratio adds
+Three envs of the spec (raw, bound, bound + store) replay the same trajectory each round: same
+seed, same random actions (the cost of a MuJoCo step depends on the state, its contacts above
+all). Short rounds alternate between them so that machine noise hits all alike, and each keeps its
+fastest round (noise only ever adds time); times are this process's CPU time, so that waiting for
+a core another process holds is not counted. The ratio is fastest bound / fastest raw. A second ratio adds
 `compiled.store(signals)` per step, the cost the trainer pays on top when it stores one env step at
 a time.
 """
@@ -29,7 +31,7 @@ DEFAULT = ["dmc/cheetah_run", "dmc/hopper_hop", "dmc/walker_walk", "dmc/humanoid
 
 def raw_loop(env, actions) -> float:
     raw, is_dmc = env.raw, hasattr(env.raw, "physics")
-    start = time.perf_counter()
+    start = time.process_time()
     for a in actions:
         if is_dmc:
             if raw.step(a).last():
@@ -38,18 +40,18 @@ def raw_loop(env, actions) -> float:
             _, _, terminated, truncated, _ = raw.step(a)
             if terminated or truncated:
                 raw.reset()
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def bound_loop(env, actions, store=None) -> float:
-    start = time.perf_counter()
+    start = time.process_time()
     for a in actions:
         step = env.step(a)
         if store is not None:
             store(step.signals)
         if step.terminated or step.truncated:
             env.reset()
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def measure(path: Path, steps: int, rounds: int) -> dict:
@@ -57,22 +59,20 @@ def measure(path: Path, steps: int, rounds: int) -> dict:
     compiled = rewardlang.compile(spec)
     binding = bind(spec.env)
     signals = {name: s.expr for name, s in spec.signals.items()}
-    raw_env, bound_env = binding.make({}, seed=0), binding.make(signals, seed=0)
-    raw_env.reset(seed=0)
-    bound_env.reset(seed=0)
+    raw_env, bound_env, store_env = (binding.make(s, seed=0) for s in ({}, signals, signals))
     actions = np.random.default_rng(0).uniform(binding.action_low, binding.action_high,
                                                (steps, *binding.action_shape))
-    bound_loop(bound_env, actions[:100], compiled.store)  # warm up both paths
-    raw_loop(raw_env, actions[:100])
-    raw, bound, stored = [], [], []
-    for _ in range(rounds):
-        raw.append(raw_loop(raw_env, actions))
-        bound.append(bound_loop(bound_env, actions))
-        stored.append(bound_loop(bound_env, actions, compiled.store))
-    raw, bound, stored = map(np.asarray, (raw, bound, stored))
+    loops = {"raw": lambda: raw_loop(raw_env, actions), "bound": lambda: bound_loop(bound_env, actions),
+             "store": lambda: bound_loop(store_env, actions, compiled.store)}
+    envs = {"raw": raw_env, "bound": bound_env, "store": store_env}
+    best = {name: np.inf for name in loops}
+    for _ in range(rounds):  # every round replays the same trajectory in all three envs
+        for name, loop in loops.items():
+            envs[name].reset(seed=0)
+            best[name] = min(best[name], loop())
     return {"spec": f"{path.parent.name}/{path.stem}", "signals": len(signals),
-            "raw_us": float(raw.min() / steps * 1e6),
-            "ratio": float(bound.min() / raw.min()), "ratio_with_store": float(stored.min() / raw.min())}
+            "raw_us": best["raw"] / steps * 1e6,
+            "ratio": best["bound"] / best["raw"], "ratio_with_store": best["store"] / best["raw"]}
 
 
 def main() -> None:

@@ -107,7 +107,7 @@ class DmcEnv(BoundEnv):
     def step(self, action: np.ndarray) -> Step:
         if self._ended:  # dm_control would silently start a new episode and return no reward
             raise RuntimeError("the episode has ended: call reset() before step()")
-        self._action = np.array(action, dtype=np.float64)
+        self._action = np.asarray(action, dtype=np.float64)  # signals copy what they read
         ts = self.raw.step(self._action)
         self._next_obs = self._flat(ts.observation)
         signals = self.read_signals()

@@ -68,7 +68,7 @@ class GymEnv(BoundEnv):
 
     def observe(self, action, obs, info: dict) -> dict[str, np.ndarray]:
         """Read every signal after a step that someone else ran on `raw`."""
-        self._action = np.array(action, dtype=np.float64)
+        self._action = np.asarray(action, dtype=np.float64)  # signals copy what they read
         self._next_obs, self._info = flat(obs), info
         signals = self.read_signals()
         self._obs = self._next_obs
