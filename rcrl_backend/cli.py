@@ -20,8 +20,8 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
     def train(
         spec: Path = typer.Argument(..., help="A .rew file or a compiled artifact directory."),
         family: Optional[str] = typer.Option(None, "--family", help="Family to condition on (RCRL); none = baseline."),
-        alpha: Optional[float] = typer.Option(None, "--alpha", help="Nominal fraction of each update batch."),
-        steps: Optional[int] = typer.Option(None, "--steps", help="Total env steps."),
+        alpha: Optional[float] = typer.Option(None, "--alpha", min=0.0, max=1.0, help="Nominal fraction of each update batch."),
+        steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Total env steps."),
         seed: Optional[int] = typer.Option(None, "--seed"),
         preset: str = typer.Option("simbav2", "--preset", help="simbav2 | cpu-small"),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON/YAML file of config overrides."),
@@ -30,10 +30,10 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
         force: bool = typer.Option(False, "--force", help="Start over in an existing run directory."),
         no_condition: bool = typer.Option(False, "--no-condition", help="Relabel without conditioning (ablation)."),
         explore_family: bool = typer.Option(False, "--explore-family", help="Act under a member drawn per episode."),
-        num_envs: Optional[int] = typer.Option(None, "--num-envs"),
-        eval_every: Optional[int] = typer.Option(None, "--eval-every", help="Env steps between evaluations."),
-        eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes"),
-        checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", help="Env steps between checkpoints."),
+        num_envs: Optional[int] = typer.Option(None, "--num-envs", min=1),
+        eval_every: Optional[int] = typer.Option(None, "--eval-every", min=1, help="Env steps between evaluations."),
+        eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", min=1),
+        checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", min=1, help="Env steps between checkpoints."),
     ) -> None:
         """Train a (reward-conditioned) SimbaV2 agent on a spec's env and nominal reward."""
         from rcrl_backend.train import run_train
@@ -49,15 +49,13 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
     def eval_(
         run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
         family: Optional[str] = typer.Option(None, "--family", help="Finite family to sweep (default: the run's)."),
-        episodes: int = typer.Option(10, "--episodes", help="Deterministic episodes per member."),
-        members: int = typer.Option(33, "--members", help="Sweep at most this many evenly spaced members."),
+        episodes: int = typer.Option(10, "--episodes", min=1, help="Deterministic episodes per member."),
+        members: int = typer.Option(33, "--members", min=1, help="Sweep at most this many evenly spaced members."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
     ) -> None:
         """Zero-shot steering sweep: return of every family member under its own conditioning."""
         from rcrl_backend.evaluate import run_eval
 
-        if members < 1 or episodes < 1:
-            raise typer.BadParameter("--members and --episodes must be at least 1")
         run(lambda: run_eval(existing(run_dir), family=family, episodes=episodes, out=out, error=UsageError,
                              max_members=members))
 
@@ -65,7 +63,7 @@ def register(app: typer.Typer, run, existing, UsageError) -> None:
     def finetune(
         run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
         reward: str = typer.Option(..., "--reward", help="The target reward, e.g. 'stand_at(h=0.5)'."),
-        steps: int = typer.Option(..., "--steps", help="Env steps of finetuning."),
+        steps: int = typer.Option(..., "--steps", min=1, help="Env steps of finetuning."),
         out: Optional[Path] = typer.Option(None, "--out", help="New run directory (default RUN-ft-<reward>)."),
         seed: Optional[int] = typer.Option(None, "--seed"),
         force: bool = typer.Option(False, "--force", help="Start over in an existing output directory."),

@@ -64,9 +64,15 @@ def read_file(path: Path) -> dict:
     if Path(path).suffix in (".yaml", ".yml"):
         import yaml
 
-        data = yaml.safe_load(text)
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as err:
+            raise ValueError(f"{path}: {err}") from None
     else:
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: {err}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping of config fields")
     return data

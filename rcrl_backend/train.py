@@ -34,7 +34,7 @@ from rcrl_backend.envs import VecEnv
 from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.normalize import ObsNormalizer, RewardNormalizer
-from rcrl_backend.replay import ReplayBuffer
+from rcrl_backend.replay import ReplayBuffer, row_mask
 
 EXIT_OK, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 3, 130
 EVAL_SEED = 1_000_003  # eval episodes start from fixed seeds: every evaluation sees the same starts
@@ -113,9 +113,10 @@ def member_reward_fn(compiled, members: np.ndarray):
 def all_finite(tree) -> bool:
     """Every floating-point leaf finite; checked on the host (no compile, ~ms for millions)."""
     for leaf in jax.tree.leaves(tree):
-        value = np.asarray(leaf) if not (isinstance(leaf, jax.Array) and
-                                         jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)) else None
-        if value is not None and value.dtype.kind == "f" and not np.isfinite(value).all():
+        if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            continue
+        value = np.asarray(leaf)
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
             return False
     return True
 
@@ -228,8 +229,7 @@ class Trainer:
         t2 = time.perf_counter()
         self.replay.add(self.obs, action, step.next_obs, step.terminated, step.stored, step.n_valid)
         t3 = time.perf_counter()
-        mask = (np.arange(self.setup.repeat) < step.n_valid[:, None]).astype(np.float32)
-        rewards = np.asarray(self.member_rewards(step.stored, mask), np.float64)
+        rewards = np.asarray(self.member_rewards(step.stored, row_mask(step.n_valid, self.setup.repeat)), np.float64)
         if not np.isfinite(rewards).all():
             member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
             raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
@@ -537,6 +537,8 @@ def run_train(spec_path: Path, *, preset: str, config_file: Path | None, options
         compiled = load_compiled(spec_path, cfg.seed)
     except FileNotFoundError as err:
         raise error(str(err)) from None
+    if compiled.spec.env is None:
+        raise error(f"{spec_path} has no env line; training needs the env to act in")
     _check_family(compiled, cfg.family, error)
     try:
         setup = make_setup(compiled, cfg)
