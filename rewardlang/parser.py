@@ -102,7 +102,8 @@ _WORDS = {
     "COMPARE": "a comparison",
     "$END": "end of input",
 }
-_OPERATORS = {"+", "-", "*", "/", "^", "."}
+_OPERATORS = {"'+'", "'-'", "'*'", "'/'", "'^'", "'.'", "'('", "'['", "a comparison"}
+_EXPRESSION_START = {"a name", "a number", "a string", "'('", "'['", "'-'", "'+'"}
 
 
 def _terminal_word(name: str) -> str:
@@ -122,9 +123,11 @@ def _describe_expected(names: set[str]) -> str:
     if decls <= words:
         words -= decls
         parts.append("a new declaration")
-    ops = {f"'{o}'" for o in _OPERATORS}
-    if len(ops & words) >= 4:
-        words -= ops
+    if {"a name", "a number"} <= words:
+        words -= _EXPRESSION_START
+        parts.append("an expression")
+    if len(_OPERATORS & words) >= 4:
+        words -= _OPERATORS
         parts.append("an operator")
     parts.extend(sorted(words))
     if len(parts) > 8:
@@ -139,6 +142,8 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
         hint = None
         if ch in "\"'":
             hint = "strings must close on the same line"
+        elif ch in "&|!?":
+            hint = "there are no logical operators: multiply conditions for 'and', use where(c, a, b) to choose"
         elif not ch.isascii():
             hint = "names and operators are ASCII; non-ASCII text can only appear in comments and strings"
         return error("E001", f"unexpected character {ch!r}", span, hint)
@@ -167,6 +172,8 @@ def _token_hint(tok: Token, exc: UnexpectedToken, expected: str) -> str:
     prev = exc.token_history[-1] if getattr(exc, "token_history", None) else None
     if tok.value == "*" and prev is not None and prev.value == "*":
         return "use ^ for powers"
+    if tok.value == "..":
+        return "ranges are written [lo, hi]; `p = a .. b step s` is a grid axis"
     if tok.type == "NAME" and "a new declaration" in expected:
         close = difflib.get_close_matches(tok.value, DECL_KEYWORDS, n=1)
         if close:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 from rewardlang.diagnostics import SpecError, print_diagnostics
@@ -12,9 +13,13 @@ from rewardlang.spec import Spec
 
 
 def run_check(path: Path, as_json: bool = False, show_ranges: bool = False) -> int:
-    """0 when the spec is valid (warnings allowed); spec errors raise, or give 1 with --json."""
+    """0 when the spec is valid (warnings allowed), 2 when the file cannot be read; spec errors
+    raise (the CLI prints them and exits 1), or print as JSON and give 1 with `as_json`."""
     try:
         spec = load(path)
+    except OSError as exc:
+        print(f"error: cannot read {path}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except SpecError as err:
         if not as_json:
             raise
