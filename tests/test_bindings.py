@@ -72,7 +72,7 @@ def test_dmc_unknown_source_points_at_it(text, bad, hint):
 
 def test_physics_method_arguments_are_checked():
     diag = error_of(bind(HOPPER), "physics.height(1)")
-    assert diag.code == "E704"
+    assert diag.code == "E804"
 
 
 def test_unknown_env_points_at_declaration():
