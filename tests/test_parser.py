@@ -150,7 +150,7 @@ def test_unexpected_token_names_what_was_expected():
 def test_unexpected_end_of_input():
     d = syntax_error("term a = tolerance(x,\n")
     assert (d.code, d.span.line) == ("E003", 1)
-    assert d.hint == "expected an expression"
+    assert d.hint == "expected an expression, ')'"
 
 
 def test_number_too_large_for_a_float():
