@@ -118,3 +118,16 @@ def test_gym_signals_follow_info_and_data():
     step = env.step(np.full(6, 0.3))
     assert step.signals["x"] == env.raw.unwrapped.data.qpos[0]
     np.testing.assert_allclose(step.reward, step.signals["vx"] - 0.1 * np.sum(step.signals["a"] ** 2))
+
+
+def test_loading_a_spec_reports_unknown_sources_with_carets():
+    import rewardlang
+    from rewardlang.diagnostics import render
+
+    text = 'env dmc("hopper", "hop")\nsignal h = physics.heigth()\nterm t = tolerance(h, bounds=(0.6, 2))\n' \
+           'reward r = prod(t ^ 1.0)\n'
+    with pytest.raises(SpecError) as info:
+        rewardlang.loads(text, "x.rew")
+    (diag,) = [d for d in info.value.diagnostics if d.is_error]
+    assert render(diag, text).splitlines()[0] == \
+        "x.rew:2:12: error[E802]: dm_control.suite.hopper.Physics has no method 'heigth'"

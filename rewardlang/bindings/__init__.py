@@ -5,7 +5,10 @@
     env = binding.make({n: s.expr for n, s in spec.signals.items()}, seed=0)
     obs = env.reset(); step = env.step(action)     # step.signals: every signal after this env step
 
-The source syntax of each env kind is documented in `dmc.py` and `gym.py`.
+The source syntax of each env kind is documented in `dmc.py` and `gym.py`. Diagnostics:
+E801 unknown env (domain, task or gymnasium id), E802 unknown source, E803 bad index, E804 bad
+physics-method call, E805 not a source; the gymnasium wrapper adds E806 (spec written for another
+env) and E807 (a vector reward needs a linear spec).
 """
 
 from __future__ import annotations
