@@ -143,7 +143,9 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
         if ch in "\"'":
             hint = "strings must close on the same line"
         elif ch in "&|!?":
-            hint = "there are no logical operators: multiply conditions for 'and', use where(c, a, b) to choose"
+            hint = (
+                "there are no logical operators: multiply conditions for 'and', use where(c, a, b) to choose"
+            )
         elif not ch.isascii():
             hint = "names and operators are ASCII; non-ASCII text can only appear in comments and strings"
         return error("E001", f"unexpected character {ch!r}", span, hint)

@@ -66,7 +66,9 @@ def test_design_example_shapes_and_intervals_come_from_the_env(design):
 def test_design_example_families_are_reduced(design):
     fams = {n: f.kind for n, f in design.families.items()}
     assert fams["prc"] == PerturbFamily("hop", "loguniform", 0.25, 4.0, 0.0, True, 1024)
-    assert fams["height"] == GridFamily("stand_at", (("h", (0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7)),))
+    assert fams["height"] == GridFamily(
+        "stand_at", (("h", (0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7)),)
+    )
     assert fams["tasks"] == SetFamily((RewardInstance("hop"), RewardInstance("stand_at", (("h", 0.5),))))
 
 
@@ -138,7 +140,10 @@ def test_min_max_reduce_one_argument_and_combine_several():
 
 
 def test_broadcasting_and_reduction_shapes():
-    spec = loads(PREAMBLE + "term v = [1, 2, 3] * standing + 1\nterm n = norm(v)\nterm m = mean(v[1:])\nreward r = sum(n, m)")
+    spec = loads(
+        PREAMBLE
+        + "term v = [1, 2, 3] * standing + 1\nterm n = norm(v)\nterm m = mean(v[1:])\nreward r = sum(n, m)"
+    )
     assert spec.terms["v"].shape is None  # standing reads a signal of unknown shape
     assert spec.terms["n"].shape == () and spec.terms["m"].shape == ()
     assert "E310" in codes(PREAMBLE + "term a = standing[0]\nterm b = sum([1, 2])[0]\nreward r = sum(a, b)")
@@ -195,7 +200,10 @@ def test_division_by_possible_zero_is_a_warning_only():
 
 def test_integer_powers_of_negative_values_are_fine_but_perturbed_ones_are_not():
     assert interval("speed ^ 2") == (0.0, math.inf)
-    text = PREAMBLE + "term signed = speed ^ 3\nreward r = prod(signed ^ 2, standing)\nfamily f = perturb(r, lognormal(0.5))"
+    text = (
+        PREAMBLE
+        + "term signed = speed ^ 3\nreward r = prod(signed ^ 2, standing)\nfamily f = perturb(r, lognormal(0.5))"
+    )
     assert "E603" in codes(text)
     assert "E603" not in codes(text.replace("perturb(r, lognormal(0.5))", "set(r)"))
 
@@ -204,7 +212,10 @@ def test_integer_powers_of_negative_values_are_fine_but_perturbed_ones_are_not()
 
 
 def test_parameterized_bounds_are_checked_at_every_corner():
-    ok = PREAMBLE + "reward r(h: real in [0.3, 0.7]) = tolerance(height, bounds=(h - 0.1, h + 0.1))\nnominal r(h=0.5)"
+    ok = (
+        PREAMBLE
+        + "reward r(h: real in [0.3, 0.7]) = tolerance(height, bounds=(h - 0.1, h + 0.1))\nnominal r(h=0.5)"
+    )
     assert loads(ok).nominal == RewardInstance("r", (("h", 0.5),))
     bad = PREAMBLE + "reward r(h: real in [0, 1]) = tolerance(height, bounds=(h, 0.5))\nnominal r(h=0.2)"
     (d,) = [d for d in diagnostics(bad) if d.is_error]
@@ -212,14 +223,19 @@ def test_parameterized_bounds_are_checked_at_every_corner():
 
 
 def test_value_at_margin_depends_on_the_sigmoid():
-    base = PREAMBLE + 'term t = tolerance(speed, margin=1, value_at_margin=0, sigmoid="{}")\nreward r = sum(t)'
+    base = (
+        PREAMBLE + 'term t = tolerance(speed, margin=1, value_at_margin=0, sigmoid="{}")\nreward r = sum(t)'
+    )
     assert "E307" not in codes(base.format("linear"))
     assert "E307" in codes(base.format("gaussian"))
 
 
 # --- families --------------------------------------------------------------------------------
 
-STAND_AT = PREAMBLE + "param k = 1 in [0.5, 2]\nreward r(h: real in [0.3, 0.7] = 0.5) = k * tolerance(height, bounds=(h, h), margin=0.1)\n"
+STAND_AT = (
+    PREAMBLE
+    + "param k = 1 in [0.5, 2]\nreward r(h: real in [0.3, 0.7] = 0.5) = k * tolerance(height, bounds=(h, h), margin=0.1)\n"
+)
 
 
 def test_grid_axes_may_name_global_params():
@@ -243,7 +259,9 @@ def test_sample_family_and_its_support():
 
 
 def test_perturb_options():
-    spec = loads(PREAMBLE + "reward r = sum(standing, -0.1 * speed)\nfamily p = perturb(r, lognormal(0.3), size=8)")
+    spec = loads(
+        PREAMBLE + "reward r = sum(standing, -0.1 * speed)\nfamily p = perturb(r, lognormal(0.3), size=8)"
+    )
     assert spec.families["p"].kind == PerturbFamily("r", "lognormal", 0.0, math.inf, 0.3, False, 8)
     base = PREAMBLE + "reward r = sum(standing, -0.1 * speed)\nfamily p = perturb(r, {})"
     assert "E606" in codes(base.format("lognormal(0.3), stratified"))

@@ -18,12 +18,45 @@ ROOT = Path(__file__).resolve().parents[1]
 CORPUS = sorted(ROOT.glob("specs/**/*.rew")) + sorted((ROOT / "tests" / "specs").glob("**/*.rew"))
 SOURCES = [p.read_text() for p in CORPUS]
 
-TOKEN = re.compile(
-    r'\s+|#[^\n]*|\d+(?:\.\d+)?(?:[eE][+-]?\d+)?|[A-Za-z_]\w*|"[^"\n]*"|\.\.|[<>=!]=|.', re.S
-)
-NUMBERS = ["1e999", "-1e999", "1e308", "0", "-0", "0.0", "1e-320", "99999999999999999999999", ".5", "inf", "-inf"]
-WORDS = ["env", "signal", "term", "param", "reward", "nominal", "family", "in", "step", "real", "sum", "prod",
-         "tolerance", "perturb", "grid", "set", "sample", "stratified", "size", "inf", "pi", "action", "obs"]
+TOKEN = re.compile(r'\s+|#[^\n]*|\d+(?:\.\d+)?(?:[eE][+-]?\d+)?|[A-Za-z_]\w*|"[^"\n]*"|\.\.|[<>=!]=|.', re.S)
+NUMBERS = [
+    "1e999",
+    "-1e999",
+    "1e308",
+    "0",
+    "-0",
+    "0.0",
+    "1e-320",
+    "99999999999999999999999",
+    ".5",
+    "inf",
+    "-inf",
+]
+WORDS = [
+    "env",
+    "signal",
+    "term",
+    "param",
+    "reward",
+    "nominal",
+    "family",
+    "in",
+    "step",
+    "real",
+    "sum",
+    "prod",
+    "tolerance",
+    "perturb",
+    "grid",
+    "set",
+    "sample",
+    "stratified",
+    "size",
+    "inf",
+    "pi",
+    "action",
+    "obs",
+]
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

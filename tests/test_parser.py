@@ -83,12 +83,16 @@ def test_sources_attributes_indices_slices_and_string_keys():
     assert expr_of("v[:-1]") == ast.Index(ast.Name("v"), ast.Slice(None, ast.UnaryOp("-", ast.Number(1))))
     named = expr_of('physics.named.data.xpos["torso"]')
     assert named.index == ast.String("torso")
-    assert named.value == ast.Attribute(ast.Attribute(ast.Attribute(ast.Name("physics"), "named"), "data"), "xpos")
+    assert named.value == ast.Attribute(
+        ast.Attribute(ast.Attribute(ast.Name("physics"), "named"), "data"), "xpos"
+    )
     assert expr_of("physics.height()") == ast.Call(ast.Attribute(ast.Name("physics"), "height"))
 
 
 def test_literals_vectors_tuples_strings_and_keywords():
-    assert expr_of("[1, 2.5, -3,]") == ast.Vector((ast.Number(1), ast.Number(2.5), ast.UnaryOp("-", ast.Number(3))))
+    assert expr_of("[1, 2.5, -3,]") == ast.Vector(
+        (ast.Number(1), ast.Number(2.5), ast.UnaryOp("-", ast.Number(3)))
+    )
     assert expr_of("(1, inf)") == ast.Tuple((ast.Number(1), ast.Name("inf")))
     assert expr_of("(1,)") == ast.Tuple((ast.Number(1),))
     assert expr_of("[]") == ast.Vector(())

@@ -43,7 +43,9 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     for name in _term_order(scope, deps):
         decl = scope.terms[name]
         shapes[name] = ShapeChecker(shapes, ranges, out).shape(decl.expr)
-        intervals[name] = IntervalChecker(intervals, ShapeChecker(shapes, ranges, []), out).interval(decl.expr)
+        intervals[name] = IntervalChecker(intervals, ShapeChecker(shapes, ranges, []), out).interval(
+            decl.expr
+        )
         terms[name] = TermDef(name, decl.expr, shapes[name], intervals[name], decl.span)
     rewards = {}
     for name, decl in scope.rewards.items():
@@ -74,7 +76,8 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     _stop(out, source)
 
     signals = {
-        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span, declared.get(n)) for n, d in scope.signals.items()
+        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span, declared.get(n))
+        for n, d in scope.signals.items()
     }
     return Spec(
         path=path,

@@ -15,7 +15,16 @@ from rewardlang.diagnostics import Diagnostic, error
 
 CONSTANTS = {"inf": math.inf, "pi": math.pi}
 
-SIGMOIDS = ("gaussian", "hyperbolic", "long_tail", "reciprocal", "cosine", "linear", "quadratic", "tanh_squared")
+SIGMOIDS = (
+    "gaussian",
+    "hyperbolic",
+    "long_tail",
+    "reciprocal",
+    "cosine",
+    "linear",
+    "quadratic",
+    "tanh_squared",
+)
 """dm_control.utils.rewards sigmoids; the last three accept value_at_margin = 0."""
 
 

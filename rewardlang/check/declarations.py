@@ -63,12 +63,16 @@ def env_ref(scope: Scope, out: list[Diagnostic]) -> EnvRef | None:
     fields = ENV_KINDS.get(t.func.id)
     if fields is None:
         out.append(
-            error("E101", f"unknown env kind '{t.func.id}'", t.func.span, suggest(t.func.id, ENV_KINDS) or usage)
+            error(
+                "E101", f"unknown env kind '{t.func.id}'", t.func.span, suggest(t.func.id, ENV_KINDS) or usage
+            )
         )
         return None
     if t.kwargs or len(t.args) != len(fields) or not all(isinstance(a, ast.String) for a in t.args):
         wanted = ", ".join(f'"{f}"' for f in fields)
-        out.append(error("E101", f"{t.func.id}(...) takes {len(fields)} string(s)", t.span, f"{t.func.id}({wanted})"))
+        out.append(
+            error("E101", f"{t.func.id}(...) takes {len(fields)} string(s)", t.span, f"{t.func.id}({wanted})")
+        )
         return None
     return EnvRef(t.func.id, tuple(a.value for a in t.args), decl.span)
 
@@ -110,7 +114,9 @@ def reward_param_defs(decl: ast.RewardDecl, out: list[Diagnostic]) -> tuple[Rewa
     for p in decl.params:
         what = f"parameter '{p.name}' of reward '{decl.name}'"
         if p.type != "real":
-            out.append(error("E105", f"unknown parameter type '{p.type}'", p.type_span, "parameters are `real`"))
+            out.append(
+                error("E105", f"unknown parameter type '{p.type}'", p.type_span, "parameters are `real`")
+            )
             ok = False
         rng = number_range(p.range, what, out)
         default = None if p.default is None else constant(p.default, f"the default of {what}", out)
@@ -214,7 +220,9 @@ def instance(
     return RewardInstance(name, tuple((n, bound[n]) for n in order), e.span)
 
 
-def nominal(scope: Scope, rewards: dict, params: dict, path: str, out: list[Diagnostic]) -> RewardInstance | None:
+def nominal(
+    scope: Scope, rewards: dict, params: dict, path: str, out: list[Diagnostic]
+) -> RewardInstance | None:
     """The `nominal` declaration's reward; a spec with a single reward needs none."""
     for extra in scope.nominals[1:]:
         out.append(error("E103", "a spec has one nominal reward", extra.span, "remove this one"))
@@ -232,4 +240,3 @@ def nominal(scope: Scope, rewards: dict, params: dict, path: str, out: list[Diag
             error("E102", "several rewards but no nominal", first.name_span, f"add `nominal {first.name}`")
         )
     return None
-

@@ -41,7 +41,9 @@ def slots(expr, interval_of, shape_of) -> Combination | None:
 
     A single argument must be a scalar: `sum(v)` of a vector is a reduction, not a combination.
     """
-    if not (isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name) and expr.func.id in ("sum", "prod")):
+    if not (
+        isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name) and expr.func.id in ("sum", "prod")
+    ):
         return None
     if not expr.args or (len(expr.args) == 1 and shape_of(expr.args[0]) != ()):
         return None
@@ -103,14 +105,20 @@ def _reward_arg(decl: ast.FamilyDecl, ctx: FamilyContext) -> RewardDef | None:
     first = decl.args[0] if decl.args else None
     if not isinstance(first, ast.Name):
         span = first.span if first is not None else decl.kind_span
-        ctx.out.append(error("E606", f"{decl.kind}(...) takes a reward name first", span, f"e.g. {_usage(decl.kind)}"))
+        ctx.out.append(
+            error("E606", f"{decl.kind}(...) takes a reward name first", span, f"e.g. {_usage(decl.kind)}")
+        )
         return None
     if first.id not in ctx.scope.rewards:
         what = ctx.scope.kind_of(first.id)
         if what:
             ctx.out.append(error("E104", f"'{first.id}' is a {what}, not a reward", first.span))
         else:
-            ctx.out.append(error("E201", f"unknown reward '{first.id}'", first.span, suggest(first.id, ctx.scope.rewards)))
+            ctx.out.append(
+                error(
+                    "E201", f"unknown reward '{first.id}'", first.span, suggest(first.id, ctx.scope.rewards)
+                )
+            )
         return None
     return ctx.rewards.get(first.id)
 
@@ -155,7 +163,9 @@ def _axis_range(name: str, span, reward: RewardDef, ctx: FamilyContext) -> tuple
     if name in ctx.params:
         return ctx.params[name].low, ctx.params[name].high
     hint = suggest(name, [p.name for p in reward.params] + list(ctx.params))
-    ctx.out.append(error("E404", f"'{reward.name}' has no parameter '{name}' (nor is it a global param)", span, hint))
+    ctx.out.append(
+        error("E404", f"'{reward.name}' has no parameter '{name}' (nor is it a global param)", span, hint)
+    )
     return None
 
 
@@ -166,29 +176,32 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
     reward = _reward_arg(decl, ctx)
     if reward is None:
         return None
-    dist = stratified = size = None
+    dist_call = stratified = size = None
     for arg in decl.args[1:]:
         if isinstance(arg, ast.Call) and isinstance(arg.func, ast.Name):
-            if dist is not None:
+            if dist_call is not None:
                 ctx.out.append(error("E606", "perturb takes one distribution", arg.span))
-                continue
-            dist = _perturb_dist(arg, ctx.out)
-            if dist is None:
-                return None
-            dist = (dist, arg)
+            dist_call = dist_call or arg
         elif isinstance(arg, ast.Name) and arg.id == "stratified":
             stratified = arg
         elif isinstance(arg, ast.Keyword) and arg.name == "size":
             size = _size(arg, ctx.out)
         elif isinstance(arg, ast.Keyword):
-            ctx.out.append(error("E606", f"perturb has no option '{arg.name}'", arg.span, suggest(arg.name, ["size"])))
+            ctx.out.append(
+                error("E606", f"perturb has no option '{arg.name}'", arg.span, suggest(arg.name, ["size"]))
+            )
         else:
             hint = suggest(arg.id, ["stratified"]) if isinstance(arg, ast.Name) else None
-            ctx.out.append(error("E606", "unexpected perturb argument", arg.span, hint or f"e.g. {_usage('perturb')}"))
-    if dist is None:
+            ctx.out.append(
+                error("E606", "unexpected perturb argument", arg.span, hint or f"e.g. {_usage('perturb')}")
+            )
+    if dist_call is None:
         ctx.out.append(error("E606", "perturb needs a distribution", decl.span, f"e.g. {_usage('perturb')}"))
         return None
-    (kind, low, high, sigma), dist_expr = dist
+    dist = _perturb_dist(dist_call, ctx.out)
+    if dist is None:
+        return None
+    kind, low, high, sigma = dist
     if stratified is not None and kind != "loguniform":
         ctx.out.append(error("E606", "stratified applies to loguniform only", stratified.span))
     if kind == "loguniform" and not low <= 1.0 <= high:
@@ -196,7 +209,7 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
             error(
                 "E605",
                 f"the nominal (Delta = 1) is outside loguniform({low:g}, {high:g})",
-                dist_expr.span,
+                dist_call.span,
                 "the support must contain 1",
             )
         )
@@ -205,11 +218,19 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
     return PerturbFamily(reward.name, kind, low, high, sigma, stratified is not None, size)
 
 
-def _perturb_dist(call: ast.Call, out: list[Diagnostic]):
+def _perturb_dist(call: ast.Call, out: list[Diagnostic]) -> tuple[str, float, float, float] | None:
+    """(kind, low, high, sigma) of `loguniform(lo, hi)` or `lognormal(sigma)`."""
     name = call.func.id
     arity = {"loguniform": 2, "lognormal": 1}
     if name not in arity:
-        out.append(error("E604", f"unknown perturb distribution '{name}'", call.func.span, suggest(name, arity) or "loguniform(lo, hi) or lognormal(sigma)"))
+        out.append(
+            error(
+                "E604",
+                f"unknown perturb distribution '{name}'",
+                call.func.span,
+                suggest(name, arity) or "loguniform(lo, hi) or lognormal(sigma)",
+            )
+        )
         return None
     if call.kwargs or len(call.args) != arity[name]:
         out.append(error("E604", f"{name} takes {arity[name]} number(s)", call.span))
@@ -220,7 +241,9 @@ def _perturb_dist(call: ast.Call, out: list[Diagnostic]):
     if name == "loguniform":
         low, high = values
         if not 0 < low <= high < math.inf:
-            out.append(error("E604", f"loguniform needs 0 < lo <= hi < inf, got ({low:g}, {high:g})", call.span))
+            out.append(
+                error("E604", f"loguniform needs 0 < lo <= hi < inf, got ({low:g}, {high:g})", call.span)
+            )
             return None
         return ("loguniform", low, high, 0.0)
     (sigma,) = values
@@ -277,7 +300,12 @@ def _grid(decl: ast.FamilyDecl, ctx: FamilyContext) -> GridFamily | None:
     for arg in decl.args[1:]:
         if not isinstance(arg, (ast.AxisRange, ast.AxisList)):
             ctx.out.append(
-                error("E606", "grid axes are `p = a .. b step s` or `p in [v1, v2]`", arg.span, f"e.g. {_usage('grid')}")
+                error(
+                    "E606",
+                    "grid axes are `p = a .. b step s` or `p in [v1, v2]`",
+                    arg.span,
+                    f"e.g. {_usage('grid')}",
+                )
             )
             continue
         if arg.name in dict(axes):
@@ -328,7 +356,11 @@ def _axis_values(arg, out: list[Diagnostic]) -> list[tuple[float, object]] | Non
     lo = constant(arg.low, f"the start of '{arg.name}'", out)
     hi = constant(arg.high, f"the end of '{arg.name}'", out)
     if arg.step is None:
-        out.append(error("E403", f"grid axis '{arg.name}' needs a step", arg.span, f"write {arg.name} = a .. b step s"))
+        out.append(
+            error(
+                "E403", f"grid axis '{arg.name}' needs a step", arg.span, f"write {arg.name} = a .. b step s"
+            )
+        )
         return None
     step = constant(arg.step, f"the step of '{arg.name}'", out)
     if lo is None or hi is None or step is None:
@@ -379,7 +411,9 @@ def _sample(decl: ast.FamilyDecl, ctx: FamilyContext) -> SampleFamily | None:
     nominal = _nominal_values(reward, ctx)
     for arg in decl.args[1:]:
         if not isinstance(arg, ast.AxisSample):
-            ctx.out.append(error("E606", "sample axes are `p ~ dist(...)`", arg.span, f"e.g. {_usage('sample')}"))
+            ctx.out.append(
+                error("E606", "sample axes are `p ~ dist(...)`", arg.span, f"e.g. {_usage('sample')}")
+            )
             continue
         if arg.name in dict(axes):
             ctx.out.append(error("E406", f"sample axis '{arg.name}' is given twice", arg.span))
@@ -400,7 +434,11 @@ def _sample(decl: ast.FamilyDecl, ctx: FamilyContext) -> SampleFamily | None:
         v = (nominal or {}).get(arg.name)
         if v is not None and not (lo <= v <= hi and not (dist.kind == "lognormal" and v <= 0)):
             ctx.out.append(
-                error("E605", f"the nominal {arg.name} = {v:g} is outside the support of {_dist_text(dist)}", arg.span)
+                error(
+                    "E605",
+                    f"the nominal {arg.name} = {v:g} is outside the support of {_dist_text(dist)}",
+                    arg.span,
+                )
             )
         axes.append((arg.name, dist))
     if len(decl.args) < 2:
@@ -417,7 +455,14 @@ def _sample_dist(e, out: list[Diagnostic]) -> Distribution | None:
         return None
     name = e.func.id
     if name not in SAMPLE_DISTS:
-        out.append(error("E604", f"unknown distribution '{name}'", e.func.span, suggest(name, SAMPLE_DISTS) or ", ".join(SAMPLE_DISTS)))
+        out.append(
+            error(
+                "E604",
+                f"unknown distribution '{name}'",
+                e.func.span,
+                suggest(name, SAMPLE_DISTS) or ", ".join(SAMPLE_DISTS),
+            )
+        )
         return None
     if e.kwargs or len(e.args) != SAMPLE_DISTS[name]:
         out.append(error("E604", f"{name} takes {SAMPLE_DISTS[name]} numbers", e.span))

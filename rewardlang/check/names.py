@@ -32,7 +32,9 @@ def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
         read = set(names_in(reward.expr))
         for p in reward.params:
             if p.name not in read:
-                out.append(warning("W201", f"parameter '{p.name}' of reward '{reward.name}' is never used", p.span))
+                out.append(
+                    warning("W201", f"parameter '{p.name}' of reward '{reward.name}' is never used", p.span)
+                )
     return deps, out
 
 
@@ -86,12 +88,19 @@ class _Resolver:
         kind = self.scope.kind_of(n)
         if kind == "reward":
             self.out.append(
-                error("E205", f"reward '{n}' cannot be used inside an expression", e.span, "share the part as a term")
+                error(
+                    "E205",
+                    f"reward '{n}' cannot be used inside an expression",
+                    e.span,
+                    "share the part as a term",
+                )
             )
         elif kind is not None:
             self.used.add(n)
         elif n in BUILTINS:
-            self.out.append(error("E205", f"built-in function '{n}' used as a value", e.span, f"call it: {n}(...)"))
+            self.out.append(
+                error("E205", f"built-in function '{n}' used as a value", e.span, f"call it: {n}(...)")
+            )
         elif n in SOURCE_ROOTS:
             self.out.append(
                 error(

@@ -79,7 +79,12 @@ def _declare(table: dict, decl, previous_kind: str | None, out: list[Diagnostic]
     kind = KIND_WORDS[type(decl)]
     if decl.name in RESERVED and kind != "family":
         out.append(
-            error("E207", f"'{decl.name}' is a built-in name and cannot be declared", decl.name_span, "rename it")
+            error(
+                "E207",
+                f"'{decl.name}' is a built-in name and cannot be declared",
+                decl.name_span,
+                "rename it",
+            )
         )
         return False
     if decl.name in table:

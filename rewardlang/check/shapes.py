@@ -26,7 +26,9 @@ _REDUCE_OR_COMBINE = {"sum", "prod", "min", "max"}
 class ShapeChecker:
     """Shapes of expressions in one scope; `names` maps each visible name to its shape."""
 
-    def __init__(self, names: dict[str, Shape], ranges: dict[str, tuple[float, float]], out: list[Diagnostic]):
+    def __init__(
+        self, names: dict[str, Shape], ranges: dict[str, tuple[float, float]], out: list[Diagnostic]
+    ):
         self.names, self.ranges, self.out = names, ranges, out
 
     def shape(self, e) -> Shape:
@@ -39,7 +41,9 @@ class ShapeChecker:
             return ()
         if isinstance(e, ast.Tuple):
             self.out.append(
-                error("E309", "a tuple is only allowed as tolerance bounds", e.span, "use [a, b] for a vector")
+                error(
+                    "E309", "a tuple is only allowed as tolerance bounds", e.span, "use [a, b] for a vector"
+                )
             )
             return ()
         if isinstance(e, ast.Vector):
@@ -110,7 +114,10 @@ class ShapeChecker:
             return ()
         n = base[0]
         if isinstance(e.index, ast.Slice):
-            parts = [self.integer(p) if p is not None else None for p in (e.index.lower, e.index.upper, e.index.step)]
+            parts = [
+                self.integer(p) if p is not None else None
+                for p in (e.index.lower, e.index.upper, e.index.step)
+            ]
             if parts[2] == 0:
                 self.out.append(error("E310", "slice step cannot be zero", e.index.step.span))
                 return None

@@ -15,6 +15,7 @@ from rewardlang.check.scope import Scope
 from rewardlang.diagnostics import Diagnostic, SpecError
 from rewardlang.spec import EnvRef
 
+
 def _binding(env: EnvRef):
     """The env's binding, or None if the env library cannot be imported."""
     try:

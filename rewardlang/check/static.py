@@ -77,9 +77,7 @@ def _binop(op, a, b):
         return a / b
     if op == "^":
         return a**b
-    return float(
-        {"==": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
-    )
+    return float({"==": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op])
 
 
 def names_in(e) -> list[str]:

@@ -25,7 +25,12 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
     lo, hi = bounds.items
     points = corners(ranges, [lo, hi, args["margin"], args["value_at_margin"]])
     values = {}
-    exprs = {"lower bound": lo, "upper bound": hi, "margin": args["margin"], "value_at_margin": args["value_at_margin"]}
+    exprs = {
+        "lower bound": lo,
+        "upper bound": hi,
+        "margin": args["margin"],
+        "value_at_margin": args["value_at_margin"],
+    }
     for key, expr in exprs.items():
         try:
             values[key] = [evaluate(expr, p) for p in points]
@@ -55,7 +60,9 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
         out.append(error("E307", "tolerance margin must be non-negative", args["margin"].span))
     sigmoid = args["sigmoid"]
     if not isinstance(sigmoid, ast.String):
-        out.append(error("E307", "tolerance sigmoid must be a string", sigmoid.span, f"one of {', '.join(SIGMOIDS)}"))
+        out.append(
+            error("E307", "tolerance sigmoid must be a string", sigmoid.span, f"one of {', '.join(SIGMOIDS)}")
+        )
         return out
     if sigmoid.value not in SIGMOIDS:
         hint = suggest(sigmoid.value, SIGMOIDS) or f"one of {', '.join(SIGMOIDS)}"

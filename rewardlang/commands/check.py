@@ -44,7 +44,10 @@ def _number(x: float):
 def _ranges(spec: Spec) -> dict:
     return {
         "terms": {
-            n: {"shape": None if t.shape is None else list(t.shape), "interval": [_number(v) for v in t.interval]}
+            n: {
+                "shape": None if t.shape is None else list(t.shape),
+                "interval": [_number(v) for v in t.interval],
+            }
             for n, t in spec.terms.items()
         },
         "rewards": {n: {"interval": [_number(v) for v in r.interval]} for n, r in spec.rewards.items()},
