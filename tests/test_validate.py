@@ -62,3 +62,13 @@ def test_cli_constant_term_warning(tmp_path):
     result = CliRunner().invoke(app, ["validate", str(spec), "--steps", "200"])
     assert result.exit_code == 0
     assert "term 'always' is constant" in result.output
+
+
+def test_continuous_families_are_sampled(tmp_path, capsys):
+    spec = tmp_path / "continuous.rew"
+    spec.write_text(CHEETAH + "\nfamily cont = perturb(run, loguniform(0.25, 4.0))\n"
+                    "family speeds = sample(run_at, v ~ uniform(0, 12))\n")
+    code, report = validate_json(spec, capsys, steps=200)
+    cont, speeds = report["families"][-2:]
+    assert code == 0
+    assert (cont["size"], cont["evaluated"], speeds["kind"]) == (None, 257, "sample")
