@@ -14,7 +14,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from rewardlang.codegen.lower import ELEMENTWISE, Shapes, call_parts
-from rewardlang.codegen.tolerance import DEFAULT_VALUE_AT_MARGIN, tolerance
+from rewardlang.codegen.tolerance import DEFAULT_VALUE_AT_MARGIN, sigmoid_scale, tolerance
 from rewardlang.diagnostics import SpecError, error
 from rewardlang.ast import Span
 
@@ -158,8 +158,11 @@ class Emitter:
         vam = bound.get("value_at_margin", ("num", DEFAULT_VALUE_AT_MARGIN))
         sigmoid = bound["sigmoid"][1] if "sigmoid" in bound else "gaussian"
         parts = [self.expanded(n, shape) for n in (x, lo, hi, margin)]
+        scale = ""
+        if vam[0] == "num":
+            scale = f", scale={literal(float(sigmoid_scale(np, np.float64(vam[1]), sigmoid)))}"
         return (f"tolerance(xp, {', '.join(parts)}, {sigmoid!r}, "
-                f"{self.expanded(vam, shape)})")
+                f"{self.expanded(vam, shape)}{scale})")
 
 
 def _literal(node: tuple) -> bool:

@@ -16,43 +16,62 @@ SIGMOIDS = ("gaussian", "hyperbolic", "long_tail", "reciprocal", "cosine", "line
 DEFAULT_VALUE_AT_MARGIN = 0.1
 
 
-def _sigmoid(xp, d, value_at_1, kind):
-    """1 at d == 0, value_at_1 at d == 1; d >= 0 here."""
+def sigmoid_scale(xp, value_at_1, kind: str):
+    """The factor that puts `value_at_1` at distance 1 (dm_control's `scale`, same formulas)."""
     if kind == "gaussian":
-        scale = xp.sqrt(-2 * xp.log(value_at_1))
-        return xp.exp(-0.5 * (d * scale) ** 2)
+        return xp.sqrt(-2 * xp.log(value_at_1))
     if kind == "hyperbolic":
-        scale = xp.arccosh(1 / value_at_1)
-        return 1 / xp.cosh(d * scale)
+        return xp.arccosh(1 / value_at_1)
     if kind == "long_tail":
-        scale = xp.sqrt(1 / value_at_1 - 1)
-        return 1 / ((d * scale) ** 2 + 1)
+        return xp.sqrt(1 / value_at_1 - 1)
     if kind == "reciprocal":
-        scale = 1 / value_at_1 - 1
-        return 1 / (abs(d) * scale + 1)
+        return 1 / value_at_1 - 1
     if kind == "cosine":
-        scale = xp.arccos(2 * value_at_1 - 1) / np.pi
-        scaled = d * scale
-        return xp.where(abs(scaled) < 1, (1 + xp.cos(np.pi * scaled)) / 2, 0.0)
+        return xp.arccos(2 * value_at_1 - 1) / np.pi
     if kind == "linear":
-        scaled = d * (1 - value_at_1)
-        return xp.where(abs(scaled) < 1, 1 - scaled, 0.0)
+        return 1 - value_at_1
     if kind == "quadratic":
-        scaled = d * xp.sqrt(1 - value_at_1)
-        return xp.where(abs(scaled) < 1, 1 - scaled ** 2, 0.0)
+        return xp.sqrt(1 - value_at_1)
     if kind == "tanh_squared":
-        scale = xp.arctanh(xp.sqrt(1 - value_at_1))
-        return 1 - xp.tanh(d * scale) ** 2
+        return xp.arctanh(xp.sqrt(1 - value_at_1))
     raise ValueError(f"unknown sigmoid {kind!r}")
 
 
+def _sigmoid(xp, d, scale, kind):
+    """1 at d == 0, value_at_1 at d == 1; d >= 0 here."""
+    scaled = d * scale
+    if kind == "gaussian":
+        return xp.exp(-0.5 * scaled ** 2)
+    if kind == "hyperbolic":
+        return 1 / xp.cosh(scaled)
+    if kind == "long_tail":
+        return 1 / (scaled ** 2 + 1)
+    if kind == "reciprocal":
+        return 1 / (abs(d) * scale + 1)
+    if kind == "cosine":
+        return xp.where(abs(scaled) < 1, (1 + xp.cos(np.pi * scaled)) / 2, 0.0)
+    if kind == "linear":
+        return xp.where(abs(scaled) < 1, 1 - scaled, 0.0)
+    if kind == "quadratic":
+        return xp.where(abs(scaled) < 1, 1 - scaled ** 2, 0.0)
+    return 1 - xp.tanh(scaled) ** 2  # tanh_squared
+
+
 def tolerance(xp, x, lower, upper, margin=0.0, sigmoid="gaussian",
-              value_at_margin=DEFAULT_VALUE_AT_MARGIN):
-    """1 inside [lower, upper], decaying by `sigmoid` outside to `value_at_margin` at `margin`."""
+              value_at_margin=DEFAULT_VALUE_AT_MARGIN, scale=None):
+    """1 inside [lower, upper], decaying by `sigmoid` outside to `value_at_margin` at `margin`.
+
+    `scale` may be precomputed (code generation does, for a constant value_at_margin).
+    """
     in_bounds = (lower <= x) & (x <= upper)
-    if isinstance(margin, (int, float)) and margin == 0:
+    static_margin = isinstance(margin, (int, float))
+    if static_margin and margin == 0:
         return xp.where(in_bounds, 1.0, 0.0)
+    if scale is None:
+        scale = sigmoid_scale(xp, value_at_margin, sigmoid)
     distance = xp.where(in_bounds, 0.0, xp.where(x < lower, lower - x, x - upper))
+    if static_margin:
+        return xp.where(in_bounds, 1.0, _sigmoid(xp, distance / margin, scale, sigmoid))
     positive = margin > 0
-    soft = _sigmoid(xp, distance / xp.where(positive, margin, 1.0), value_at_margin, sigmoid)
+    soft = _sigmoid(xp, distance / xp.where(positive, margin, 1.0), scale, sigmoid)
     return xp.where(in_bounds, 1.0, xp.where(positive, soft, 0.0))
