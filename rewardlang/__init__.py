@@ -5,6 +5,14 @@
 """
 
 from rewardlang.loader import load, loads
-from rewardlang.compiler import compile
 
 __all__ = ["load", "loads", "compile"]
+
+
+def __getattr__(name: str):
+    """`compile` is imported on first use: it pulls in JAX, which `rewardlang check` never needs."""
+    if name == "compile":
+        from rewardlang.compiler import compile
+
+        return compile
+    raise AttributeError(f"module 'rewardlang' has no attribute {name!r}")
