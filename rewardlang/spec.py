@@ -68,8 +68,9 @@ class Slot:
     """One coefficient slot of a reward's top-level combination: `coefficient * body` in a `sum`,
     `body ^ coefficient` in a `prod`. `perturb` multiplies each coefficient by its own Delta_i.
 
-    An argument without a literal number coefficient (`effort`, `k * effort`) has coefficient 1 and
-    is its own body. `interval` is the body's proven range.
+    Coefficients are constant expressions (`-0.1`, `1 / 3`); an argument without one (`effort`,
+    `k * effort` with a param k) has coefficient 1 and is its own body. `interval` is the body's
+    proven range.
     """
 
     coefficient: float

@@ -119,7 +119,8 @@ def test_sum_weights_and_prod_exponents():
         [1.0, -0.1, 2.0, -1.0, 0.25],
     )
     assert slots_of("reward r = prod(standing ^ 2, standing)") == ("prod", [2.0, 1.0])
-    assert slots_of("reward r = sum(k * standing, (0.5 * 2) * speed)") == ("sum", [1.0, 1.0])
+    assert slots_of("reward r = sum(k * standing, (0.5 * 3) * speed, 1 / 4 * speed)") == ("sum", [1.0, 1.5, 0.25])
+    assert slots_of("reward r = prod(standing ^ k, standing ^ (1 / 2))") == ("prod", [1.0, 0.5])
     assert slots_of("reward r = sum(k)") == ("sum", [1.0])
     assert slots_of("reward r = sum(standing)") is None  # one argument of unknown shape may be a vector
 

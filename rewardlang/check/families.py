@@ -15,7 +15,7 @@ from rewardlang.check.builtins import suggest
 from rewardlang.check.declarations import constant, inside, instance
 from rewardlang.check.intervals import fmt
 from rewardlang.check.scope import Scope
-from rewardlang.check.static import number_literal
+from rewardlang.check.static import NotStatic, evaluate
 from rewardlang.diagnostics import Diagnostic, error
 from rewardlang.spec import (
     Combination,
@@ -56,27 +56,40 @@ def slots(expr, interval_of, shape_of) -> Combination | None:
 
 
 def _weighted(arg) -> tuple[float, ast.Expr]:
-    if isinstance(arg, ast.UnaryOp) and arg.op == "-" and number_literal(arg) is None:
+    """`w * t`, `t * w`, `t / w`, `-t`: a constant weight w (numbers and constants only)."""
+    if isinstance(arg, ast.UnaryOp) and arg.op == "-" and _coefficient(arg) is None:
         w, body = _weighted(arg.operand)
         return -w, body
     if isinstance(arg, ast.BinOp) and arg.op == "*":
         for c, body in ((arg.left, arg.right), (arg.right, arg.left)):
-            w = number_literal(c)
+            w = _coefficient(c)
             if w is not None:
                 return w, body
     if isinstance(arg, ast.BinOp) and arg.op == "/":
-        w = number_literal(arg.right)
+        w = _coefficient(arg.right)
         if w:
             return 1.0 / w, arg.left
     return 1.0, arg
 
 
 def _powered(arg) -> tuple[float, ast.Expr]:
+    """`t ^ e` with a constant exponent e."""
     if isinstance(arg, ast.BinOp) and arg.op == "^":
-        e = number_literal(arg.right)
+        e = _coefficient(arg.right)
         if e is not None:
             return e, arg.left
     return 1.0, arg
+
+
+def _coefficient(e) -> float | None:
+    """The value of a finite constant expression (`2`, `-0.1`, `1 / 3`); None if it reads a name."""
+    if isinstance(e, (ast.String, ast.Tuple, ast.Vector)):
+        return None
+    try:
+        value = evaluate(e)
+    except NotStatic:
+        return None
+    return value if math.isfinite(value) else None
 
 
 @dataclass

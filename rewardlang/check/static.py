@@ -113,11 +113,3 @@ def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, flo
     choices = [sorted({ranges[n][0], ranges[n][1]}) for n in names]
     return [dict(zip(names, combo)) for combo in itertools.product(*choices)]
 
-
-def number_literal(e) -> float | None:
-    """The value of a literal number, possibly negated (`2`, `-0.1`); None for anything else."""
-    if isinstance(e, ast.Number):
-        return e.value
-    if isinstance(e, ast.UnaryOp) and isinstance(e.operand, ast.Number):
-        return -e.operand.value if e.op == "-" else e.operand.value
-    return None
