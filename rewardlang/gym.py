@@ -4,7 +4,7 @@
     obs, reward, terminated, truncated, info = env.step(action)   # reward: the spec's nominal
     info["reward_terms"], info["stored"], info["psi"], info["family_rewards"]
 
-    env = VectorRewardView(gymnasium.make("Hopper-v5"), "specs/gym/hopper.rew")
+    env = VectorRewardView(gymnasium.make("Hopper-v5"), "specs/gym/hopper.rew")  # or vector_reward=True
     obs, r_vec, ... = env.step(action)      # MO-Gymnasium style: one entry per term of the sum
     env.unwrapped.reward_space, env.reward_weights    # r_vec @ reward_weights == nominal reward
 
@@ -33,9 +33,15 @@ class RewardSpecWrapper(gymnasium.Wrapper):
     `stored` (the per-step vector the replay would keep) and `psi` (the nominal parameters).
     With `family=` a finite family's name, `family_rewards` holds every member's reward (row 0 is
     the nominal), so counterfactual rewards come for free on the same step.
+
+    With `vector_reward=True` (or `VectorRewardView`) the reward is instead the vector of a linear
+    spec's terms (`sum(w * t, ...)`), MO-Gymnasium style: one unweighted entry per term,
+    `reward_space` bounding each by its term's proven static range, `reward_weights` the nominal
+    weights, so `reward @ reward_weights` is the spec's nominal reward.
     """
 
-    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0):
+    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0,
+                 vector_reward: bool = False):
         import rewardlang
         from rewardlang.bindings import bind
 
@@ -50,6 +56,17 @@ class RewardSpecWrapper(gymnasium.Wrapper):
             self._members = self.compiled.family(family).members
             if self._members is None:
                 raise ValueError(f"family '{family}' is continuous: family_rewards needs a finite family")
+        self.reward_terms: tuple[str, ...] = ()
+        if vector_reward:
+            self._vector_view()
+
+    def _vector_view(self) -> None:
+        self.reward_terms, weights = zip(*linear_terms(self.reward_spec))
+        self.reward_weights = np.asarray(weights, dtype=np.float32)
+        lo, hi = zip(*(self.reward_spec.terms[t].interval for t in self.reward_terms))
+        self.reward_space = gymnasium.spaces.Box(np.asarray(lo, np.float32), np.asarray(hi, np.float32))
+        self.unwrapped.reward_space = self.reward_space
+        self.reward_dim = len(self.reward_terms)
 
     def _check_env(self, env: gymnasium.Env) -> None:
         ref = self.reward_spec.env
@@ -69,35 +86,22 @@ class RewardSpecWrapper(gymnasium.Wrapper):
         signals = self._bound.observe(action, obs, info)
         stored = self.compiled.store(signals)
         psi = self.compiled.nominal_psi
-        info = dict(info, env_reward=env_reward, stored=stored, psi=psi,
-                    reward_terms={k: np.asarray(v) for k, v in self.compiled.term_values(signals).items()})
+        terms = {k: np.asarray(v) for k, v in self.compiled.term_values(signals).items()}
+        info = dict(info, env_reward=env_reward, stored=stored, psi=psi, reward_terms=terms)
         if self._members is not None:
             info["family_rewards"] = self.compiled.reward_np(self._members, stored)
-        reward = float(self.compiled.reward_np(psi, stored))
+        if self.reward_terms:
+            reward = np.array([np.sum(terms[t]) for t in self.reward_terms], dtype=np.float32)
+        else:
+            reward = float(self.compiled.reward_np(psi, stored))
         return obs, reward, terminated, truncated, info
 
 
 class VectorRewardView(RewardSpecWrapper):
-    """The reward vector of a linear spec (`sum(w * t, ...)`): one unweighted entry per term.
+    """`RewardSpecWrapper(..., vector_reward=True)`: the MO-Gymnasium style reward vector."""
 
-    `reward_space` bounds each entry by its term's proven static range; `reward_weights` are the
-    nominal weights, so `reward @ reward_weights` is the spec's nominal reward.
-    """
-
-    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, seed: int = 0):
-        super().__init__(env, spec, seed=seed)
-        self.reward_terms, weights = zip(*linear_terms(self.reward_spec))
-        self.reward_weights = np.asarray(weights, dtype=np.float32)
-        lo, hi = zip(*(self.reward_spec.terms[t].interval for t in self.reward_terms))
-        self.reward_space = gymnasium.spaces.Box(np.asarray(lo, np.float32), np.asarray(hi, np.float32))
-        self.unwrapped.reward_space = self.reward_space
-        self.reward_dim = len(self.reward_terms)
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        terms = info["reward_terms"]
-        vector = np.array([np.sum(terms[t]) for t in self.reward_terms], dtype=np.float32)
-        return obs, vector, terminated, truncated, info
+    def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0):
+        super().__init__(env, spec, family=family, seed=seed, vector_reward=True)
 
 
 def linear_terms(spec: Spec) -> list[tuple[str, float]]:

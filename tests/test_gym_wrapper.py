@@ -58,3 +58,11 @@ def test_wrong_env_or_nonlinear_spec_is_a_spec_error():
                             'term fwd = vx\nreward r = prod(abs(fwd) ^ 1.0)\n')
     with pytest.raises(SpecError):
         VectorRewardView(gymnasium.make("HalfCheetah-v5"), spec)
+
+
+def test_vector_reward_flag_is_the_view():
+    env = RewardSpecWrapper(gymnasium.make("Ant-v5"), SPECS / "ant.rew", vector_reward=True)
+    env.reset(seed=2)
+    _, vector, _, _, info = env.step(env.action_space.sample())
+    assert env.reward_terms == ("forward", "healthy", "control_cost", "contact_cost")
+    assert abs(float(vector @ env.reward_weights) - info["env_reward"]) <= 1e-5
