@@ -290,6 +290,11 @@ class _Builder(Transformer):
     def call(self, meta, c):
         func, *rest = c
         items = rest[0] if rest else ()
+        for before, item in zip(items, items[1:]):
+            if isinstance(before, ast.Keyword) and not isinstance(item, ast.Keyword):
+                self.diagnostics.append(
+                    error("E002", "positional argument after a keyword argument", item.span, "put it first")
+                )
         args = tuple(a for a in items if not isinstance(a, ast.Keyword))
         kwargs = tuple(a for a in items if isinstance(a, ast.Keyword))
         return ast.Call(func, args, kwargs, self._s(meta))

@@ -151,6 +151,11 @@ def test_unexpected_token_names_what_was_expected():
     assert d.message == "unexpected '='" and d.hint == "expected a name"
 
 
+def test_positional_argument_after_keyword():
+    d = syntax_error("term a = tolerance(x, margin=1, (0, 1))")
+    assert (d.code, d.span.col) == ("E002", 33)
+
+
 def test_unexpected_end_of_input():
     d = syntax_error("term a = tolerance(x,\n")
     assert (d.code, d.span.line) == ("E003", 1)
