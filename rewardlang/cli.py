@@ -76,7 +76,7 @@ def compile_(
 @app.command()
 def validate(
     spec: Path = typer.Argument(..., help="A .rew file."),
-    steps: int = typer.Option(2000, "--steps", help="Env steps to roll."),
+    steps: int = typer.Option(2000, "--steps", min=1, help="Env steps to roll."),
     seed: int = typer.Option(0, "--seed"),
     json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write a member-correlation heatmap PNG."),
