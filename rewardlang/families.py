@@ -62,7 +62,8 @@ def _uniforms(key, n: int, m: int, stratified: bool) -> jax.Array:
 
 
 def perturbation_sampler(kind: S.PerturbFamily, m: int):
-    """`draw(key, n) -> (log_delta (n, m), cond (n, m))` for a perturbation distribution."""
+    """(draw, standardize) for a perturbation distribution over m coefficients:
+    `draw(key, n) -> (log_delta (n, m), cond (n, m))`, `standardize(log_delta) -> cond`."""
     if kind.dist == "lognormal":
         sigma = float(kind.sigma)
 

@@ -55,7 +55,7 @@ def test_design_example_compiles_with_expected_layouts():
     labels = [s.label for s in c.stored.slots]
     # hop's exponents vary: its two terms; stand_at's target varies: the signal it reads
     assert labels == ["standing", "hopping", "height"]
-    assert c.stored.size == 3
+    assert c.stored.size == 3 and c.stored["height"].slice == slice(2, 3)
     assert [s.label for s in c.psi_slots] == ["selector", "stand_at.h", "hop.e[standing]",
                                              "hop.e[hopping]"]
     assert c.family("prc").size == 1024 and c.family("height").size == 9

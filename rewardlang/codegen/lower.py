@@ -50,14 +50,6 @@ def contains(node: tuple, tag: str) -> bool:
     return node[0] == tag or any(contains(c, tag) for c in children(node))
 
 
-def substitute(node: tuple, fn: Callable[[tuple], tuple | None]) -> tuple:
-    """Rewrite bottom-up: `fn` returns a replacement for a node, or None to keep it."""
-    out = fn(node)
-    if out is not None:
-        return out
-    return rebuild(node, (substitute(c, fn) for c in children(node)))
-
-
 def _fail(msg: str, span, code="E309") -> SpecError:
     return SpecError([error(code, msg, span)])
 
