@@ -184,6 +184,13 @@ def test_interval_facts():
     assert interval("k * standing", "param k = 1 in [0.5, 2]\n") == (0.0, 2.0)
 
 
+def test_where_narrows_a_compared_name_in_each_branch():
+    assert interval("where(speed > 0, log(speed), sqrt(-speed))")[1] == math.inf  # no E501, no E502
+    assert interval("where(0 <= speed, sqrt(speed), 0)") == (0.0, math.inf)
+    assert interval("where(speed < 1, 1, speed)") == (1.0, math.inf)
+    assert "E501" in codes(PREAMBLE + "term t = where(speed > -1, sqrt(speed), 0)\nreward r = sum(t)")
+
+
 def test_declared_signal_ranges_bound_the_analysis():
     text = "signal c = physics.pole_angle_cosine() in [-1, 1]\nterm up = mean((c + 1) / 2)\nreward r = prod(up ^ 1.0)\nfamily f = perturb(r, loguniform(0.25, 4.0))\n"
     spec = loads(text)

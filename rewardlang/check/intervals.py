@@ -226,8 +226,35 @@ class IntervalChecker:
             return (min(m[0], hi[0]), min(m[1], hi[1]))
         if fname == "where":
             self.interval(args["cond"])
-            return hull(self.interval(args["a"]), self.interval(args["b"]))
+            then_names, else_names = self.narrowed(args["cond"])
+            return hull(
+                IntervalChecker(then_names, self.shapes, self.out).interval(args["a"]),
+                IntervalChecker(else_names, self.shapes, self.out).interval(args["b"]),
+            )
         return self.unary(e, fname, self.interval(args["x"]), args["x"])
+
+    def narrowed(self, cond) -> tuple[dict, dict]:
+        """Names as each branch of `where(x > c, a, b)` sees them: x > c in a, x <= c in b.
+
+        Only a comparison of a name with a constant narrows, so `where(x > 0, sqrt(x), 0)` is proven
+        safe; anything else leaves both branches with the unnarrowed intervals.
+        """
+        if not (isinstance(cond, ast.BinOp) and cond.op in _FLIP):
+            return self.names, self.names
+        op, name, bound = cond.op, cond.left, cond.right
+        if not isinstance(name, ast.Name):
+            op, name, bound = _FLIP[op], cond.right, cond.left
+        c = _constant(bound)
+        if not isinstance(name, ast.Name) or name.id not in self.names or c is None or math.isnan(c):
+            return self.names, self.names
+        lo, hi = self.names[name.id]
+        above = (max(lo, math.nextafter(c, math.inf) if op in (">", "<=") else c), hi)
+        below = (lo, min(hi, c if op in (">", "<=") else math.nextafter(c, -math.inf)))
+        then_iv, else_iv = (above, below) if op in (">", ">=") else (below, above)
+        branches = []
+        for iv in (then_iv, else_iv):
+            branches.append(self.names | {name.id: iv} if iv[0] <= iv[1] else self.names)
+        return branches[0], branches[1]
 
     def unary(self, e: ast.Call, fname: str, a: Interval, x) -> Interval:
         if fname == "abs":
@@ -270,6 +297,9 @@ class IntervalChecker:
         top = _times(max(abs(a[0]), abs(a[1])), math.sqrt(n) if n is not None else math.inf)
         low = 0.0 if contains_zero(a) else _times(min(abs(a[0]), abs(a[1])), math.sqrt(n or 1))
         return (low, top)
+
+
+_FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
 
 
 def _constant(e) -> float | None:
