@@ -77,7 +77,7 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
         report.terms.append(_term_row(name, values, spec.terms[name].interval, report))
     rewards = {}
     for name in compiled.families:
-        row, labels, member_rewards = _family(spec, compiled, name, stored, nominal, seed, report)
+        row, labels, member_rewards = _family(spec, compiled, name, stored, seed, report)
         report.families.append(row)
         rewards[name] = (labels, member_rewards)
     return report, rewards
@@ -97,7 +97,7 @@ def _term_row(name, values, interval, report) -> dict:
     return row
 
 
-def _family(spec, compiled, name, stored, nominal, seed, report):
+def _family(spec, compiled, name, stored, seed, report):
     fam = compiled.family(name)
     if fam.members is not None:
         psi, labels = fam.members, list(fam.labels)
