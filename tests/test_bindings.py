@@ -131,3 +131,9 @@ def test_loading_a_spec_reports_unknown_sources_with_carets():
     (diag,) = [d for d in info.value.diagnostics if d.is_error]
     assert render(diag, text).splitlines()[0] == \
         "x.rew:2:12: error[E802]: dm_control.suite.hopper.Physics has no method 'heigth'"
+
+
+def test_gym_binding_of_a_discrete_env():
+    b = bind(EnvRef("gym", ("CartPole-v1",), Span.unknown()))
+    assert (b.obs_shape, b.action_shape, b.action_low, b.action_high) == ((4,), (), 0.0, 1.0)
+    assert error_of(b, "data.qpos").message == "CartPole-v1 is not a MuJoCo env: it has no data.*"

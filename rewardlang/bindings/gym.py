@@ -11,6 +11,7 @@ Sources (all read right after each `env.step`):
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 
 from rewardlang import ast
@@ -21,13 +22,18 @@ _BUILTINS = ("action", "obs", "next_obs", "info", "data")
 
 
 def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
-    import gymnasium
-
     if len(args) != 1:
         raise fail(E_UNKNOWN_ENV, "gym(...) takes one environment id", span, 'e.g. env gym("HalfCheetah-v5")')
     if args[0] not in gymnasium.envs.registry:
         raise fail(E_UNKNOWN_ENV, f"unknown gymnasium environment '{args[0]}'", span,
                    choices_hint(args[0], gymnasium.envs.registry, "environments"))
+
+
+def action_bounds(space) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds, or 0 .. n-1 for a Discrete space."""
+    if isinstance(space, gymnasium.spaces.Discrete):
+        return np.float64(space.start), np.float64(space.start + space.n - 1)
+    return np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
 
 
 def flat(obs) -> np.ndarray:
@@ -38,8 +44,6 @@ class GymEnv(BoundEnv):
     """One gymnasium env; `env` wraps an existing instance (the user-facing wrapper does that)."""
 
     def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None) -> None:
-        import gymnasium
-
         super().__init__()
         self.raw = env if env is not None else gymnasium.make(env_id)
         self._seed = seed
@@ -48,10 +52,10 @@ class GymEnv(BoundEnv):
         self._action = np.zeros(self.raw.action_space.shape)
 
     def probe(self) -> "GymEnv":
-        """Reset and take one mid-range step, so that info keys and data fields are real."""
+        """Reset and take one step (mid-range, or action 0), so that info keys and data are real."""
         self.reset()
-        space = self.raw.action_space
-        self.step((np.asarray(space.low) + np.asarray(space.high)) / 2)
+        low, high = action_bounds(self.raw.action_space)
+        self.step(((low + high) / 2).astype(self.raw.action_space.dtype))
         return self
 
     def reset(self, seed: int | None = None) -> np.ndarray:
@@ -126,10 +130,8 @@ class GymBinding(Binding):
         probe = GymEnv(env_id, seed=0).probe()
         super().__init__(probe)
         self.id = env_id
-        space = probe.raw.action_space
-        self.action_shape = tuple(space.shape)
-        self.action_low = np.asarray(space.low, dtype=np.float64)
-        self.action_high = np.asarray(space.high, dtype=np.float64)
+        self.action_shape = tuple(probe.raw.action_space.shape)
+        self.action_low, self.action_high = action_bounds(probe.raw.action_space)
         self.obs_shape = tuple(flat(probe.raw.observation_space.sample()).shape)
 
     def _new_env(self, seed: int) -> GymEnv:
