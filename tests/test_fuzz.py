@@ -93,7 +93,9 @@ def test_random_token_soup_fails_cleanly(text):
 # --- well-formed files with random expressions: reach the type, interval and family checks ------
 
 LEAVES = st.one_of(
-    st.sampled_from(["height", "speed", "u", "t0", "k", "h", "inf", "pi", "[1, -2]", "'linear'", "(0, 1)"]),
+    st.sampled_from(
+        ["height", "speed", "u", "t0", "k", "h", "inf", "pi", "[1, -2]", "(speed > 0)", "'linear'", "(0, 1)"]
+    ),
     st.sampled_from(["0", "1", "-1", "0.5", "2", "1e300", "1e-300", "3"]),
 )
 FUNCTIONS = ["abs", "sqrt", "exp", "log", "cos", "sin", "tanh", "mean", "norm", "sum", "prod", "min", "max"]
