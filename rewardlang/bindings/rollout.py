@@ -27,8 +27,12 @@ def random_rollout(binding: Binding, env: BoundEnv, steps: int, seed: int, repea
     rows, rewards, owner = [], [], []
     env.reset(seed=seed)
     episodes = 1
+    discrete = binding.action_shape == ()  # a gymnasium Discrete space: actions low .. high
     for i in range(steps):
-        action = rng.uniform(binding.action_low, binding.action_high)
+        if discrete:
+            action = int(rng.integers(binding.action_low, binding.action_high + 1))
+        else:
+            action = rng.uniform(binding.action_low, binding.action_high)
         for _ in range(repeat):
             step = env.step(action)
             rows.append(step.signals)
