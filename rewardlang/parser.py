@@ -22,7 +22,9 @@ from rewardlang.ast import Span
 from rewardlang.diagnostics import Diagnostic, SpecError, error
 
 MAX_DEPTH = 120
+MAX_SYNTAX_ERRORS = 20
 DECL_KEYWORDS = ("env", "signal", "term", "param", "reward", "nominal", "family")
+_DECL_START = re.compile(r"^[ \t]*(%s)\b" % "|".join(DECL_KEYWORDS), re.M)
 
 
 @lru_cache(maxsize=1)
@@ -32,17 +34,45 @@ def _lark() -> Lark:
 
 
 def parse(text: str, path: str = "<string>") -> ast.Module:
-    """Parse a whole `.rew` file; raises `SpecError` on a syntax error or too-deep nesting."""
-    try:
-        tree = _lark().parse(text)
-    except UnexpectedInput as exc:
-        raise SpecError([_syntax_diagnostic(exc, text, path)], text) from None
+    """Parse a whole `.rew` file; raises `SpecError` on syntax errors or too-deep nesting."""
+    tree = _parse_tree(text, path)
     _check_depth(tree, path, text)
     builder = _Builder(path)
     module = builder.transform(tree)
     if builder.diagnostics:
         raise SpecError(builder.diagnostics, text)
     return module
+
+
+def _parse_tree(text: str, path: str) -> Tree:
+    """The lark tree, or a SpecError with every syntax error found.
+
+    After an error, parsing resumes at the next line that starts a declaration (the text before it
+    blanked, so positions stay true), up to `MAX_SYNTAX_ERRORS` errors.
+    """
+    found, source, resume = [], text, 0
+    while True:
+        try:
+            tree = _lark().parse(source)
+        except UnexpectedInput as exc:
+            found.append(_syntax_diagnostic(exc, text, path))
+            resume = _next_declaration(text, max(found[-1].span.start, resume + 1))
+            if resume is None or len(found) == MAX_SYNTAX_ERRORS:
+                raise SpecError(found, text) from None
+            source = re.sub(r"[^\n]", " ", text[:resume]) + text[resume:]
+            continue
+        if found:
+            raise SpecError(found, text)
+        return tree
+
+
+def _next_declaration(text: str, offset: int) -> int | None:
+    """The offset of the first declaration keyword at or after `offset` that begins a line."""
+    line_start = text.rfind("\n", 0, offset) + 1
+    for match in _DECL_START.finditer(text, line_start):
+        if match.start(1) >= offset:
+            return match.start(1)
+    return None
 
 
 # --- spans -----------------------------------------------------------------------------------

@@ -151,6 +151,13 @@ def test_unexpected_token_names_what_was_expected():
     assert d.message == "unexpected '='" and d.hint == "expected a name"
 
 
+def test_parsing_resumes_at_the_next_declaration():
+    text = "term a = 1 +\nterm b = 2\nterm c = (3\n  * 4\nreward r = $\nterm d = 5\n"
+    with pytest.raises(SpecError) as info:
+        parse(text)
+    assert [(d.code, d.span.line) for d in info.value.diagnostics] == [("E002", 2), ("E002", 5), ("E001", 5)]
+
+
 def test_positional_argument_after_keyword():
     d = syntax_error("term a = tolerance(x, margin=1, (0, 1))")
     assert (d.code, d.span.col) == ("E002", 33)
