@@ -41,28 +41,11 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     intervals: dict = dict(ranges) | signal_intervals | declared
     terms = {}
     for name in _term_order(scope, deps):
-        decl = scope.terms[name]
-        shapes[name] = ShapeChecker(shapes, ranges, out).shape(decl.expr)
-        intervals[name] = IntervalChecker(intervals, ShapeChecker(shapes, ranges, []), out).interval(
-            decl.expr
-        )
-        terms[name] = TermDef(name, decl.expr, shapes[name], intervals[name], decl.span)
-    rewards = {}
-    for name, decl in scope.rewards.items():
-        rparams = reward_params[name]
-        local_ranges = ranges | {p.name: (p.low, p.high) for p in rparams}
-        local_shapes = shapes | {p.name: () for p in rparams}
-        local_intervals = intervals | {p.name: (p.low, p.high) for p in rparams}
-        shape_checker = ShapeChecker(local_shapes, local_ranges, out)
-        check_reward_scalar(name, decl.expr, shape_checker.shape(decl.expr), out)
-        quiet_shapes = ShapeChecker(local_shapes, local_ranges, [])
-        interval = IntervalChecker(local_intervals, quiet_shapes, out).interval(decl.expr)
-        combination = slots(
-            decl.expr,
-            IntervalChecker(local_intervals, quiet_shapes, []).interval,
-            quiet_shapes.shape,
-        )
-        rewards[name] = RewardDef(name, rparams, decl.expr, interval, decl.span, combination)
+        terms[name] = _term(scope.terms[name], shapes, intervals, ranges, out)
+    rewards = {
+        name: _reward(decl, reward_params[name], shapes, intervals, ranges, out)
+        for name, decl in scope.rewards.items()
+    }
     _stop(out, source)
 
     nominal = declarations.nominal(scope, rewards, params, path, out)
@@ -91,6 +74,28 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
         families=families,
         warnings=tuple(sorted(out, key=lambda d: (d.span.line, d.span.col))),
     )
+
+
+def _term(decl: ast.TermDecl, shapes: dict, intervals: dict, ranges: dict, out: list) -> TermDef:
+    """Check a term; record its shape and interval for the terms and rewards that use it."""
+    shapes[decl.name] = ShapeChecker(shapes, ranges, out).shape(decl.expr)
+    quiet_shapes = ShapeChecker(shapes, ranges, [])
+    intervals[decl.name] = IntervalChecker(intervals, quiet_shapes, out).interval(decl.expr)
+    return TermDef(decl.name, decl.expr, shapes[decl.name], intervals[decl.name], decl.span)
+
+
+def _reward(
+    decl: ast.RewardDecl, params: tuple, shapes: dict, intervals: dict, ranges: dict, out: list
+) -> RewardDef:
+    """Check a reward in the scope of its own parameters: a scalar, with its interval and slots."""
+    ranges = ranges | {p.name: (p.low, p.high) for p in params}
+    shapes = shapes | {p.name: () for p in params}
+    intervals = intervals | {p.name: (p.low, p.high) for p in params}
+    check_reward_scalar(decl.name, decl.expr, ShapeChecker(shapes, ranges, out).shape(decl.expr), out)
+    quiet_shapes = ShapeChecker(shapes, ranges, [])
+    interval = IntervalChecker(intervals, quiet_shapes, out).interval(decl.expr)
+    combination = slots(decl.expr, IntervalChecker(intervals, quiet_shapes, []).interval, quiet_shapes.shape)
+    return RewardDef(decl.name, params, decl.expr, interval, decl.span, combination)
 
 
 def _stop(out: list[Diagnostic], source: str) -> None:
