@@ -119,7 +119,10 @@ def test_sum_weights_and_prod_exponents():
         [1.0, -0.1, 2.0, -1.0, 0.25],
     )
     assert slots_of("reward r = prod(standing ^ 2, standing)") == ("prod", [2.0, 1.0])
-    assert slots_of("reward r = sum(k * standing, (0.5 * 3) * speed, 1 / 4 * speed)") == ("sum", [1.0, 1.5, 0.25])
+    assert slots_of("reward r = sum(k * standing, (0.5 * 3) * speed, 1 / 4 * speed)") == (
+        "sum",
+        [1.0, 1.5, 0.25],
+    )
     assert slots_of("reward r = prod(standing ^ k, standing ^ (1 / 2))") == ("prod", [1.0, 0.5])
     assert slots_of("reward r = sum(k)") == ("sum", [1.0])
     assert slots_of("reward r = sum(standing)") is None  # one argument of unknown shape may be a vector
@@ -153,6 +156,15 @@ def test_broadcasting_and_reduction_shapes():
 def test_unknown_names_suggest_the_closest_visible_name():
     (d,) = [d for d in diagnostics(PREAMBLE + "reward r(hh: real in [0, 1]) = standin * h") if d.is_error][:1]
     assert (d.code, d.hint) == ("E201", "did you mean 'standing'?")
+
+
+def test_names_out_of_reach_say_where_they_live():
+    text = PREAMBLE + "reward r(h: real in [0, 1] = 0.5) = h * standing\nfamily g = set(r)\nterm t = {}\n"
+    hints = [d.hint for d in diagnostics(text.format("h * g")) if d.code == "E201"]
+    assert hints == [
+        "'h' is a parameter of reward 'r' and is visible only there",
+        "'g' is a family; expressions read signals, terms and params",
+    ]
 
 
 def test_unused_reward_parameter_is_a_warning():

@@ -111,7 +111,16 @@ class _Resolver:
                 )
             )
         else:
-            self.out.append(error("E201", f"unknown name '{n}'", e.span, suggest(n, self.visible())))
+            self.out.append(error("E201", f"unknown name '{n}'", e.span, self.unknown_hint(n)))
+
+    def unknown_hint(self, n: str) -> str | None:
+        """Say what the name is, if it exists where this expression cannot see it."""
+        if n in self.scope.families:
+            return f"'{n}' is a family; expressions read signals, terms and params"
+        owners = [r.name for r in self.scope.rewards.values() if any(p.name == n for p in r.params)]
+        if owners:
+            return f"'{n}' is a parameter of reward '{owners[0]}' and is visible only there"
+        return suggest(n, self.visible())
 
     def call(self, e: ast.Call) -> None:
         func = e.func
