@@ -93,7 +93,8 @@ def encode_spec(spec: S.Spec, seed: int) -> dict:
         "signals": [{"name": s.name, "expr": encode_expr(s.expr),
                      "shape": None if s.shape is None else list(s.shape)}
                     for s in spec.signals.values()],
-        "terms": [{"name": t.name, "expr": encode_expr(t.expr), "shape": list(t.shape),
+        "terms": [{"name": t.name, "expr": encode_expr(t.expr),
+                   "shape": None if t.shape is None else list(t.shape),
                    "interval": [number(x) for x in t.interval]} for t in spec.terms.values()],
         "params": [{"name": p.name, "nominal": number(p.nominal), "low": number(p.low),
                     "high": number(p.high)} for p in spec.params.values()],
