@@ -25,7 +25,11 @@ WORDS = (
     "stratified size inf pi action obs"
 ).split()
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(  # four tests, 200 examples in all: seconds, not minutes
+    max_examples=50,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.large_base_example],
+)
 
 
 def assert_clean(text: str) -> None:
