@@ -288,6 +288,8 @@ def test_perturb_options():
     assert "E606" in codes(base.format("loguniform(0.25, 4), size=0.5"))
     assert "E606" in codes(base.format("loguniform(0.25, 4), sizes=4"))
     assert "E604" in codes(base.format("lognormal(-1)"))
+    assert "E606" in codes(base.format("lognormal(0.3), size=2, size=3"))
+    assert "E606" in codes(base.format("lognormal(0.3), lognormal(0.2)"))
 
 
 def test_set_members_bind_parameters_with_defaults():

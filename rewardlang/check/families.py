@@ -190,15 +190,20 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
     if reward is None:
         return None
     dist_call = stratified = size = None
+    size_given = False
     for arg in decl.args[1:]:
         if isinstance(arg, ast.Call) and isinstance(arg.func, ast.Name):
             if dist_call is not None:
                 ctx.out.append(error("E606", "perturb takes one distribution", arg.span))
             dist_call = dist_call or arg
         elif isinstance(arg, ast.Name) and arg.id == "stratified":
+            if stratified is not None:
+                ctx.out.append(error("E606", "stratified is given twice", arg.span))
             stratified = arg
         elif isinstance(arg, ast.Keyword) and arg.name == "size":
-            size = _size(arg, ctx.out)
+            if size_given:
+                ctx.out.append(error("E606", "size is given twice", arg.span))
+            size, size_given = _size(arg, ctx.out), True
         elif isinstance(arg, ast.Keyword):
             ctx.out.append(
                 error("E606", f"perturb has no option '{arg.name}'", arg.span, suggest(arg.name, ["size"]))
