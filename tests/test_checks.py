@@ -336,6 +336,7 @@ def test_check_json_is_machine_readable():
     report = json.loads(ok.stdout)
     assert report["ok"] is True and {d["code"] for d in report["diagnostics"]} == {"W201"}
     assert report["ranges"]["terms"]["hopping"]["interval"] == [0.0, 1.0]
+    assert report["ranges"]["signals"]["u"] == {"shape": [4], "declared": None}
 
 
 def test_console_script_exit_code_for_a_spec_error():

@@ -43,6 +43,13 @@ def _number(x: float):
 
 def _ranges(spec: Spec) -> dict:
     return {
+        "signals": {
+            n: {
+                "shape": None if s.shape is None else list(s.shape),
+                "declared": None if s.range is None else [_number(v) for v in s.range],
+            }
+            for n, s in spec.signals.items()
+        },
         "terms": {
             n: {
                 "shape": None if t.shape is None else list(t.shape),
@@ -56,6 +63,7 @@ def _ranges(spec: Spec) -> dict:
 
 def _print_summary(spec: Spec, show_ranges: bool) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console(highlight=False, soft_wrap=True)
@@ -63,10 +71,15 @@ def _print_summary(spec: Spec, show_ranges: bool) -> None:
         f"{len(spec.signals)} signals, {len(spec.terms)} terms, {len(spec.rewards)} rewards, "
         f"{len(spec.families)} families"
     )
-    console.print(f"[green]ok[/green] {spec.path}: {counts}; nominal {_instance(spec.nominal)}")
+    console.print(
+        f"[green]ok[/green] {escape(str(spec.path))}: {counts}; nominal {escape(_instance(spec.nominal))}"
+    )
     if not show_ranges:
         return
     table = Table("kind", "name", "shape", "proven range")
+    for name, s in spec.signals.items():
+        declared = "declared " + _interval(s.range) if s.range else ""
+        table.add_row("signal", name, "unknown" if s.shape is None else str(s.shape), declared)
     for name, t in spec.terms.items():
         table.add_row("term", name, "unknown" if t.shape is None else str(t.shape), _interval(t.interval))
     for name, r in spec.rewards.items():
@@ -74,7 +87,7 @@ def _print_summary(spec: Spec, show_ranges: bool) -> None:
     console.print(table)
 
 
-def _interval(iv) -> str:
+def _interval(iv: tuple[float, float]) -> str:
     return f"[{iv[0]:g}, {iv[1]:g}]"
 
 
