@@ -1,9 +1,9 @@
 """Static checks: a parsed `ast.Module` -> a checked `spec.Spec`, or a `SpecError`.
 
 The stages run in order and stop after the first stage that finds errors, because each relies on
-the one before: names (every name means something), declarations (ranges and defaults), types,
-shapes and intervals (per definition, in dependency order), then the nominal and the families.
-All diagnostics of a stage are reported together.
+the one before: names (every name means something) together with the declarations themselves
+(env, ranges, defaults); types, shapes and intervals (per definition, in dependency order); then
+the nominal and the families. All diagnostics of a stage are reported together.
 """
 
 from __future__ import annotations
@@ -27,8 +27,6 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     deps, found = resolve(scope)
     out += found
     out += cycles(scope, deps)
-    _stop(out, source)
-
     env = declarations.env_ref(scope, out)
     params = declarations.param_defs(scope, out)
     declared = declarations.signal_ranges(scope, out)
