@@ -158,6 +158,11 @@ def test_unknown_names_suggest_the_closest_visible_name():
     assert (d.code, d.hint) == ("E201", "did you mean 'standing'?")
 
 
+def test_independent_errors_are_reported_together():
+    text = "param k = 5 in [0, 1]\nterm t = kk\nterm u = tt\nreward r = sum(t, u)\n"
+    assert [(d.code, d.span.line) for d in diagnostics(text)] == [("E402", 1), ("E201", 2), ("E201", 3)]
+
+
 def test_names_out_of_reach_say_where_they_live():
     text = PREAMBLE + "reward r(h: real in [0, 1] = 0.5) = h * standing\nfamily g = set(r)\nterm t = {}\n"
     hints = [d.hint for d in diagnostics(text.format("h * g")) if d.code == "E201"]
