@@ -206,10 +206,10 @@ def split_coefficient(arg: tuple, combiner: str) -> tuple[tuple, tuple]:
     if arg[0] == "neg":
         coef, base = split_coefficient(arg[2], combiner)
         return ("neg", None, coef), base
-    if arg[0] == "bin" and arg[1] == "*":
-        if is_constant(arg[2]):
+    if arg[0] == "bin" and arg[1] == "*":  # the factor without signals is the weight
+        if not contains(arg[2], "sig"):
             return arg[2], arg[3]
-        if is_constant(arg[3]):
+        if not contains(arg[3], "sig"):
             return arg[3], arg[2]
     return num(1.0), arg
 

@@ -134,21 +134,24 @@ def compile(spec: S.Spec, seed: int = 0) -> CompiledSpec:  # noqa: A001 - the la
         _reward_np=np_codegen.reward_function(list(enumerate(an.branches)), 0, slots, shape_of),
         _store=np_codegen.store_function(nodes, shape_of),
         _terms=np_codegen.values_function(term_nodes, shape_of) if term_nodes else None,
-        _contributions=_contributions(spec, an, shape_of),
+        _contributions=_contributions(spec, shape_of),
         _families=families,
     )
 
 
-def _contributions(spec: S.Spec, an: Analysis, shape_of):
+def _contributions(spec: S.Spec, shape_of):
     inst = spec.nominal
     tree = lower_nominal(spec, spec.rewards[inst.reward].expr, inst.reward, dict(inst.args))
     combo = combination(tree)
     if combo is None:
         return (), None
     combiner, args = combo
+    names = {("sig", s): s for s in spec.signals}
+    names |= {lower_nominal(spec, t.expr, None, dict(inst.args)): t.name
+              for t in reversed(spec.terms.values())}
     labels = []
     for arg in args:
-        label = render(split_coefficient(arg, combiner)[1], an.names.get)
+        label = render(split_coefficient(arg, combiner)[1], names.get)
         while label in labels:
             label += "'"
         labels.append(label)

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from typer.testing import CliRunner
 
 from rewardlang.cli import app
@@ -41,3 +43,36 @@ def test_compile_reports_spec_errors_and_usage_errors(tmp_path):
     assert result.exit_code == 1
     assert "bad.rew:3:12" in result.output
     assert runner.invoke(app, ["compile", str(tmp_path / "missing.rew")]).exit_code == 2
+
+
+def test_mutated_shipped_specs_compile_or_fail_with_diagnostics():
+    """Whatever the checker accepts, compile turns into functions or a SpecError, nothing else."""
+    import glob
+    import random
+    import re
+
+    import rewardlang
+    from rewardlang.diagnostics import SpecError
+    from rewardlang.loader import loads
+
+    token = re.compile(r'\s+|#[^\n]*|\d+(?:\.\d+)?(?:[eE][+-]?\d+)?|[A-Za-z_]\w*|"[^"\n]*"|\.\.|.')
+    numbers = "0 0.0 1e-320 1e308 .5 1 2 4 16 0.25 inf".split()
+    sources = [open(p).read() for p in sorted(glob.glob("specs/gym/*.rew"))]
+    rng = random.Random(0)
+    compiled = 0
+    for _ in range(40):
+        tokens = token.findall(rng.choice(sources))
+        nums = [k for k, t in enumerate(tokens) if t[:1].isdigit()]
+        for k in rng.sample(nums, min(2, len(nums))):
+            tokens[k] = rng.choice(numbers)
+        try:
+            spec = loads("".join(tokens), "mutated.rew")
+        except SpecError:
+            continue
+        try:
+            c = rewardlang.compile(spec)
+        except SpecError:
+            continue
+        c.reward_np(c.nominal_psi, np.zeros(c.stored.size, np.float32))
+        compiled += 1
+    assert compiled > 10
