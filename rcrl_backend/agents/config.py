@@ -91,7 +91,7 @@ class AgentConfig(BaseModel):
 
 PRESETS: dict[str, dict] = {
     "simbav2": {},
-    "cpu-small": {"critic_width": 256, "critic_blocks": 1, "batch_size": 128, "warmup_steps": 2000},
+    "cpu-small": {"critic_width": 256, "critic_blocks": 1, "batch_size": 128, "warmup_steps": 1000},
     "simbav2-rcrl-split": {"nominal_batch": 256, "conditioned_batch": 256},
 }
 

@@ -87,10 +87,16 @@ def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
     )
 
 
-def _policy(state, actor_params, obs, cond_feat, key, deterministic=False):
-    """Tanh-squashed Gaussian: action in (-1, 1) and its log-density (change of variables)."""
+def _policy(state, actor_params, obs, cond_feat, key):
+    """A sampled action of the tanh-Gaussian policy and its log-density."""
     net = _actor_net(state.cfg, state.action_dim)
     mean, log_std = net.apply({"params": actor_params}, _concat(obs, cond_feat))
+    return _squash(mean, log_std, key, False)
+
+
+def _squash(mean, log_std, key, deterministic):
+    """tanh(N(mean, std)): action in (-1, 1) and its log-density by the change of variables;
+    deterministic mode returns tanh(mean), what the reference's temperature 0 gives."""
     if deterministic:
         return jnp.tanh(mean), None
     noise = jax.random.normal(key, mean.shape)
@@ -108,12 +114,20 @@ def _critic_log_probs(cfg, params, obs, action, cond_feat):
     return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
 
 
-@partial(jax.jit, static_argnames="deterministic")
 def act(state: AgentState, obs, cond, key, deterministic: bool = False):
     """Actions in [-1, 1] for normalized observations (..., obs_dim); `cond` broadcasts over them
-    (an index or a standardized vector; ignored without conditioning)."""
-    feat = rcrl.features(state.cond, state.critic.get("embed"), cond, obs.shape[:-1])
-    return _policy(state, state.actor, obs, feat, key, deterministic)[0]
+    (an index or a standardized vector; ignored without conditioning). Only the actor's leaves
+    (and the embedding table) enter the jitted call, which keeps per-step dispatch cheap."""
+    return _act(state.actor, state.critic.get("embed"), obs, cond, key, state.cfg, state.cond,
+                state.action_dim, deterministic)
+
+
+@partial(jax.jit, static_argnums=(5, 6, 7, 8))
+def _act(actor, table, obs, cond, key, cfg, conditioning, action_dim, deterministic):
+    feat = rcrl.features(conditioning, table, cond, obs.shape[:-1])
+    net = _actor_net(cfg, action_dim)
+    mean, log_std = net.apply({"params": actor}, _concat(obs, feat))
+    return _squash(mean, log_std, key, deterministic)[0]
 
 
 @jax.jit
