@@ -219,3 +219,26 @@ def test_shipped_specs_compile_and_twins_agree(path):
         psi, _ = c.family(name).sample(jax.random.PRNGKey(2), 64)
         np.testing.assert_allclose(c.reward(psi, stored), c.reward_np(np.asarray(psi), stored),
                                    rtol=2e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("path", ["specs/dmc/hopper_hop.rew", "specs/dmc/walker_walk.rew",
+                                  "specs/gym/ant.rew"])
+def test_single_transition_path_equals_batched(path):
+    """One env step runs a scalar fast path; it must give the batched path's values exactly."""
+    c = rewardlang.compile(rewardlang.load(path))
+    rng = np.random.default_rng(8)
+    edges = [0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 0.6, 2.0, 1e30]
+    for trial in range(20):
+        sig = {}
+        for name, shape in c.signals:
+            value = rng.normal(0, 2, shape)
+            if trial % 2:
+                value = np.where(rng.uniform(size=shape) < 0.3, rng.choice(edges, shape), value)
+            sig[name] = value
+        single = c.store(sig)
+        batched = c.store({k: np.asarray(v)[None] for k, v in sig.items()})[0]
+        np.testing.assert_array_equal(single, batched)
+        for name in c.families:
+            psi = np.asarray(c.family(name).sample(jax.random.PRNGKey(trial), 1)[0][0])
+            np.testing.assert_array_equal(c.reward_np(psi, single),
+                                          c.reward_np(psi[None], single[None])[0])

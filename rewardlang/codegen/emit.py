@@ -62,6 +62,10 @@ class Emitter:
             return text
         return f"{text}[..., {', '.join(['None'] * (len(shape) - len(own)))}]"
 
+    def _lib(self, nodes: Iterable[tuple]) -> str:
+        """`sx` for an operation on single values (NumPy's scalar fast path), else `xp`."""
+        return "sx" if self._joint(nodes) == () else "xp"
+
     def _joint(self, nodes: Iterable[tuple]) -> tuple:
         shape = ()
         for n in nodes:
@@ -92,9 +96,10 @@ class Emitter:
         if op in ("^", NONNEGATIVE_POWER):
             if right[0] == "num" and float(right[1]).is_integer() and abs(right[1]) <= 64:
                 return a if right[1] == 1 else f"{a} ** {int(right[1])}"
+            x = self._lib((left, right))
             if op == NONNEGATIVE_POWER:  # exp(e log t): several times faster than XLA's pow
-                return f"xp.where({b} == 0, 1.0, xp.exp({b} * xp.log({a})))"
-            return f"xp.power({a}, {b})"
+                return f"{x}.where({b} == 0, 1.0, {x}.exp({b} * {x}.log({a})))"
+            return f"{x}.power({a}, {b})"
         if op in COMPARISONS or op in _ARITH:
             return f"({a} {op} {b})"
         raise ValueError(f"unknown operator {op}")
@@ -107,12 +112,13 @@ class Emitter:
         if fname == "prod" and len(args) > 1:
             return self._product(args, shape)
         vals = [self.expanded(a, shape) for a in args]
+        x = self._lib(args)
         if fname in ELEMENTWISE:
-            return f"xp.{fname}({vals[0]})"
+            return f"{x}.{fname}({vals[0]})"
         if fname == "norm":
             own = self.shapes(args[0])
             if not own:
-                return f"xp.abs({vals[0]})"
+                return f"sx.abs({vals[0]})"
             return f"xp.sqrt(xp.sum({vals[0]} * {vals[0]}, axis={_axes(own)}))"
         if fname in ("sum", "mean", "prod", "min", "max") and len(args) == 1:
             own = self.shapes(args[0])
@@ -124,14 +130,14 @@ class Emitter:
         if fname in ("min", "max"):
             out = vals[0]
             for v in vals[1:]:
-                out = f"xp.{fname}imum({out}, {v})"
+                out = f"{x}.{fname}imum({out}, {v})"
             return out
         if fname == "clip":
-            return f"xp.minimum(xp.maximum({vals[0]}, {vals[1]}), {vals[2]})"
+            return f"{x}.minimum({x}.maximum({vals[0]}, {vals[1]}), {vals[2]})"
         if fname == "where":
             cond = args[0]
             c = vals[0] if cond[0] == "bin" and cond[1] in COMPARISONS else f"({vals[0]} != 0)"
-            return f"xp.where({c}, {vals[1]}, {vals[2]})"
+            return f"{x}.where({c}, {vals[1]}, {vals[2]})"
         raise SpecError([error("E204", f"unknown function '{fname}'", Span.unknown())])
 
     def _product(self, args: tuple, shape: tuple) -> str:
@@ -141,12 +147,13 @@ class Emitter:
                   and a[3][0] != "num"]
         if len(powers) < 2:
             return "(" + " * ".join(self.expanded(a, shape) for a in args) + ")"
+        x = "sx" if shape == () else "xp"
         logs = []
         for _, _, base, exponent in powers:
             t, e = self.expanded(base, shape), self.expanded(exponent, shape)
-            logs.append(f"xp.where({e} == 0, 0.0, {e} * xp.log({t}))")
+            logs.append(f"{x}.where({e} == 0, 0.0, {e} * {x}.log({t}))")
         rest = [self.expanded(a, shape) for a in args if a not in powers]
-        return " * ".join([f"xp.exp({' + '.join(logs)})"] + rest)
+        return " * ".join([f"{x}.exp({' + '.join(logs)})"] + rest)
 
     def _tolerance(self, args: tuple, kwargs: dict) -> str:
         names = ("x", "bounds", "margin", "sigmoid", "value_at_margin")
@@ -161,7 +168,7 @@ class Emitter:
         scale = ""
         if vam[0] == "num":
             scale = f", scale={literal(float(sigmoid_scale(np, np.float64(vam[1]), sigmoid)))}"
-        return (f"tolerance(xp, {', '.join(parts)}, {sigmoid!r}, "
+        return (f"tolerance({'sx' if shape == () else 'xp'}, {', '.join(parts)}, {sigmoid!r}, "
                 f"{self.expanded(vam, shape)}{scale})")
 
 
@@ -178,13 +185,16 @@ def _axes(shape: tuple) -> str:
     return "-1" if len(shape) == 1 else repr(tuple(range(-len(shape), 0)))
 
 
-def namespace(xp) -> dict:
-    return {"xp": xp, "tolerance": tolerance, "INF": math.inf, "NAN": math.nan, "np": np}
+def namespace(xp, sx=None) -> dict:
+    """`xp` runs array operations, `sx` operations whose operands are single values (it defaults
+    to `xp`; a single-transition NumPy function binds a cheaper scalar library)."""
+    return {"xp": xp, "sx": sx or xp, "tolerance": tolerance, "INF": math.inf, "NAN": math.nan,
+            "np": np}
 
 
-def build(source: str, name: str, xp, extra: dict | None = None) -> Callable:
+def build(source: str, name: str, xp, extra: dict | None = None, sx=None) -> Callable:
     """Execute generated source and return the function `name` it defines (source attached)."""
-    ns = namespace(xp) | (extra or {})
+    ns = namespace(xp, sx) | (extra or {})
     exec(compile(source, f"<rewardlang:{name}>", "exec"), ns)  # noqa: S102 - our own generated code
     fn = ns[name]
     fn.source = source

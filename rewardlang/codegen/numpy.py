@@ -2,6 +2,8 @@
 
 `store` runs at collection time, once per env step or per batch of vector envs, so it is one flat
 generated function: load the signals, compute each stored slot, write it into a (..., k) array.
+A single transition (no batch dims) runs a second generated function over NumPy scalars, where a
+0-d array per operation would cost ten times more; both compute the same IEEE values.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import math
 import numpy as np
 
 from rewardlang.codegen.emit import Emitter, build, function
-from rewardlang.codegen.lower import Shapes
+from rewardlang.codegen.lower import Shapes, children
 from rewardlang.codegen.reward import reward_source
 
 
@@ -26,7 +28,22 @@ def _quiet(fn):
     return wrapped
 
 
-def _signal_function(name: str, nodes: list[tuple], signal_shape, epilogue_for) -> callable:
+class _Scalars:
+    """NumPy for single values: `where` picks a branch instead of building a 0-d array."""
+
+    @staticmethod
+    def where(cond, a, b):
+        return np.float64(a if cond else b)
+
+    def __getattr__(self, name):
+        return getattr(np, name)
+
+
+SCALARS = _Scalars()
+
+
+def _signal_function(name: str, nodes: list[tuple], signal_shape, epilogue_for,
+                     single: bool = False) -> callable:
     shapes = Shapes(signal_shape)
     loaded: dict[str, str] = {}
     prologue: list[str] = []
@@ -35,14 +52,16 @@ def _signal_function(name: str, nodes: list[tuple], signal_shape, epilogue_for) 
         sig = node[1]
         if sig not in loaded:
             loaded[sig] = f"s{len(loaded)}"
-            prologue.append(f"{loaded[sig]} = np.asarray(signals[{sig!r}], dtype=np.float64)")
+            load = "np.float64({})" if single and not signal_shape(sig) else \
+                "np.asarray({}, dtype=np.float64)"
+            prologue.append(f"{loaded[sig]} = {load.format(f'signals[{sig!r}]')}")
         return loaded[sig]
 
     body = Emitter(shapes, leaf)
     values = [body.value(n) for n in nodes]
     epilogue = epilogue_for(values, [shapes(n) for n in nodes], loaded)
     source = function(name, "signals", prologue, body, epilogue)
-    return _quiet(build(source, name, np))
+    return _quiet(build(source, name, np, sx=SCALARS if single else None))
 
 
 def _batch_line(loaded: dict[str, str], signal_shape) -> str:
@@ -68,7 +87,31 @@ def store_function(nodes: list[tuple], signal_shape) -> callable:
                 lines.append(f"out[..., {offset}:{offset + n}] = {flat}")
             offset += n
         return lines + ["return out"]
-    return _signal_function("store", nodes, signal_shape, epilogue)
+
+    batched = _signal_function("store", nodes, signal_shape, epilogue)
+    single = _signal_function("store", nodes, signal_shape, epilogue, single=True)
+    probe = next((n for n in _signals_of(nodes)), None)
+    if probe is None:
+        return batched
+    ndim = len(signal_shape(probe))
+
+    def store(signals):
+        return single(signals) if np.ndim(signals[probe]) == ndim else batched(signals)
+
+    store.source, store.single = batched.source, single
+    return store
+
+
+def _signals_of(nodes: list[tuple]):
+    seen = []
+    def visit(node):
+        if node[0] == "sig" and node[1] not in seen:
+            seen.append(node[1])
+        for c in children(node):
+            visit(c)
+    for n in nodes:
+        visit(n)
+    return seen
 
 
 def values_function(nodes: list[tuple], signal_shape) -> callable:
@@ -84,10 +127,22 @@ def values_function(nodes: list[tuple], signal_shape) -> callable:
 def reward_function(branches, selector, slots, signal_shape) -> callable:
     """The NumPy twin of the JAX reward, computed in float64."""
     source = reward_source(branches, selector, slots, signal_shape, "np.float64", "_finish")
-    return _quiet(build(source, "reward", np, {"_finish": _finish}))
+    batched = _quiet(build(source, "reward", np, {"_finish": _finish}))
+    single = _quiet(build(reward_source(branches, selector, slots, signal_shape, "np.float64",
+                                        "_finish", single=True),
+                          "reward", np, {"_finish": _finish}, sx=SCALARS))
+
+    def reward(psi, stored):
+        return single(psi, stored) if np.ndim(psi) == 1 and np.ndim(stored) == 1 \
+            else batched(psi, stored)
+
+    reward.source, reward.single = source, single
+    return reward
 
 
 def _finish(r, shape):
+    if shape == ():
+        return np.asarray(r, dtype=np.float64)
     return np.broadcast_to(r, shape).astype(np.float64)
 
 

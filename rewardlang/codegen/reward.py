@@ -12,18 +12,21 @@ from rewardlang.codegen.emit import Emitter, function
 from rewardlang.codegen.lower import Shapes
 
 
-def stored_leaf(offset: int, shape: tuple) -> str:
+def stored_leaf(offset: int, shape: tuple, single: bool = False) -> str:
     size = math.prod(shape)
+    lead = "" if single else "..., "
     if not shape:
-        return f"stored[..., {offset}]"
-    view = f"stored[..., {offset}:{offset + size}]"
+        return f"stored[{lead}{offset}]"
+    view = f"stored[{lead}{offset}:{offset + size}]"
     return view if len(shape) == 1 else f"{view}.reshape(stored.shape[:-1] + {shape!r})"
 
 
 def reward_source(branches: list[tuple[int, tuple]], selector: int,
-                  slots: list[tuple[int, tuple]], signal_shape, dtype: str, finish: str) -> str:
+                  slots: list[tuple[int, tuple]], signal_shape, dtype: str, finish: str,
+                  single: bool = False) -> str:
     """`branches` pairs a selector value with the lowered reward over psi/stored leaves; a psi
-    whose selector matches no pair gets the last branch."""
+    whose selector matches no pair gets the last branch. `single`: psi (p,) and stored (k,) only,
+    indexed to scalars."""
     shapes = Shapes(signal_shape, lambda i: slots[i][1])
     loaded: dict[tuple, str] = {}
     prologue = [f"psi = xp.asarray(psi, dtype={dtype})", f"stored = xp.asarray(stored, dtype={dtype})"]
@@ -31,7 +34,8 @@ def reward_source(branches: list[tuple[int, tuple]], selector: int,
     def leaf(node: tuple) -> str:
         if node not in loaded:
             name = f"{'p' if node[0] == 'psi' else 't'}{node[1]}"
-            src = f"psi[..., {node[1]}]" if node[0] == "psi" else stored_leaf(*slots[node[1]])
+            src = (f"psi[{'' if single else '..., '}{node[1]}]" if node[0] == "psi"
+                   else stored_leaf(*slots[node[1]], single))
             prologue.append(f"{name} = {src}")
             loaded[node] = name
         return loaded[node]
@@ -42,7 +46,7 @@ def reward_source(branches: list[tuple[int, tuple]], selector: int,
     if len(values) > 1:
         sel = leaf(("psi", selector))
         for i, value in reversed(values[:-1]):
-            out = f"xp.where({sel} == {float(i)!r}, {value}, {out})"
-    epilogue = [f"r = {out}",
-                f"return {finish}(r, xp.broadcast_shapes(psi.shape[:-1], stored.shape[:-1]))"]
+            out = f"sx.where({sel} == {float(i)!r}, {value}, {out})"
+    shape = "()" if single else "xp.broadcast_shapes(psi.shape[:-1], stored.shape[:-1])"
+    epilogue = [f"r = {out}", f"return {finish}(r, {shape})"]
     return function("reward", "psi, stored", prologue, body, epilogue)
