@@ -32,7 +32,14 @@ ARTIFACT_SUFFIX = ".ir.json"
 
 @dataclass(eq=False)
 class CompiledSpec:
-    """A compiled spec. One global psi layout serves every reward and family of the spec."""
+    """A compiled spec. One global psi layout serves every reward and family of the spec.
+
+    psi (p floats): slot 0 selects the reward (index into `analysis.rewards`), then each
+    compiled reward's varied parameters and, if perturbed, its coefficient slots (weights of a
+    top-level `sum` or exponents of a `prod`, nominal values with their signs), then the varied
+    global params; `psi_slots` labels them. `stored` (k floats per env step) holds the maximal
+    psi-free sub-expressions over signals, each labelled, vectors flattened.
+    """
 
     spec: S.Spec
     ir: dict
