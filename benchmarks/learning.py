@@ -4,8 +4,9 @@ Every (task, variant, seed) is one real `rcrl_backend` run in `--out/<task>-<var
 (a finished run is reused, so an interrupted benchmark continues where it stopped). Scores are the
 nominal evaluation returns (deterministic episodes) normalized per task by (random, optimal)
 reference returns: `final` is the last evaluation, `auc` the mean over all evaluations (the
-normalized area under the learning curve). Aggregates are IQM with 95% stratified-bootstrap
-intervals over runs x tasks (rliable).
+normalized area under the learning curve). Aggregates are rliable's IQM over runs x tasks with 95%
+percentile intervals of a stratified bootstrap (runs resampled within each task, as rliable's
+`get_interval_estimates` does; that module needs `arch`, which does not import with pandas 3).
 
     python benchmarks/learning.py --tasks cheetah_run,hopper --seeds 0,1 --steps 100000 --preset cpu-small
 """
@@ -58,6 +59,15 @@ def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
     return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
 
 
+def stratified_bootstrap(scores: np.ndarray, stat, reps: int, seed: int = 0) -> tuple[float, float, float]:
+    """(point, low, high): `stat` of (runs, tasks) scores and its 95% percentile interval."""
+    rng = np.random.default_rng(seed)
+    n = scores.shape[0]
+    draws = [stat(np.take_along_axis(scores, rng.integers(0, n, size=scores.shape), axis=0)) for _ in range(reps)]
+    low, high = np.percentile(draws, [2.5, 97.5])
+    return float(stat(scores)), float(low), float(high)
+
+
 def scores(evals: list[dict], task: str) -> tuple[float, float]:
     lo, hi = TASKS[task][1]
     returns = (np.array([r["return"] for r in sorted(evals, key=lambda r: r["step"])]) - lo) / (hi - lo)
@@ -77,7 +87,6 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     args = ap.parse_args()
 
-    from rliable import library as rly
     from rliable import metrics as rly_metrics
 
     from rcrl_backend.train import use_compilation_cache
@@ -95,12 +104,12 @@ def main() -> None:
                 table[variant]["final"][i, j], table[variant]["auc"][i, j] = scores(evals, task)
                 raw[f"{task}/{variant}/s{seed}"] = [(r["step"], r["return"]) for r in evals]
 
-    iqm = lambda x: np.array([rly_metrics.aggregate_iqm(x)])  # noqa: E731
     summary = {}
     for kind in ("final", "auc"):
-        point, interval = rly.get_interval_estimates({v: table[v][kind] for v in VARIANTS}, iqm, reps=args.reps)
-        summary[kind] = {v: {"iqm": float(point[v][0]), "ci95": [float(interval[v][0, 0]), float(interval[v][1, 0])]}
-                         for v in VARIANTS}
+        summary[kind] = {}
+        for v in VARIANTS:
+            point, low, high = stratified_bootstrap(table[v][kind], rly_metrics.aggregate_iqm, args.reps)
+            summary[kind][v] = {"iqm": point, "ci95": [low, high]}
     print(f"tasks {tasks}, seeds {seeds}, {args.steps} env steps, preset {args.preset}, "
           f"{args.eval_episodes} eval episodes every {args.eval_every}")
     print("| variant | final IQM [95% CI] | AUC IQM [95% CI] |")
