@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import inspect
 import operator
+import os
 from collections.abc import Mapping
 
 import numpy as np
@@ -35,15 +36,23 @@ _SHORTHANDS = {"sensor": "sensordata", "body": "xpos", "qpos": "qpos", "qvel": "
 _BUILTINS = ("action", "obs", "next_obs", "control", "physics", *_SHORTHANDS)
 
 
-def load(domain: str, task: str, seed: int):
+def _suite():
+    """dm_control's suite. Rewards need no rendering: on a machine without a display, pick no
+    OpenGL backend (unless the user chose one) instead of letting GLFW warn on import."""
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "disable"
     from dm_control import suite
 
-    return suite.load(domain, task, task_kwargs={"random": seed})
+    return suite
+
+
+def load(domain: str, task: str, seed: int):
+    return _suite().load(domain, task, task_kwargs={"random": seed})
 
 
 def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
     """Unknown domain or task -> SpecError at the env declaration."""
-    from dm_control import suite
+    suite = _suite()
 
     if len(args) != 2:
         raise fail(E_UNKNOWN_ENV, "dmc(...) takes a domain and a task", span, 'e.g. env dmc("hopper", "hop")')
