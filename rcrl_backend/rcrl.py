@@ -53,22 +53,24 @@ def features(cond: Conditioning, table, value, batch_shape) -> jax.Array | None:
 
 
 def make_relabel(compiled, family, cfg):
-    """Build `relabel(key, stored, reward_scale) -> (reward, cond, is_nominal)`.
+    """Build `relabel(key, stored, reward_scale, mask=None) -> (reward, cond, is_nominal)`.
 
-    stored: (B, R, k) values of each repeated env step; reward_scale: (M,) divisors, one per member
-    of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent step is the sum
+    stored: (B, R, k) values of each repeated env step; mask (B, R): 1 on real rows, 0 on padding
+    after an episode that ended inside a repeat (None: all real); reward_scale: (M,) divisors, one
+    per member of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent step is the sum
     of the compiled reward over its R env steps, exact for any nonlinear reward.
     """
     nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
 
-    def reward_of(psi, stored):
-        return compiled.reward(psi[..., None, :], stored).sum(-1)
+    def reward_of(psi, stored, mask):
+        rows = compiled.reward(psi[..., None, :], stored)
+        return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)  # mask: rcrl_backend.replay
 
     if not relabels(family, cfg):
 
-        def nominal_only(key, stored, reward_scale):
+        def nominal_only(key, stored, reward_scale, mask=None):
             batch = stored.shape[0]
-            reward = reward_of(nominal_psi, stored) / reward_scale[0]
+            reward = reward_of(nominal_psi, stored, mask) / reward_scale[0]
             return reward, jnp.zeros((batch,), jnp.int32), jnp.ones((batch,), bool)
 
         return nominal_only
@@ -85,7 +87,7 @@ def make_relabel(compiled, family, cfg):
             is_nominal = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
         return is_nominal, family.sample(k_alt, batch)
 
-    def relabel(key, stored, reward_scale):
+    def relabel(key, stored, reward_scale, mask=None):
         is_nominal, (alt_psi, alt_cond) = draw(key, stored.shape[0])
         psi = jnp.where(is_nominal[:, None], nominal_psi, alt_psi)
         if finite:
@@ -94,6 +96,6 @@ def make_relabel(compiled, family, cfg):
         else:
             cond = jnp.where(is_nominal[:, None], nominal_cond, alt_cond)
             scale = reward_scale[0]
-        return reward_of(psi, stored) / scale, cond, is_nominal
+        return reward_of(psi, stored, mask) / scale, cond, is_nominal
 
     return relabel

@@ -238,3 +238,23 @@ def test_divergence_stops_with_exit_3_and_keeps_the_last_good_checkpoint(tmp_pat
     assert result.exit_code == 3 and "diverged" in result.output and "step_000000000100" in result.output
     kept = [p.name for p in (tmp_path / "run" / "checkpoints").glob("step_*")]
     assert kept == ["step_000000000100"]
+
+
+def test_update_rewards_skip_the_padding_rows_of_a_cut_repeat():
+    """A transition whose episode ended after 1 of 2 repeated env steps: the agent's reward is the
+    real row's alone, as the collection-time normalizer computes it."""
+    import jax
+    import jax.numpy as jnp
+
+    from rcrl_backend import rcrl
+    from rcrl_backend.agents.config import AgentConfig
+    from rcrl_backend.replay import row_mask
+
+    compiled = rewardlang.compile(rewardlang.load(HOPPER), seed=0)
+    stored = np.random.default_rng(0).uniform(0.5, 1.5, (4, 2, compiled.stored.size)).astype(np.float32)
+    n_valid = np.array([2, 1, 2, 1], np.uint8)
+    relabel = rcrl.make_relabel(compiled, None, AgentConfig())
+    reward, _, _ = relabel(jax.random.key(0), jnp.asarray(stored), jnp.ones(1), jnp.asarray(row_mask(n_valid, 2)))
+    expected = masked_reward_np(compiled, compiled.nominal_psi, stored, n_valid)
+    np.testing.assert_allclose(reward, expected, rtol=1e-5)
+    assert not np.allclose(expected, compiled.reward_np(compiled.nominal_psi[None, None], stored).sum(-1))
