@@ -201,6 +201,19 @@ def write_artifact(compiled: CompiledSpec, out: Path) -> Path:
     return path
 
 
+def _reparsed(doc: dict) -> S.Spec | None:
+    """The artifact's source checked again, if it still yields the same IR: every expression
+    keeps its exact span. Otherwise (env library missing, another frontend version) None, and the
+    IR itself is decoded, with declaration-level spans."""
+    from rewardlang.loader import loads
+
+    try:
+        spec = loads(doc["source"], doc["path"])
+    except SpecError:
+        return None
+    return spec if IR.content_hash(IR.encode_spec(spec, doc["ir"]["seed"])) == doc["hash"] else None
+
+
 def load_artifact(directory: str | Path) -> CompiledSpec:
     """Rebuild the CompiledSpec from an artifact directory written by `compile -o DIR`."""
     directory = Path(directory)
@@ -209,7 +222,7 @@ def load_artifact(directory: str | Path) -> CompiledSpec:
         raise FileNotFoundError(f"expected exactly one *{ARTIFACT_SUFFIX} in {directory}, "
                                 f"found {len(paths)}")
     doc = json.loads(paths[0].read_text())
-    spec = IR.decode_spec(doc["ir"], doc["source"], doc["path"], doc["spans"])
+    spec = _reparsed(doc) or IR.decode_spec(doc["ir"], doc["source"], doc["path"], doc["spans"])
     compiled = compile(spec, seed=doc["ir"]["seed"])
     if compiled.hash != doc["hash"]:
         raise SpecError([error("E703", f"artifact {paths[0]} does not match its hash (it was "

@@ -59,6 +59,17 @@ def test_canonical_json_has_sorted_keys_and_no_nan_literals():
     assert data["terms"][1]["expr"][0] == "Call"
 
 
+def test_artifact_decodes_its_ir_when_the_source_no_longer_checks(tmp_path):
+    c = rewardlang.compile(loads(SPEC, "hop.rew"), seed=2)
+    path = write_artifact(c, tmp_path)
+    doc = json.loads(path.read_text())
+    doc["source"] = doc["source"].replace("reward hop", "reward hop hop")  # no longer parses
+    path.write_text(json.dumps(doc))
+    back = load_artifact(tmp_path)
+    assert back.hash == c.hash and back.spec.rewards["hop"].span == c.spec.rewards["hop"].span
+    np.testing.assert_array_equal(back.family("prc").members, c.family("prc").members)
+
+
 def test_expressions_round_trip_through_the_ir():
     spec = loads(SPEC)
     for term in spec.terms.values():
@@ -75,6 +86,7 @@ def test_artifact_rebuilds_the_same_compiled_spec(tmp_path):
     back = load_artifact(tmp_path)
     assert back.hash == c.hash and back.spec.source == spec.source
     assert back.spec.rewards["hop"].span == spec.rewards["hop"].span
+    assert back.spec.terms["hopping"].expr.span == spec.terms["hopping"].expr.span
     np.testing.assert_array_equal(back.family("prc").members, c.family("prc").members)
     rng = np.random.default_rng(0)
     sig = {"height": rng.uniform(0, 2, 20), "speed": rng.uniform(0, 3, 20)}
