@@ -45,6 +45,7 @@ class Episode:
     reward: float  # the env's own return
     terms: dict  # term name -> raw episode sum
     contributions: dict  # term name -> episode sum of its contribution to the nominal reward
+    signals: dict  # scalar signal name -> episode sum (the behaviour: speed, height, ...)
 
 
 class VecEnv:
@@ -135,9 +136,12 @@ class VecEnv:
             for name, value in values.items():
                 key = (prefix, name)
                 sums[key] = sums.get(key, 0.0) + float(np.sum(value))
+        for name, value in signals.items():
+            if np.size(value) == 1:
+                sums[("signal", name)] = sums.get(("signal", name), 0.0) + float(np.sum(value))
 
     def _finish_episode(self, i: int) -> Episode:
         sums = self._sums[i]
-        terms = {name: v for (kind, name), v in sums.items() if kind == "term"}
-        contribs = {name: v for (kind, name), v in sums.items() if kind == "contrib"}
-        return Episode(i, int(self.elapsed[i]), float(self._rewards[i]), terms, contribs)
+        part = lambda kind: {name: v for (k, name), v in sums.items() if k == kind}  # noqa: E731
+        return Episode(i, int(self.elapsed[i]), float(self._rewards[i]), part("term"), part("contrib"),
+                       part("signal"))

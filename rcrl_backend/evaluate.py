@@ -24,7 +24,7 @@ def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) 
     """Run one episode in every env of `env` (E envs); cond (E,) or (E, d); psi (E, p).
 
     Returns per-episode arrays: `return` (under each env's psi), `env_return` (the env's own),
-    `length` (env steps), and `terms` / `contributions`: a list of per-term dicts.
+    `length` (env steps), and `terms` / `contributions` / `signals`: lists of per-episode sums.
     """
     n = env.num_envs
     obs = env.reset(seeds)
@@ -32,7 +32,8 @@ def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) 
     done = np.zeros(n, bool)
     ret = np.zeros(n)
     out = {"return": np.zeros(n), "env_return": np.zeros(n), "length": np.zeros(n, np.int64),
-           "terms": [{} for _ in range(n)], "contributions": [{} for _ in range(n)]}
+           "terms": [{} for _ in range(n)], "contributions": [{} for _ in range(n)],
+           "signals": [{} for _ in range(n)]}
     while not done.all():
         action = np.asarray(act(agent_state, obs_norm(obs), cond, key, True))
         step = env.step(action)
@@ -41,7 +42,7 @@ def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) 
             i = ep.env_index
             if not done[i]:
                 out["return"][i], out["env_return"][i], out["length"][i] = ret[i], ep.reward, ep.length
-                out["terms"][i], out["contributions"][i] = ep.terms, ep.contributions
+                out["terms"][i], out["contributions"][i], out["signals"][i] = ep.terms, ep.contributions, ep.signals
         done |= step.terminated | step.truncated
         obs = step.obs
     return out
@@ -51,7 +52,7 @@ def summary(result: dict) -> dict:
     """Mean/std of the returns and the mean of every term's episode sum, for a metrics record."""
     rec = {"return": float(np.mean(result["return"])), "return_std": float(np.std(result["return"])),
            "env_return": float(np.mean(result["env_return"])), "length": float(np.mean(result["length"]))}
-    for field, prefix in (("terms", "term/"), ("contributions", "contrib/")):
+    for field, prefix in (("terms", "term/"), ("contributions", "contrib/"), ("signals", "signal/")):
         names = sorted({k for d in result[field] for k in d})
         for name in names:
             rec[prefix + name] = float(np.mean([d.get(name, 0.0) for d in result[field]]))
@@ -96,7 +97,8 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_memb
     fam = compiled.family(name)
     if fam.members is None:
         raise error(f"family '{name}' is continuous; eval sweeps finite families ({', '.join(finite) or 'none'})")
-    setup = make_setup(compiled, cfg)
+    retarget = info.get("retarget")  # a finetuned run: its nominal is the finetuning target
+    setup = make_setup(compiled, cfg, retarget and (np.asarray(retarget["psi"], np.float32), retarget["cond"]))
     steered = name == cfg.family and setup.cond.kind == "embedding"
     from rcrl_backend.agents.simbav2 import init_agent
 
@@ -122,9 +124,10 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_memb
         entry = {"member": int(r), "label": fam.labels[r], "return": float(result["return"][sel].mean()),
                  "return_std": float(result["return"][sel].std()),
                  "length": float(result["length"][sel].mean())}
-        for term in sorted({k for d in result["terms"] for k in d}):
-            per_step = [d.get(term, 0.0) / max(n, 1) for d, n, s in zip(result["terms"], result["length"], sel) if s]
-            entry[f"term_mean/{term}"] = float(np.mean(per_step))
+        for field in ("terms", "signals"):
+            for key in sorted({k for d in result[field] for k in d}):
+                per_step = [d.get(key, 0.0) / max(n, 1) for d, n, s in zip(result[field], result["length"], sel) if s]
+                entry[f"{field[:-1]}_mean/{key}"] = float(np.mean(per_step))
         table.append(entry)
 
     out = Path(out) if out else Path(run_dir) / "eval"
@@ -151,13 +154,14 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_memb
 
 
 def _plot(table: list[dict], path, family: str, steered: bool) -> None:
-    """Return per member, and each term's per-step mean per member (the behaviour it steers)."""
+    """Return per member, and the per-step means of the scalar signals (the behaviour steered: speed,
+    height, ...) and of the terms per member."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    terms = [k for k in table[0] if k.startswith("term_mean/")]
+    terms = [k for k in table[0] if k.startswith(("signal_mean/", "term_mean/"))]
     fig, axes = plt.subplots(1, 1 + bool(terms), figsize=(6 + 5 * bool(terms), 4), squeeze=False)
     x = np.arange(len(table))
     ax = axes[0, 0]
@@ -170,7 +174,7 @@ def _plot(table: list[dict], path, family: str, steered: bool) -> None:
         for t in terms:
             ax.plot(x, [e[t] for e in table], "o-", label=t.split("/", 1)[1])
         ax.set_xticks(x, [e["label"] for e in table], rotation=60, ha="right", fontsize=7)
-        ax.set_ylabel("term value per env step (mean)")
+        ax.set_ylabel("mean per env step")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -243,7 +243,8 @@ class Trainer:
             writer.write("episode", self.env_steps, {
                 "return": ep.reward, "length": ep.length, "env_index": ep.env_index,
                 **{f"term/{k}": v for k, v in ep.terms.items()},
-                **{f"contrib/{k}": v for k, v in ep.contributions.items()}})
+                **{f"contrib/{k}": v for k, v in ep.contributions.items()},
+                **{f"signal/{k}": v for k, v in ep.signals.items()}})
         if self.cfg.explore_family and step.episodes:
             self._explore_conds(np.array([ep.env_index for ep in step.episodes]))
         for name, dt in (("act", t1 - t0), ("env", t2 - t1), ("replay", t3 - t2), ("normalize", t4 - t3)):
