@@ -61,7 +61,10 @@ class StoredLayout:
         return sum(s.size for s in self.slots)
 
     def __getitem__(self, label: str) -> StoredSlot:
-        return next(s for s in self.slots if s.label == label)
+        for slot in self.slots:
+            if slot.label == label:
+                return slot
+        raise KeyError(label)
 
 
 @dataclass

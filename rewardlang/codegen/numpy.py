@@ -90,9 +90,10 @@ def store_function(nodes: list[tuple], signal_shape) -> callable:
 
     batched = _signal_function("store", nodes, signal_shape, epilogue)
     single = _signal_function("store", nodes, signal_shape, epilogue, single=True)
-    probe = next((n for n in _signals_of(nodes)), None)
-    if probe is None:
+    used = _signals_of(nodes)
+    if not used:
         return batched
+    probe = used[0]
     ndim = len(signal_shape(probe))
 
     def store(signals):
@@ -102,13 +103,16 @@ def store_function(nodes: list[tuple], signal_shape) -> callable:
     return store
 
 
-def _signals_of(nodes: list[tuple]):
-    seen = []
+def _signals_of(nodes: list[tuple]) -> list[str]:
+    """Signal names in first-use order."""
+    seen: list[str] = []
+
     def visit(node):
         if node[0] == "sig" and node[1] not in seen:
             seen.append(node[1])
         for c in children(node):
             visit(c)
+
     for n in nodes:
         visit(n)
     return seen
