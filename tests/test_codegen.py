@@ -242,3 +242,29 @@ def test_single_transition_path_equals_batched(path):
             psi = np.asarray(c.family(name).sample(jax.random.PRNGKey(trial), 1)[0][0])
             np.testing.assert_array_equal(c.reward_np(psi, single),
                                           c.reward_np(psi[None], single[None])[0])
+
+
+def test_shipped_linear_and_multiplicative_specs_match_references():
+    rng = np.random.default_rng(9)
+    cheetah = rewardlang.compile(rewardlang.load("specs/gym/half_cheetah.rew"))
+    sig = {"vx": rng.normal(0, 3, 300), "a": rng.uniform(-1, 1, (300, 6))}
+    fam = cheetah.family("prc")
+    rows = fam.members[rng.integers(0, fam.size + 1, 300)].astype(np.float64)
+    w_fwd, w_ctrl = rows[:, 1], rows[:, 2]
+    want = w_fwd * sig["vx"] + w_ctrl * (sig["a"] ** 2).sum(-1)
+    np.testing.assert_allclose(cheetah.reward_np(rows, cheetah.store(sig)), want, rtol=1e-5,
+                               atol=1e-5)
+    np.testing.assert_allclose(cheetah.reward_np(cheetah.nominal_psi, cheetah.store(sig)),
+                               sig["vx"] - 0.1 * (sig["a"] ** 2).sum(-1), rtol=1e-5, atol=1e-5)
+
+    hopper = rewardlang.compile(rewardlang.load("specs/dmc/hopper_hop.rew"))
+    sig = {"height": rng.uniform(0, 2.5, 300), "speed": rng.uniform(-1, 4, 300),
+           "u": rng.uniform(-1, 1, (300, 4))}
+    fam = hopper.family("prc")
+    rows = fam.members[rng.integers(0, fam.size + 1, 300)].astype(np.float64)
+    want = _hop_reference(sig["height"], sig["speed"], rows[:, 2], rows[:, 3])
+    np.testing.assert_allclose(hopper.reward(rows, hopper.store(sig)), want, rtol=1e-5, atol=1e-6)
+    small_control = (dm_tolerance(sig["u"], (0, 0), 1, "quadratic", 0).mean(-1) + 4) / 5
+    stand = dm_tolerance(sig["height"], (0.6, 2.0)) * small_control
+    np.testing.assert_allclose(hopper.reward_np(hopper.family("tasks").members[2], hopper.store(sig)),
+                               stand, rtol=1e-6, atol=1e-7)
