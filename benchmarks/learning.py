@@ -1,7 +1,8 @@
 """Learning benchmark: SimbaV2 baseline vs SimbaV2+RCRL-PRC under a fixed env-step budget.
 
 Every (task, variant, seed) is one real `rcrl_backend` run in `--out/<task>-<variant>-s<seed>`
-(a finished run is reused, so an interrupted benchmark continues where it stopped). Scores are the
+(a finished run is reused and an interrupted one resumed from its checkpoint, so a stopped
+benchmark continues where it stopped). Scores are the
 nominal evaluation returns (deterministic episodes) normalized per task by (random, optimal)
 reference returns: `final` is the last evaluation, `auc` the mean over all evaluations (the
 normalized area under the learning curve). Aggregates are rliable's IQM over runs x tasks with 95%
@@ -34,14 +35,21 @@ def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
     from rcrl_backend import checkpoint
     from rcrl_backend.config import build
     from rcrl_backend.metrics import MetricsWriter, read_jsonl
-    from rcrl_backend.train import Trainer, load_compiled, make_setup, write_run_files
+    from rcrl_backend.train import (Trainer, compile_run_spec, load_compiled, make_setup, read_run_files,
+                                    write_run_files)
 
     run_dir = args.out / f"{task}-{variant}-s{seed}"
     last = checkpoint.latest(run_dir / "checkpoints")
     if last is not None and json.loads((last / "meta.json").read_text())["env_steps"] >= args.steps:
         return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
+    if last is not None:  # interrupted: continue it
+        cfg, source, info = read_run_files(run_dir)
+        trainer = Trainer(make_setup(compile_run_spec(source, info), cfg), run_dir, progress=False)
+        trainer.restore(last)
+        writer = MetricsWriter(run_dir, resume_step=trainer.env_steps)
+        return _finish(trainer, writer, run_dir)
     overrides = {"seed": seed, "steps": args.steps, "eval_every": args.eval_every,
-                 "eval_episodes": args.eval_episodes, "checkpoint_every": args.steps,
+                 "eval_episodes": args.eval_episodes, "checkpoint_every": args.eval_every,
                  "log_every": args.eval_every, **VARIANTS[variant]}
     if args.warmup is not None:
         overrides["agent"] = {"warmup_steps": args.warmup}
@@ -52,6 +60,12 @@ def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
     trainer = Trainer(setup, run_dir, progress=False)
     writer = MetricsWriter(run_dir)
     trainer.evaluate(writer)  # step 0: the untrained policy, the curve's first point
+    return _finish(trainer, writer, run_dir)
+
+
+def _finish(trainer, writer, run_dir: Path) -> list[dict]:
+    from rcrl_backend.metrics import read_jsonl
+
     code = trainer.run(writer)
     writer.close()
     if code != 0:
