@@ -43,6 +43,14 @@ def test_compile_reports_spec_errors_and_usage_errors(tmp_path):
     assert result.exit_code == 1
     assert "bad.rew:3:12" in result.output
     assert runner.invoke(app, ["compile", str(tmp_path / "missing.rew")]).exit_code == 2
+    as_json = runner.invoke(app, ["compile", str(bad), "--json"])
+    assert as_json.exit_code == 1
+    report = json.loads(as_json.stdout)
+    assert report["ok"] is False and report["diagnostics"][0]["line"] == 3
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    result = runner.invoke(app, ["compile", HOPPER, "-o", str(blocker)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
 
 
 def test_mutated_shipped_specs_compile_or_fail_with_diagnostics():

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 from pathlib import Path
 
 from rewardlang import ir as IR
 from rewardlang.compiler import CompiledSpec, compile, write_artifact
-from rewardlang.diagnostics import print_diagnostics
+from rewardlang.diagnostics import SpecError, print_diagnostics
 
 
 def _shape(shape) -> str:
@@ -33,7 +34,7 @@ def summary(c: CompiledSpec) -> dict:
         fams.append({"name": name, "kind": f.kind, "size": f.size, "cond_dim": f.cond_dim,
                      "varies": [c.psi_slots[s].label for s in f.slots]})
     return {
-        "spec": spec.path, "hash": c.hash, "seed": c.seed,
+        "ok": True, "spec": spec.path, "hash": c.hash, "seed": c.seed,
         "env": None if spec.env is None else f"{spec.env.kind}({', '.join(spec.env.args)})",
         "nominal": c.ir["nominal"],
         "signals": [{"name": n, "shape": None if s is None else list(s)} for n, s in c.signals],
@@ -104,20 +105,37 @@ def render_text(c: CompiledSpec, width: int = 100) -> str:
 
 
 def run_compile(path: Path, out: Path | None = None, as_json: bool = False, seed: int = 0) -> int:
-    """Compile `path`; with `out`, write DIR/<name>.ir.json, DIR/<name>.sha256, DIR/summary.txt."""
+    """Compile `path`; with `out`, write DIR/<name>.ir.json, DIR/<name>.sha256, DIR/summary.txt.
+
+    0 on success (warnings allowed), 2 when a file cannot be read or written; spec errors raise
+    (the CLI prints them, exit 1), or with `as_json` print as JSON and give 1."""
     from rich.console import Console
 
     from rewardlang.loader import load
 
-    spec = load(str(path))
-    compiled = compile(spec, seed=seed)
+    try:
+        spec = load(str(path))
+        compiled = compile(spec, seed=seed)
+    except OSError as exc:
+        print(f"error: cannot read {path}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except SpecError as err:
+        if not as_json:
+            raise
+        print(json.dumps({"ok": False, "diagnostics": [d.to_dict() for d in err.diagnostics]},
+                         indent=1))
+        return 1
     notes = list(spec.warnings) + list(compiled.warnings)
     if notes:
         print_diagnostics(notes, spec.source)
     if out is not None:
-        write_artifact(compiled, Path(out))
-        (Path(out) / "summary.txt").write_text(render_text(compiled))
-        (Path(out) / "summary.json").write_text(json.dumps(summary(compiled), indent=1) + "\n")
+        try:
+            write_artifact(compiled, Path(out))
+            (Path(out) / "summary.txt").write_text(render_text(compiled))
+            (Path(out) / "summary.json").write_text(json.dumps(summary(compiled), indent=1) + "\n")
+        except OSError as exc:
+            print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     if as_json:
         print(json.dumps(summary(compiled), indent=1))
     else:
