@@ -18,7 +18,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 
 def make_trainer(compiled, family: str | None, preset: str, seed: int, tmp: Path):

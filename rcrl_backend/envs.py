@@ -52,7 +52,7 @@ class VecEnv:
     """N bound envs of one binding, with action repeat R and a time limit in env steps."""
 
     def __init__(self, binding, compiled, num_envs: int, seed: int, action_repeat: int,
-                 max_episode_steps: int = 1000, track_terms: bool = True):
+                 max_episode_steps: int = 1000):
         signals = signal_exprs(compiled.spec)
         self.envs = [binding.make(signals, seed + i) for i in range(num_envs)]
         self.compiled = compiled
@@ -61,8 +61,6 @@ class VecEnv:
         self.max_episode_steps = int(max_episode_steps)
         self.low = np.asarray(binding.action_low, np.float64)
         self.high = np.asarray(binding.action_high, np.float64)
-        self.track_terms = track_terms
-        self.seed = seed
         self.obs = np.zeros((num_envs,) + tuple(binding.obs_shape), np.float32)
         self.elapsed = np.zeros(num_envs, np.int64)
         self._sums: list[dict] = [{} for _ in range(num_envs)]
@@ -98,8 +96,7 @@ class VecEnv:
                 t1 = time.perf_counter()
                 stored[i, j] = self.compiled.store(step.signals)
                 t2 = time.perf_counter()
-                if self.track_terms:
-                    self._accumulate(i, step.signals)
+                self._accumulate(i, step.signals)
                 self.timers["env"] += t1 - t0
                 self.timers["store"] += t2 - t1
                 self.timers["terms"] += time.perf_counter() - t2

@@ -2,8 +2,6 @@
 determinism, resume after SIGKILL, Ctrl-C, run-directory protection and bad input."""
 
 import json
-import os
-import shutil
 import signal
 import subprocess
 import sys
