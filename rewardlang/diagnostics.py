@@ -51,9 +51,19 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E604 | error | invalid distribution |
 | E605 | error | the nominal reward is outside the family's support |
 | E606 | error | invalid family argument |
-| E801-E805 | error | env bindings: unknown env, unknown source, bad index, bad call, bad signal (`rewardlang.bindings.sources`) |
+| E701 | error | a reward or parameter value outside what this compiled spec's psi layout can express |
+| E702 | error | a signal's shape is unknown (its env could not be bound), so it cannot be compiled |
+| E703 | error | a compiled artifact does not match its hash |
+| E801 | error | unknown env (dm_control domain or task, gymnasium id) |
+| E802 | error | unknown signal source (with "did you mean") |
+| E803 | error | index out of range for a source |
+| E804 | error | bad call of a Physics method (arguments do not fit its signature) |
+| E805 | error | not a source: a signal reads env sources and may combine them arithmetically |
+| E806 | error | the gymnasium wrapper was given an env other than the spec's |
+| E807 | error | a vector reward needs a spec whose nominal is a linear `sum` |
 | W201 | warning | unused declaration |
 | W501 | warning | division by a value that can be zero |
+| W701 | warning | two members of a family are structurally identical |
 """
 
 from __future__ import annotations
