@@ -33,7 +33,7 @@ _SQRT12 = math.sqrt(12.0)
 
 @dataclass(frozen=True, eq=False)
 class Family:
-    """One family of a compiled spec; see INTERFACES.md for the contract."""
+    """One family of a compiled spec; see docs/contract.md for the contract."""
 
     name: str
     kind: str  # "perturb" | "grid" | "set" | "sample"
