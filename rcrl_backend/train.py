@@ -319,7 +319,7 @@ class Trainer:
         self._log_mark = (start, steps0, updates0)
         progress = _progress(console) if self.show_progress else None
         task = progress.add_task("train", total=cfg.steps, completed=self.env_steps,
-                                 sps=0.0, ups=0.0, ev=self.last_eval) if progress else None
+                                 sps=0.0, ups=0.0, ev=_fmt(self.last_eval)) if progress else None
         try:
             if progress:
                 progress.start()
@@ -337,7 +337,7 @@ class Trainer:
                 if progress:
                     elapsed = max(time.perf_counter() - start, 1e-9)
                     progress.update(task, completed=self.env_steps, sps=(self.env_steps - steps0) / elapsed,
-                                    ups=(self.updates - updates0) / elapsed, ev=self.last_eval)
+                                    ups=(self.updates - updates0) / elapsed, ev=_fmt(self.last_eval))
             if self.stop_requested:
                 path = self.save()
                 if progress:
@@ -345,8 +345,10 @@ class Trainer:
                 _say(console, f"interrupted at env step {self.env_steps}; saved {path}; "
                               f"continue with --resume")
                 return EXIT_INTERRUPTED
-            if cfg.eval_every and self.env_steps % cfg.eval_every:
+            if self.env_steps % cfg.eval_every:
                 self.evaluate(writer)
+                if progress:
+                    progress.update(task, ev=_fmt(self.last_eval))
             if self._logged_at != self.env_steps:
                 self.log(writer)
             self.save()
@@ -375,9 +377,13 @@ def _progress(console):
     return Progress(
         TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
         TextColumn("{task.fields[sps]:,.0f} env steps/s"), TextColumn("{task.fields[ups]:.1f} updates/s"),
-        TextColumn("eval {task.fields[ev]:.1f}"), TimeRemainingColumn(),
+        TextColumn("last eval {task.fields[ev]}"), TimeRemainingColumn(),
         console=console, transient=False, refresh_per_second=4,
     )
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.1f}" if math.isfinite(value) else "-"
 
 
 def _say(console, text: str) -> None:
