@@ -57,14 +57,14 @@ def make_relabel(compiled, family, cfg):
 
     stored: (B, R, k) values of each repeated env step; mask (B, R): 1 on real rows, 0 on padding
     after an episode that ended inside a repeat (None: all real); reward_scale: (M,) divisors, one
-    per member of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent step is the sum
-    of the compiled reward over its R env steps, exact for any nonlinear reward.
+    per member of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent
+    step is the sum of the compiled reward over its real env steps, exact for any nonlinear reward.
     """
     nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
 
     def reward_of(psi, stored, mask):
         rows = compiled.reward(psi[..., None, :], stored)
-        return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)  # mask: rcrl_backend.replay
+        return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)
 
     if not relabels(family, cfg):
 

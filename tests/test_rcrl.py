@@ -121,3 +121,11 @@ def test_no_condition_still_relabels(compiled):
     relabel = rcrl.make_relabel(compiled, compiled.family("prc"), cfg)
     _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 2048), jnp.ones(9))
     assert abs(float(is_nominal.mean()) - 0.5) < 0.05 and int(cond.max()) > 0
+
+
+def test_padding_rows_of_a_cut_repeat_add_no_reward(compiled):
+    stored = jnp.tile(jnp.array([2.0, 3.0]), (4, 2, 1))
+    mask = jnp.array([[1, 1], [1, 0], [1, 0], [1, 1]], jnp.float32)
+    relabel = rcrl.make_relabel(compiled, None, AgentConfig())
+    reward, _, _ = relabel(jax.random.key(0), stored, jnp.array([1.0]), mask)
+    np.testing.assert_allclose(reward, [3.4, 1.7, 1.7, 3.4], rtol=1e-6)

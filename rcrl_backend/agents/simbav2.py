@@ -195,8 +195,9 @@ def make_update(compiled, family, cfg: AgentConfig, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
 
     batch: mapping with obs, next_obs (B, obs_dim) normalized float32, action (B, A) in [-1, 1],
-    terminated (B,) float32, stored (B, R, k) and optionally mask (B, R); reward_scale: see `rcrl.make_relabel`. With
-    `donate`, the input state's buffers are reused for the output, so the old state is consumed.
+    terminated (B,) float32, stored (B, R, k) and optionally mask (B, R); reward_scale: see
+    `rcrl.make_relabel`. With `donate`, the input state's buffers are reused for the output, so
+    the old state is consumed.
     """
     relabel = rcrl.make_relabel(compiled, family, cfg)
     expected = rcrl.conditioning(family, cfg)
@@ -205,7 +206,8 @@ def make_update(compiled, family, cfg: AgentConfig, *, donate: bool = True):
         if state.cfg != cfg or state.cond != expected:
             raise ValueError("the state was initialized with another config or conditioning")
         k_relabel, k_sac = jax.random.split(key)
-        reward, cond, is_nominal = relabel(k_relabel, batch["stored"], reward_scale, batch.get("mask"))
+        reward, cond, is_nominal = relabel(k_relabel, batch["stored"], reward_scale,
+                                           batch.get("mask"))
         state, metrics = _sac_step(state, batch["obs"], batch["action"], reward,
                                    batch["next_obs"], batch["terminated"], cond, k_sac)
         return state, {**metrics, "nominal_fraction": jnp.mean(is_nominal)}
