@@ -43,7 +43,6 @@ PRESETS: dict[str, dict] = {
     "cpu-small": {
         "agent": AGENT_PRESETS["cpu-small"],
         "eval_every": 10_000,
-        "eval_episodes": 5,
         "log_every": 1_000,
         "checkpoint_every": 10_000,
         "buffer_capacity": 200_000,

@@ -113,17 +113,22 @@ def test_same_seed_same_metrics(rcrl_run, tmp_path):
         _deterministic(read_jsonl(rcrl_run / "metrics.jsonl"))
 
 
-def test_gym_baseline_run(tmp_path):
-    """alpha = 1 on gymnasium Hopper-v5: plain SimbaV2, one reward statistic, episodic env."""
-    result = _train(HOPPER, "--preset", "cpu-small", "--config", _config(tmp_path), "--steps", 400,
+@pytest.mark.parametrize("family", [None, "prc"])
+def test_gym_runs(tmp_path, family):
+    """gymnasium Hopper-v5 (episodic: two critics): the baseline (alpha = 1, one reward statistic,
+    every update under the nominal) and RCRL-PRC (1025 statistics, half the batch relabelled)."""
+    extra = ["--family", family] if family else []
+    result = _train(HOPPER, *extra, "--preset", "cpu-small", "--config", _config(tmp_path), "--steps", 400,
                     "--out", tmp_path / "hop")
     assert result.exit_code == 0, result.output
     cfg = json.loads((tmp_path / "hop" / "config.json").read_text())
-    assert cfg["family"] is None and cfg["agent"]["num_critics"] == 2
+    assert cfg["family"] == family and cfg["agent"]["num_critics"] == 2
     state = _replay(tmp_path / "hop")
-    assert state["reward_norm/ret_max"].shape == (1,) and state["replay/stored"].shape[1:] == (1, 3)
+    assert state["reward_norm/ret_max"].shape == ((1025,) if family else (1,))
+    assert state["replay/stored"].shape[1:] == (1, 3)
     train = [r for r in read_jsonl(tmp_path / "hop" / "metrics.jsonl") if "nominal_fraction" in r]
-    assert train and all(r["nominal_fraction"] == 1.0 for r in train)
+    fraction = np.mean([r["nominal_fraction"] for r in train])
+    assert fraction == 1.0 if family is None else abs(fraction - 0.5) < 0.05
 
 
 def test_explore_family_acts_under_sampled_members(tmp_path):
