@@ -44,7 +44,8 @@ class AgentConfig(BaseModel):
     discount: float | None = Field(None, description="None = heuristic (resolve)")
 
     batch_size: int = 256
-    utd: int = 2
+    utd: int = Field(2, description="updates per agent step (SimbaV2 runs action-repeat many: "
+                                     "2 on dmc, 1 on gym)")
     warmup_steps: int = 5000
     g_max: float = 5.0
 
@@ -80,11 +81,12 @@ class AgentConfig(BaseModel):
         self, *, episodic: bool, effective_episode_length: float, total_updates: int
     ) -> "AgentConfig":
         """Fill the run-dependent values the user left unset."""
+        fill = lambda value, default: default if value is None else value
         return self.model_copy(
             update={
-                "num_critics": self.num_critics or (2 if episodic else 1),
-                "discount": self.discount or heuristic_discount(effective_episode_length),
-                "lr_decay_steps": self.lr_decay_steps or max(int(total_updates), 1),
+                "num_critics": fill(self.num_critics, 2 if episodic else 1),
+                "discount": fill(self.discount, heuristic_discount(effective_episode_length)),
+                "lr_decay_steps": fill(self.lr_decay_steps, max(int(total_updates), 1)),
             }
         )
 
