@@ -3,11 +3,14 @@
 import json
 
 import numpy as np
+import pytest
 
 import rewardlang
 from rewardlang import ir as IR
 from rewardlang.compiler import load_artifact, write_artifact
+from rewardlang.diagnostics import SpecError
 from rewardlang.loader import loads
+from rewardlang.spec import RewardInstance
 
 SPEC = """
 env dmc("hopper", "hop")
@@ -94,3 +97,20 @@ def test_artifact_rebuilds_the_same_compiled_spec(tmp_path):
     psi = c.family("height").members
     np.testing.assert_array_equal(back.reward_np(psi[:, None], c.store(sig)),
                                   c.reward_np(psi[:, None], c.store(sig)))
+
+
+def test_an_edited_artifact_is_a_spec_error(tmp_path):
+    path = write_artifact(rewardlang.compile(loads(SPEC, "hop.rew")), tmp_path)
+    doc = json.loads(path.read_text())
+    doc["hash"] = "0" * 64
+    path.write_text(json.dumps(doc))
+    with pytest.raises(SpecError) as err:
+        load_artifact(tmp_path)
+    assert [d.code for d in err.value.diagnostics] == ["E703"]
+
+
+def test_a_reward_outside_the_psi_layout_is_a_spec_error():
+    c = rewardlang.compile(loads(SPEC + "reward still = standing\n", "hop.rew"))
+    with pytest.raises(SpecError) as err:
+        c.psi_of(RewardInstance("still"))
+    assert [d.code for d in err.value.diagnostics] == ["E701"]
