@@ -196,7 +196,6 @@ def _wait_for_checkpoint(run: Path, proc, timeout=240.0):
     raise AssertionError("no checkpoint appeared")
 
 
-@pytest.mark.slow
 def test_resume_after_sigkill_loses_at_most_one_interval(tmp_path):
     cfg = _config(tmp_path, checkpoint_every=200, eval_every=10_000)
     run = tmp_path / "run"
@@ -217,7 +216,6 @@ def test_resume_after_sigkill_loses_at_most_one_interval(tmp_path):
     assert json.loads((run / "checkpoints" / "step_000000002000" / "meta.json").read_text())["env_steps"] == 2000
 
 
-@pytest.mark.slow
 def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     cfg = _config(tmp_path, checkpoint_every=200)
     run = tmp_path / "run"
