@@ -101,7 +101,7 @@ def main():
     family = compiled.family(args.family)
     obs_dim, action_dim = 17, 6  # dmc cheetah-run
     base = preset(args.preset, batch_size=256).resolve(  # the names below say the batch
-        episodic=False, effective_episode_length=500, total_updates=1_000_000)
+        episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=500_000)
     split = base.model_copy(update={"nominal_batch": 256, "conditioned_batch": 256})
     wide = base.model_copy(update={"batch_size": 512})
     double = base.model_copy(update={"num_critics": 2})

@@ -86,9 +86,8 @@ def make_setup(compiled, cfg: TrainConfig, retarget: tuple[np.ndarray, int] | No
     agent_steps = math.ceil(cfg.steps / (cfg.num_envs * repeat))
     first_update = math.ceil(agent_cfg.warmup_steps / cfg.num_envs)
     agent_cfg = agent_cfg.resolve(
-        episodic=binding.kind == "gym",
-        effective_episode_length=cfg.max_episode_steps / repeat,
-        total_updates=max(agent_steps - first_update + 1, 1) * agent_cfg.utd,
+        episodic=binding.kind == "gym", action_repeat=repeat,
+        max_episode_steps=cfg.max_episode_steps, agent_steps=max(agent_steps - first_update + 1, 1),
     )
     cond = rcrl.conditioning(family, agent_cfg)
     if cfg.explore_family and cond.kind == "none":

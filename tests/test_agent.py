@@ -33,7 +33,7 @@ def compiled():
 def tiny(episodic=False, **overrides):
     cfg = preset("cpu-small", actor_width=16, critic_width=32, batch_size=32, embed_dim=4,
                  **overrides)
-    return cfg.resolve(episodic=episodic, effective_episode_length=500, total_updates=1000)
+    return cfg.resolve(episodic=episodic, action_repeat=2, max_episode_steps=1000, agent_steps=500)
 
 
 def make_batch(compiled, size, seed=0):
@@ -87,8 +87,13 @@ def test_heuristic_discount_and_resolve():
     assert heuristic_discount(10) == pytest.approx(0.95)
     cfg = preset("simbav2")
     assert not cfg.resolved
-    assert cfg.resolve(episodic=True, effective_episode_length=1000, total_updates=10).num_critics == 2
-    assert cfg.resolve(episodic=False, effective_episode_length=500, total_updates=10).num_critics == 1
+    gym = cfg.resolve(episodic=True, action_repeat=1, max_episode_steps=1000, agent_steps=10)
+    dmc = cfg.resolve(episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=10)
+    assert (gym.num_critics, gym.utd, gym.discount) == (2, 1, pytest.approx(0.995))
+    assert (dmc.num_critics, dmc.utd, dmc.discount) == (1, 2, pytest.approx(0.99))
+    assert dmc.lr_decay_steps == 20  # every update of the run
+    assert preset("simbav2", utd=3).resolve(episodic=False, action_repeat=2, max_episode_steps=1000,
+                                            agent_steps=10).utd == 3
     with pytest.raises(ValueError):
         init_agent(jax.random.key(0), OBS, ACT, rcrl.Conditioning(), cfg)
 
@@ -97,7 +102,7 @@ def test_simbav2_preset_is_the_published_configuration():
     cfg = preset("simbav2")
     assert (cfg.actor_blocks, cfg.actor_width, cfg.critic_blocks, cfg.critic_width) == (1, 128, 2, 512)
     assert (cfg.num_atoms, cfg.v_min, cfg.v_max, cfg.c_shift) == (101, -5.0, 5.0, 3.0)
-    assert (cfg.lr_init, cfg.lr_end, cfg.batch_size, cfg.utd, cfg.alpha) == (1e-4, 5e-5, 256, 2, 0.5)
+    assert (cfg.lr_init, cfg.lr_end, cfg.batch_size, cfg.utd, cfg.alpha) == (1e-4, 5e-5, 256, None, 0.5)
     assert preset("simbav2-rcrl-split").update_batch_size == 512
     with pytest.raises(ValueError):
         AgentConfig(nominal_batch=256)

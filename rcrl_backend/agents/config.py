@@ -44,8 +44,8 @@ class AgentConfig(BaseModel):
     discount: float | None = Field(None, description="None = heuristic (resolve)")
 
     batch_size: int = 256
-    utd: int = Field(2, description="updates per agent step (SimbaV2 runs action-repeat many: "
-                                     "2 on dmc, 1 on gym)")
+    utd: int | None = Field(None, ge=1, description="updates per agent step; None = the action "
+                            "repeat, as SimbaV2 does (2 on dmc, 1 on gym) (resolve)")
     warmup_steps: int = 5000
     g_max: float = 5.0
 
@@ -75,18 +75,21 @@ class AgentConfig(BaseModel):
 
     @property
     def resolved(self) -> bool:
-        return None not in (self.lr_decay_steps, self.num_critics, self.discount)
+        return None not in (self.lr_decay_steps, self.num_critics, self.discount, self.utd)
 
     def resolve(
-        self, *, episodic: bool, effective_episode_length: float, total_updates: int
+        self, *, episodic: bool, action_repeat: int, max_episode_steps: int, agent_steps: int
     ) -> "AgentConfig":
-        """Fill the run-dependent values the user left unset."""
+        """Fill the run-dependent values the user left unset; `agent_steps` counts the agent steps
+        that run updates (the learning rate decays over all their updates)."""
         fill = lambda value, default: default if value is None else value
+        utd = fill(self.utd, action_repeat)
         return self.model_copy(
             update={
+                "utd": utd,
                 "num_critics": fill(self.num_critics, 2 if episodic else 1),
-                "discount": fill(self.discount, heuristic_discount(effective_episode_length)),
-                "lr_decay_steps": fill(self.lr_decay_steps, max(int(total_updates), 1)),
+                "discount": fill(self.discount, heuristic_discount(max_episode_steps / action_repeat)),
+                "lr_decay_steps": fill(self.lr_decay_steps, max(int(agent_steps * utd), 1)),
             }
         )
 

@@ -69,7 +69,7 @@ def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
     """Initial state. Critic members are initialized one at a time (a jitted init of a vmapped
     orthogonal ensemble hangs XLA on CPU); the target critic starts as an exact copy."""
     if not cfg.resolved:
-        raise ValueError("AgentConfig.resolve(...) must fill num_critics, discount, lr_decay_steps")
+        raise ValueError("AgentConfig.resolve(...) must fill utd, num_critics, discount, lr_decay_steps")
     k_actor, k_critic, k_embed = jax.random.split(key, 3)
     actor = _init_params(_actor_net(cfg, action_dim), k_actor, obs_dim + cond.dim)
     members = [_init_params(_critic_net(cfg), k, obs_dim + action_dim + cond.dim)
