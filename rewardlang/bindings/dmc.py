@@ -20,7 +20,6 @@ Task constants (target speeds, stand heights) are not sources: they are constant
 from __future__ import annotations
 
 import inspect
-import logging
 import operator
 import os
 from collections.abc import Mapping
@@ -29,6 +28,7 @@ import numpy as np
 
 from rewardlang import ast
 from rewardlang.bindings.base import Binding, BoundEnv, Step
+from rewardlang.bindings.quiet import without_settotalmass_warning
 from rewardlang.bindings.sources import (
     E_BAD_CALL, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, choices_hint, constant, dotted, fail)
 
@@ -37,27 +37,20 @@ _SHORTHANDS = {"sensor": "sensordata", "body": "xpos", "qpos": "qpos", "qvel": "
 _BUILTINS = ("action", "obs", "next_obs", "control", "physics", *_SHORTHANDS)
 
 
-def _not_settotalmass(record: logging.LogRecord) -> bool:
-    """MuJoCo 4 warns, on every model load, that some suite models use `settotalmass`: harmless
-    and not the user's to fix, so it is kept out of every training log."""
-    return "'settotalmass' is deprecated" not in record.getMessage()
-
-
 def _suite():
     """dm_control's suite. Rewards need no rendering: on a machine without a display, pick no
     OpenGL backend (unless the user chose one) instead of letting GLFW warn on import."""
     if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
         os.environ["MUJOCO_GL"] = "disable"
-    absl = logging.getLogger("absl")
-    if _not_settotalmass not in absl.filters:
-        absl.addFilter(_not_settotalmass)
     from dm_control import suite
 
     return suite
 
 
 def load(domain: str, task: str, seed: int):
-    return _suite().load(domain, task, task_kwargs={"random": seed})
+    suite = _suite()
+    with without_settotalmass_warning():
+        return suite.load(domain, task, task_kwargs={"random": seed})
 
 
 def check_ref(args: tuple[str, ...], span: ast.Span) -> None:

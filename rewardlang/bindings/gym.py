@@ -16,6 +16,7 @@ import numpy as np
 
 from rewardlang import ast
 from rewardlang.bindings.base import Binding, BoundEnv, Step
+from rewardlang.bindings.quiet import without_settotalmass_warning
 from rewardlang.bindings.sources import E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, choices_hint, dotted, fail
 
 _BUILTINS = ("action", "obs", "next_obs", "info", "data")
@@ -45,7 +46,10 @@ class GymEnv(BoundEnv):
 
     def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None) -> None:
         super().__init__()
-        self.raw = env if env is not None else gymnasium.make(env_id)
+        if env is None:
+            with without_settotalmass_warning():
+                env = gymnasium.make(env_id)
+        self.raw = env
         self._seed = seed
         self._info: dict = dict(info or {})  # a template until the first step, so keys resolve
         self._obs = self._next_obs = np.zeros(self.raw.observation_space.shape)
