@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
+from rewardlang.commands import errors_as_json, unreadable
 from rewardlang.diagnostics import SpecError, print_diagnostics
 from rewardlang.loader import load
 from rewardlang.spec import Spec
@@ -18,13 +18,11 @@ def run_check(path: Path, as_json: bool = False, show_ranges: bool = False) -> i
     try:
         spec = load(path)
     except OSError as exc:
-        print(f"error: cannot read {path}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return unreadable(path, exc)
     except SpecError as err:
         if not as_json:
             raise
-        print(json.dumps({"ok": False, "diagnostics": [d.to_dict() for d in err.diagnostics]}, indent=2))
-        return 1
+        return errors_as_json(err)
     if as_json:
         report = {"ok": True, "diagnostics": [d.to_dict() for d in spec.warnings]}
         if show_ranges:

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from rewardlang import ir as IR
+from rewardlang.commands import errors_as_json, unreadable
 from rewardlang.compiler import CompiledSpec, compile, write_artifact
 from rewardlang.diagnostics import SpecError, print_diagnostics
 
@@ -117,14 +118,11 @@ def run_compile(path: Path, out: Path | None = None, as_json: bool = False, seed
         spec = load(str(path))
         compiled = compile(spec, seed=seed)
     except OSError as exc:
-        print(f"error: cannot read {path}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return unreadable(path, exc)
     except SpecError as err:
         if not as_json:
             raise
-        print(json.dumps({"ok": False, "diagnostics": [d.to_dict() for d in err.diagnostics]},
-                         indent=1))
-        return 1
+        return errors_as_json(err)
     notes = list(spec.warnings) + list(compiled.warnings)
     if notes:
         print_diagnostics(notes, spec.source)
