@@ -68,6 +68,8 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 
 from __future__ import annotations
 
+import difflib
+
 from dataclasses import dataclass
 from typing import Iterable
 
@@ -194,3 +196,9 @@ __all__ = [
     "render",
     "print_diagnostics",
 ]
+
+
+def did_you_mean(name: str, options) -> str | None:
+    """A "did you mean 'speed'?" hint naming the closest option, or None."""
+    close = difflib.get_close_matches(name, sorted(set(options)), n=1, cutoff=0.6)
+    return f"did you mean '{close[0]}'?" if close else None

@@ -10,14 +10,13 @@ The result is composed once, so reading a signal per env step walks no tree.
 
 from __future__ import annotations
 
-import difflib
 import operator
 from typing import Callable, Iterable
 
 import numpy as np
 
 from rewardlang import ast
-from rewardlang.diagnostics import Diagnostic, SpecError
+from rewardlang.diagnostics import Diagnostic, SpecError, did_you_mean
 
 Getter = Callable[[], np.ndarray]
 Resolver = Callable[[ast.Expr], "Getter | None"]
@@ -35,12 +34,6 @@ _ARITHMETIC = {"+": operator.add, "-": operator.sub, "*": operator.mul, "/": ope
 def fail(code: str, message: str, span: ast.Span, hint: str | None = None) -> SpecError:
     """A one-diagnostic `SpecError` for the caller to raise."""
     return SpecError([Diagnostic(code, "error", message, span, hint)])
-
-
-def did_you_mean(name: str, options: Iterable[str]) -> str | None:
-    """`did you mean 'speed'?` for the closest option, or None."""
-    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.6)
-    return f"did you mean '{close[0]}'?" if close else None
 
 
 def choices_hint(name: str, options: Iterable[str], what: str) -> str:

@@ -6,12 +6,11 @@ can be read by later stages through `bind` without re-validating it.
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass, field
 
 from rewardlang import ast
-from rewardlang.diagnostics import Diagnostic, error
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 
 CONSTANTS = {"inf": math.inf, "pi": math.pi}
 
@@ -76,12 +75,6 @@ BUILTINS: dict[str, Builtin] = {
 RESERVED = frozenset(BUILTINS) | frozenset(CONSTANTS)
 
 
-def suggest(name: str, candidates) -> str | None:
-    """A "did you mean" hint for a misspelt name, or None."""
-    close = difflib.get_close_matches(name, sorted(set(candidates)), n=1, cutoff=0.6)
-    return f"did you mean '{close[0]}'?" if close else None
-
-
 def check_call(call: ast.Call, fname: str) -> list[Diagnostic]:
     """Arity and keyword errors of a call to the built-in `fname`."""
     sig = BUILTINS[fname]
@@ -106,7 +99,7 @@ def check_call(call: ast.Call, fname: str) -> list[Diagnostic]:
     bound = set(sig.params[:n])
     for kw in call.kwargs:
         if kw.name not in sig.params:
-            hint = suggest(kw.name, sig.params) or f"signature: {_signature(fname)}"
+            hint = did_you_mean(kw.name, sig.params) or f"signature: {_signature(fname)}"
             out.append(error("E304", f"{fname}() has no argument '{kw.name}'", kw.span, hint))
         elif kw.name in bound:
             out.append(error("E304", f"{fname}() got argument '{kw.name}' twice", kw.span))

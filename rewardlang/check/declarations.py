@@ -6,10 +6,9 @@ from __future__ import annotations
 import math
 
 from rewardlang import ast
-from rewardlang.check.builtins import suggest
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import NotStatic, evaluate
-from rewardlang.diagnostics import Diagnostic, error
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 from rewardlang.spec import EnvRef, ParamDef, RewardInstance, RewardParamDef
 
 ENV_KINDS = {"dmc": ("domain", "task"), "gym": ("id",)}
@@ -64,7 +63,7 @@ def env_ref(scope: Scope, out: list[Diagnostic]) -> EnvRef | None:
     if fields is None:
         out.append(
             error(
-                "E101", f"unknown env kind '{t.func.id}'", t.func.span, suggest(t.func.id, ENV_KINDS) or usage
+                "E101", f"unknown env kind '{t.func.id}'", t.func.span, did_you_mean(t.func.id, ENV_KINDS) or usage
             )
         )
         return None
@@ -157,7 +156,7 @@ def instance(
         if scope.kind_of(name):
             out.append(error("E104", f"'{name}' is a {scope.kind_of(name)}, not a reward", head.span))
         else:
-            out.append(error("E201", f"unknown reward '{name}'", head.span, suggest(name, scope.rewards)))
+            out.append(error("E201", f"unknown reward '{name}'", head.span, did_you_mean(name, scope.rewards)))
         return None
     reward = rewards.get(name)
     if reward is None:  # its declaration had errors, already reported
@@ -178,7 +177,7 @@ def instance(
         if rng is None and pname in params:
             rng = (params[pname].low, params[pname].high)
         if rng is None:
-            hint = suggest(pname, list(own) + list(params))
+            hint = did_you_mean(pname, list(own) + list(params))
             out.append(error("E404", f"reward '{name}' has no parameter '{pname}'", span, hint))
             ok = False
             continue

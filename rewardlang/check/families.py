@@ -11,12 +11,11 @@ import math
 from dataclasses import dataclass
 
 from rewardlang import ast
-from rewardlang.check.builtins import suggest
 from rewardlang.check.declarations import constant, inside, instance
 from rewardlang.check.intervals import fmt
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import NotStatic, evaluate
-from rewardlang.diagnostics import Diagnostic, error
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 from rewardlang.spec import (
     Combination,
     Distribution,
@@ -103,7 +102,7 @@ class FamilyContext:
 
 def reduce_family(decl: ast.FamilyDecl, ctx: FamilyContext) -> FamilyDef | None:
     if decl.kind not in KINDS:
-        hint = suggest(decl.kind, KINDS) or f"family kinds: {', '.join(KINDS)}"
+        hint = did_you_mean(decl.kind, KINDS) or f"family kinds: {', '.join(KINDS)}"
         ctx.out.append(error("E601", f"unknown family kind '{decl.kind}'", decl.kind_span, hint))
         return None
     n_errors = len(ctx.out)
@@ -129,7 +128,7 @@ def _reward_arg(decl: ast.FamilyDecl, ctx: FamilyContext) -> RewardDef | None:
         else:
             ctx.out.append(
                 error(
-                    "E201", f"unknown reward '{first.id}'", first.span, suggest(first.id, ctx.scope.rewards)
+                    "E201", f"unknown reward '{first.id}'", first.span, did_you_mean(first.id, ctx.scope.rewards)
                 )
             )
         return None
@@ -175,7 +174,7 @@ def _axis_range(name: str, span, reward: RewardDef, ctx: FamilyContext) -> tuple
             return p.low, p.high
     if name in ctx.params:
         return ctx.params[name].low, ctx.params[name].high
-    hint = suggest(name, [p.name for p in reward.params] + list(ctx.params))
+    hint = did_you_mean(name, [p.name for p in reward.params] + list(ctx.params))
     ctx.out.append(
         error("E404", f"'{reward.name}' has no parameter '{name}' (nor is it a global param)", span, hint)
     )
@@ -206,10 +205,10 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
             size, size_given = _size(arg, ctx.out), True
         elif isinstance(arg, ast.Keyword):
             ctx.out.append(
-                error("E606", f"perturb has no option '{arg.name}'", arg.span, suggest(arg.name, ["size"]))
+                error("E606", f"perturb has no option '{arg.name}'", arg.span, did_you_mean(arg.name, ["size"]))
             )
         else:
-            hint = suggest(arg.id, ["stratified"]) if isinstance(arg, ast.Name) else None
+            hint = did_you_mean(arg.id, ["stratified"]) if isinstance(arg, ast.Name) else None
             ctx.out.append(
                 error("E606", "unexpected perturb argument", arg.span, hint or f"e.g. {_usage('perturb')}")
             )
@@ -246,7 +245,7 @@ def _perturb_dist(call: ast.Call, out: list[Diagnostic]) -> tuple[str, float, fl
                 "E604",
                 f"unknown perturb distribution '{name}'",
                 call.func.span,
-                suggest(name, arity) or "loguniform(lo, hi) or lognormal(sigma)",
+                did_you_mean(name, arity) or "loguniform(lo, hi) or lognormal(sigma)",
             )
         )
         return None
@@ -478,7 +477,7 @@ def _sample_dist(e, out: list[Diagnostic]) -> Distribution | None:
                 "E604",
                 f"unknown distribution '{name}'",
                 e.func.span,
-                suggest(name, SAMPLE_DISTS) or ", ".join(SAMPLE_DISTS),
+                did_you_mean(name, SAMPLE_DISTS) or ", ".join(SAMPLE_DISTS),
             )
         )
         return None

@@ -7,10 +7,10 @@ nothing uses.
 from __future__ import annotations
 
 from rewardlang import ast
-from rewardlang.check.builtins import BUILTINS, CONSTANTS, check_call, suggest
+from rewardlang.check.builtins import BUILTINS, CONSTANTS, check_call
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import names_in
-from rewardlang.diagnostics import Diagnostic, error, warning
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error, warning
 
 SOURCE_ROOTS = frozenset({"action", "obs", "next_obs", "physics", "data", "info", "model", "sensors"})
 """Names that read the environment; they belong in `signal` declarations."""
@@ -120,7 +120,7 @@ class _Resolver:
         owners = [r.name for r in self.scope.rewards.values() if any(p.name == n for p in r.params)]
         if owners:
             return f"'{n}' is a parameter of reward '{owners[0]}' and is visible only there"
-        return suggest(n, self.visible())
+        return did_you_mean(n, self.visible())
 
     def call(self, e: ast.Call) -> None:
         func = e.func
@@ -137,7 +137,7 @@ class _Resolver:
             )
         elif isinstance(func, ast.Name):
             self.out.append(
-                error("E204", f"unknown function '{func.id}'", func.span, suggest(func.id, BUILTINS))
+                error("E204", f"unknown function '{func.id}'", func.span, did_you_mean(func.id, BUILTINS))
             )
         elif isinstance(func, ast.Attribute):
             call = f"{_source_text(func)}({'...' if e.args or e.kwargs else ''})"

@@ -8,9 +8,9 @@ from __future__ import annotations
 import math
 
 from rewardlang import ast
-from rewardlang.check.builtins import SIGMOIDS, suggest
+from rewardlang.check.builtins import SIGMOIDS
 from rewardlang.check.static import NotStatic, corners, evaluate
-from rewardlang.diagnostics import Diagnostic, error
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 
 _ZERO_OK = {"cosine", "linear", "quadratic"}
 
@@ -65,7 +65,7 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
         )
         return out
     if sigmoid.value not in SIGMOIDS:
-        hint = suggest(sigmoid.value, SIGMOIDS) or f"one of {', '.join(SIGMOIDS)}"
+        hint = did_you_mean(sigmoid.value, SIGMOIDS) or f"one of {', '.join(SIGMOIDS)}"
         out.append(error("E307", f"unknown sigmoid '{sigmoid.value}'", sigmoid.span, hint))
         return out
     if any(m > 0 for m in values["margin"]):
