@@ -237,24 +237,11 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
 
 def _perturb_dist(call: ast.Call, out: list[Diagnostic]) -> tuple[str, float, float, float] | None:
     """(kind, low, high, sigma) of `loguniform(lo, hi)` or `lognormal(sigma)`."""
-    name = call.func.id
-    arity = {"loguniform": 2, "lognormal": 1}
-    if name not in arity:
-        out.append(
-            error(
-                "E604",
-                f"unknown perturb distribution '{name}'",
-                call.func.span,
-                did_you_mean(name, arity) or "loguniform(lo, hi) or lognormal(sigma)",
-            )
-        )
+    parsed = _distribution_args(call, {"loguniform": 2, "lognormal": 1}, "perturb distribution",
+                                "loguniform(lo, hi) or lognormal(sigma)", out)
+    if parsed is None:
         return None
-    if call.kwargs or len(call.args) != arity[name]:
-        out.append(error("E604", f"{name} takes {arity[name]} number(s)", call.span))
-        return None
-    values = [constant(a, f"{name} argument", out) for a in call.args]
-    if any(v is None for v in values):
-        return None
+    name, values = parsed
     if name == "loguniform":
         low, high = values
         if not 0 < low <= high < math.inf:
@@ -268,6 +255,22 @@ def _perturb_dist(call: ast.Call, out: list[Diagnostic]) -> tuple[str, float, fl
         out.append(error("E604", f"lognormal sigma must be positive, got {sigma:g}", call.span))
         return None
     return ("lognormal", 0.0, math.inf, sigma)
+
+
+def _distribution_args(call: ast.Call, arity: dict[str, int], what: str, usage: str,
+                       out: list[Diagnostic]) -> tuple[str, list[float]] | None:
+    """The name and constant arguments of a distribution call such as `uniform(0.3, 0.7)`."""
+    name = call.func.id
+    if name not in arity:
+        out.append(error("E604", f"unknown {what} '{name}'", call.func.span,
+                         did_you_mean(name, arity) or usage))
+        return None
+    if call.kwargs or len(call.args) != arity[name]:
+        count = arity[name]
+        out.append(error("E604", f"{name} takes {count} number{'s' if count > 1 else ''}", call.span))
+        return None
+    values = [constant(a, f"{name} argument", out) for a in call.args]
+    return None if any(v is None for v in values) else (name, values)
 
 
 def _size(kw: ast.Keyword, out: list[Diagnostic]) -> int | None:
@@ -470,24 +473,10 @@ def _sample_dist(e, out: list[Diagnostic]) -> Distribution | None:
     if not (isinstance(e, ast.Call) and isinstance(e.func, ast.Name)):
         out.append(error("E604", "expected a distribution, e.g. uniform(0.3, 0.7)", e.span))
         return None
-    name = e.func.id
-    if name not in SAMPLE_DISTS:
-        out.append(
-            error(
-                "E604",
-                f"unknown distribution '{name}'",
-                e.func.span,
-                did_you_mean(name, SAMPLE_DISTS) or ", ".join(SAMPLE_DISTS),
-            )
-        )
+    parsed = _distribution_args(e, SAMPLE_DISTS, "distribution", ", ".join(SAMPLE_DISTS), out)
+    if parsed is None:
         return None
-    if e.kwargs or len(e.args) != SAMPLE_DISTS[name]:
-        out.append(error("E604", f"{name} takes {SAMPLE_DISTS[name]} numbers", e.span))
-        return None
-    values = [constant(a, f"{name} argument", out) for a in e.args]
-    if any(v is None for v in values):
-        return None
-    a, b = values
+    name, (a, b) = parsed
     bad = {
         "uniform": not (math.isfinite(a) and math.isfinite(b) and a <= b),
         "loguniform": not (0 < a <= b < math.inf),
