@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rewardlang import ast
-from rewardlang.bindings.sources import Getter, compile_source
+from rewardlang.bindings.sources import Compiled, Getter, compile_source
 
 
 @dataclass
@@ -23,6 +23,15 @@ class Step:
     terminated: bool
     truncated: bool
     signals: dict[str, np.ndarray]
+
+
+def check_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """`action` if it lies within the action bounds; the checker relies on that (and a reward that
+    reads the action must see what the env was given), so an action outside is an error."""
+    if not (np.all(action >= low) and np.all(action <= high)):
+        raise ValueError(f"action {np.array2string(np.asarray(action), precision=4)} is outside the action "
+                         f"bounds [{np.array2string(low, precision=4)}, {np.array2string(high, precision=4)}]")
+    return action
 
 
 class BoundEnv:
@@ -35,7 +44,7 @@ class BoundEnv:
 
     def attach(self, signals: dict[str, ast.Expr]) -> "BoundEnv":
         """Compile the spec's signals against this env (raises SpecError on a bad source)."""
-        self._getters = tuple((name, compile_source(expr, self.resolve)[0]) for name, expr in signals.items())
+        self._getters = tuple((name, compile_source(expr, self.resolve).get) for name, expr in signals.items())
         return self
 
     def read_signals(self) -> dict[str, np.ndarray]:
@@ -50,9 +59,9 @@ class Binding:
 
     kind: str
     id: str
-    obs_shape: tuple[int, ...]
-    action_shape: tuple[int, ...]
-    action_low: np.ndarray
+    obs_shape: tuple[int, ...] | None  # None: the observations have no flat form (a Dict space)
+    action_shape: tuple[int, ...] | None
+    action_low: np.ndarray  # per element of action_shape
     action_high: np.ndarray
     default_action_repeat: int
 
@@ -61,7 +70,16 @@ class Binding:
 
     def source_shape(self, expr: ast.Expr) -> tuple[int, ...]:
         """The shape of a signal expression in this env; SpecError with the span if it is invalid."""
-        return compile_source(expr, self._probe.resolve)[1]
+        return self.source(expr).shape
+
+    def source(self, expr: ast.Expr) -> Compiled:
+        """A signal expression compiled on the probe env: shape and the per-element range the env
+        guarantees (the checker's facts); SpecError with the span if it is invalid."""
+        return compile_source(expr, self._probe.resolve)
+
+    def sample_action(self, rng: np.random.Generator):
+        """A uniform random action (a bounded Box; gymnasium bindings sample any space)."""
+        return rng.uniform(self.action_low, self.action_high)
 
     def make(self, signals: dict[str, ast.Expr], seed: int) -> BoundEnv:
         return self._new_env(seed).attach(signals)

@@ -15,6 +15,14 @@ Sources (all read after each env step, from the same physics state the task's re
     action, obs, next_obs             the action given to step, the observations around it (flat)
 
 Task constants (target speeds, stand heights) are not sources: they are constants in the spec.
+
+Ranges the checker may rely on (facts of MuJoCo and of the task code, each tested on rollouts and
+random physics states): actions within the action spec (checked at each step) and `control`
+within `actuator_ctrlrange` where an actuator is limited (the action is what the task sets);
+entries of rotation matrices and unit quaternions (`xmat`, `site_xmat`, `xquat`, ...) and the task
+methods that return them (`*_upright`, `pole_angle_cosine`, ...) within [-1, 1]; sensors with a
+`cutoff`, which MuJoCo clamps to it; `physics.time()` >= 0. Joint positions get no range: MuJoCo
+does not hard-enforce joint limits.
 """
 
 from __future__ import annotations
@@ -27,14 +35,28 @@ from collections.abc import Mapping
 import numpy as np
 
 from rewardlang import ast
-from rewardlang.bindings.base import Binding, BoundEnv, Step
+from rewardlang.bindings.base import Binding, BoundEnv, Step, check_action
+from rewardlang.bindings.kinds import KINDS
+from rewardlang.bindings.mujoco_facts import ctrl_bounds, field_bounds
 from rewardlang.bindings.quiet import without_settotalmass_warning
 from rewardlang.bindings.sources import (
-    E_BAD_CALL, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, choices_hint, constant, dotted, fail)
+    E_BAD_CALL, E_ENV_UNAVAILABLE, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, Known, choices_hint, constant, dotted, fail,
+    is_named_index, root_of)
 
 _BASE_METHODS = ("control", "activation", "state", "position", "velocity", "time")
 _SHORTHANDS = {"sensor": "sensordata", "body": "xpos", "qpos": "qpos", "qvel": "qvel"}
-_BUILTINS = ("action", "obs", "next_obs", "control", "physics", *_SHORTHANDS)
+_ROOTS = KINDS["dmc"].roots
+_ROTATION_METHODS = {  # task methods that return rotation-matrix entries (read in dm_control/suite)
+    "acrobot": ("horizontal", "vertical"),
+    "cartpole": ("pole_angle_cosine",),
+    "dog": ("z_projection", "upright"),
+    "fish": ("upright",),
+    "humanoid": ("torso_upright", "torso_vertical_orientation"),
+    "humanoid_CMU": ("thorax_upright", "torso_vertical_orientation"),
+    "pendulum": ("pole_vertical", "pole_orientation"),
+    "quadruped": ("torso_upright",),
+    "walker": ("torso_upright", "orientations"),
+}
 
 
 def _suite():
@@ -101,6 +123,7 @@ class DmcEnv(BoundEnv):
         self._methods = physics_methods(self._physics)
         spec = self.raw.action_spec()
         self._action = np.zeros(spec.shape)
+        self._action_bounds = tuple(np.broadcast_to(b, spec.shape).astype(np.float64) for b in (spec.minimum, spec.maximum))
         first = self.raw.reset().observation
         self._flat = flattener(first)
         self._obs = flat(first)
@@ -119,8 +142,8 @@ class DmcEnv(BoundEnv):
     def step(self, action: np.ndarray) -> Step:
         if self._ended:  # dm_control would silently start a new episode and return no reward
             raise RuntimeError("the episode has ended: call reset() before step()")
-        self._action = np.asarray(action, dtype=np.float64)  # signals copy what they read
-        ts = self.raw.step(self._action)
+        self._action = check_action(np.asarray(action, dtype=np.float64), *self._action_bounds)
+        ts = self.raw.step(self._action)  # signals copy what they read
         self._next_obs = self._flat(ts.observation)
         signals = self.read_signals()
         self._obs = self._next_obs
@@ -130,9 +153,13 @@ class DmcEnv(BoundEnv):
 
     # -- sources ---------------------------------------------------------------------------
 
-    def resolve(self, expr: ast.Expr) -> Getter | None:
+    def resolve(self, expr: ast.Expr) -> Getter | Known | None:
+        root = root_of(expr)
+        if root is not None and root.id not in _ROOTS:
+            raise fail(E_UNKNOWN_SOURCE, f"unknown dm_control source '{root.id}'", root.span,
+                       choices_hint(root.id, _ROOTS, "sources"))
         if isinstance(expr, ast.Index):
-            return self._named_index(expr)
+            return self._named_index(expr) if is_named_index(expr) else None
         if isinstance(expr, ast.Name):
             return self._name(expr)
         if isinstance(expr, ast.Call):
@@ -141,23 +168,20 @@ class DmcEnv(BoundEnv):
             return self._attribute(expr)
         return None
 
-    def _name(self, expr: ast.Name) -> Getter:
+    def _name(self, expr: ast.Name) -> Getter | Known:
         data = self._physics.data
         getters = {
-            "action": lambda: self._action,
+            "action": Known(lambda: self._action, *self._action_bounds),
             "obs": lambda: self._obs,
             "next_obs": lambda: self._next_obs,
-            "control": self._physics.control,
+            "control": Known(self._physics.control, *self._ctrl_bounds()),
             "qpos": lambda: data.qpos,
             "qvel": lambda: data.qvel,
         }
         if expr.id in getters:
             return getters[expr.id]
-        if expr.id in _BUILTINS:
-            raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a name or method after it", expr.span,
-                       "e.g. physics.height(), sensor.<name>, body.<name>")
-        raise fail(E_UNKNOWN_SOURCE, f"unknown dm_control source '{expr.id}'", expr.span,
-                   choices_hint(expr.id, _BUILTINS, "sources"))
+        raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a name or method after it", expr.span,
+                   "e.g. physics.height(), sensor.<name>, body.<name>")
 
     def _call(self, expr: ast.Call) -> Getter:
         func = expr.func
@@ -171,7 +195,15 @@ class DmcEnv(BoundEnv):
             inspect.signature(method).bind(*args, **kwargs)
         except TypeError as err:
             raise fail(E_BAD_CALL, f"physics.{func.attr}{inspect.signature(method)}: {err}", expr.span) from None
-        return (lambda: method(*args, **kwargs)) if args or kwargs else method
+        get = (lambda: method(*args, **kwargs)) if args or kwargs else method
+        domain = type(self._physics).__module__.rsplit(".", 1)[-1]
+        if func.attr in _ROTATION_METHODS.get(domain, ()):
+            return Known(get, -1.0, 1.0)
+        if func.attr == "time":
+            return Known(get, 0.0)
+        if func.attr == "control":
+            return Known(get, *self._ctrl_bounds())
+        return get
 
     def _method(self, func: ast.Attribute):
         if func.attr not in self._methods:
@@ -203,17 +235,26 @@ class DmcEnv(BoundEnv):
                        "names select rows of sensor, body, qpos, qvel or physics.named.data.<field>")
         return self._named(field, expr.index.value, expr.span)
 
-    def _field(self, field: str, span: ast.Span) -> Getter:
+    def _field(self, field: str, span: ast.Span) -> Known:
         fields = self._physics.named.data._asdict()
         if field not in fields:
             raise fail(E_UNKNOWN_SOURCE, f"physics.data has no field '{field}'", span,
                        choices_hint(field, fields, "fields"))
         data = self._physics.data
-        return lambda: getattr(data, field)
+        return Known(lambda: getattr(data, field), *self._field_bounds(field))
 
-    def _named(self, field: str, name: str, span: ast.Span) -> Getter:
+    def _field_bounds(self, field: str) -> tuple:
+        if field == "ctrl":
+            return self._ctrl_bounds()
+        return field_bounds(self._physics.model, field)
+
+    def _ctrl_bounds(self) -> tuple:
+        return ctrl_bounds(self._physics.model, *self._action_bounds)
+
+    def _named(self, field: str, name: str, span: ast.Span) -> Known:
         """A named row, resolved once to a numeric index: each read is a plain slice."""
-        self._field(field, span)
+        known, shape = self._field(field, span), getattr(self._physics.data, field).shape
+        low, high = (np.broadcast_to(b, shape) for b in (known.low, known.high))
         indexer = getattr(self._physics.named.data, field)
         names = [n for n in indexer.axes.row.names if n]
         if name not in names:
@@ -222,7 +263,7 @@ class DmcEnv(BoundEnv):
         index = _single(indexer._convert_key(name))
         read = operator.attrgetter(field)
         data = self._physics.data
-        return lambda: read(data)[index]
+        return Known(lambda: read(data)[index], low[index], high[index])
 
 
 def _single(index):
@@ -261,9 +302,13 @@ class DmcBinding(Binding):
     kind = "dmc"
     default_action_repeat = 2
 
-    def __init__(self, domain: str, task: str) -> None:
+    def __init__(self, domain: str, task: str, span: ast.Span | None = None) -> None:
         self._domain, self._task = domain, task
-        probe = DmcEnv(domain, task, seed=0)
+        try:
+            probe = DmcEnv(domain, task, seed=0)
+        except Exception as err:
+            raise fail(E_ENV_UNAVAILABLE, f"dm_control's {domain}-{task} fails to load: {type(err).__name__}: {err}",
+                       span or ast.Span.unknown()) from None
         super().__init__(probe)
         self.id = f"{domain}-{task}"
         spec = probe.raw.action_spec()
@@ -274,3 +319,6 @@ class DmcBinding(Binding):
 
     def _new_env(self, seed: int) -> DmcEnv:
         return DmcEnv(self._domain, self._task, seed)
+
+
+BINDING = DmcBinding

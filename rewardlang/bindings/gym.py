@@ -1,4 +1,4 @@
-"""gymnasium bindings: `env gym("HalfCheetah-v5")`.
+"""gymnasium bindings: `env gym("HalfCheetah-v5")`, any registered id.
 
 Sources (all read right after each `env.step`):
 
@@ -6,7 +6,16 @@ Sources (all read right after each `env.step`):
     data.qpos[0]           any array field of the MuJoCo `MjData` (qpos, qvel, ctrl, cfrc_ext,
     data.cfrc_ext          xpos, ...); fields with two axes are flattened in C order
     action                 the action given to step
-    obs, next_obs          the observations before and after the step (flat)
+    obs, next_obs          the observations before and after the step
+    obs[0], obs["key"]     an entry of a Tuple or Dict space
+
+How each kind of space reads (a Discrete action is a scalar, a Box is flattened, ...) is in
+`spaces.py`. An env that cannot be made (a missing optional dependency such as Box2D, a version the
+installed gymnasium no longer supports) is an error at the env line.
+
+Ranges the checker may rely on: actions within the action space (checked at each step), `data.ctrl`
+within them too (MuJoCo envs set the control to the action), observations of finite spaces and of
+integer Boxes, and the MjData facts of `mujoco_facts.py`.
 """
 
 from __future__ import annotations
@@ -15,11 +24,19 @@ import gymnasium
 import numpy as np
 
 from rewardlang import ast
-from rewardlang.bindings.base import Binding, BoundEnv, Step
+from rewardlang.bindings import spaces
+from rewardlang.bindings.base import Binding, BoundEnv, Step, check_action
+from rewardlang.bindings.kinds import KINDS
+from rewardlang.bindings.mujoco_facts import ctrl_bounds, field_bounds
 from rewardlang.bindings.quiet import without_settotalmass_warning
-from rewardlang.bindings.sources import E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, choices_hint, dotted, fail
+from rewardlang.bindings.sources import (
+    E_BAD_INDEX, E_BAD_SIGNAL, E_ENV_UNAVAILABLE, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, Known, choices_hint,
+    constant, dotted, fail, root_of)
 
-_BUILTINS = ("action", "obs", "next_obs", "info", "data")
+_ROOTS = KINDS["gym"].roots
+_SPACES = ("action", "obs", "next_obs")
+_EXTRAS = {"box2d": "box2d", "classic_control": "classic-control", "toy_text": "toy-text", "mujoco": "mujoco",
+           "phys2d": "jax", "tabular": "jax"}  # gymnasium.envs.<group> -> its pip extra
 
 
 def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
@@ -30,15 +47,38 @@ def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
                    choices_hint(args[0], gymnasium.envs.registry, "environments"))
 
 
-def action_bounds(space) -> tuple[np.ndarray, np.ndarray]:
-    """Box bounds, or 0 .. n-1 for a Discrete space."""
-    if isinstance(space, gymnasium.spaces.Discrete):
-        return np.float64(space.start), np.float64(space.start + space.n - 1)
-    return np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+def make(env_id: str, span: ast.Span):
+    """`gymnasium.make(env_id)`; SpecError at the env line if this installation cannot make it."""
+    try:
+        with without_settotalmass_warning():
+            return gymnasium.make(env_id)
+    except (ImportError, gymnasium.error.DependencyNotInstalled) as err:
+        newer = _replacement(env_id)
+        if newer is not None:
+            raise fail(E_UNKNOWN_ENV, f"{env_id} is not supported by the installed gymnasium: {err}", span,
+                       f"use {newer}, the newest version") from None
+        raise fail(E_ENV_UNAVAILABLE, f"{env_id} needs a package that is not installed: {err}", span,
+                   _install_hint(env_id)) from None
+    except Exception as err:
+        raise fail(E_ENV_UNAVAILABLE, f"gymnasium.make('{env_id}') failed: {type(err).__name__}: {err}", span,
+                   "an env that needs arguments cannot be declared by id alone") from None
 
 
-def flat(obs) -> np.ndarray:
-    return np.asarray(obs, dtype=np.float64).ravel()
+def _replacement(env_id: str) -> str | None:
+    """The newest registered version of the same env, if it is made by other code than this one."""
+    spec = gymnasium.envs.registry[env_id]
+    versions = [s for s in gymnasium.envs.registry.values()
+                if s.namespace == spec.namespace and s.name == spec.name and (s.version or 0) > (spec.version or 0)]
+    newest = max(versions, key=lambda s: s.version, default=None)
+    return newest.id if newest is not None and newest.entry_point != spec.entry_point else None
+
+
+def _install_hint(env_id: str) -> str | None:
+    entry = gymnasium.envs.registry[env_id].entry_point
+    parts = entry.split(":")[0].split(".") if isinstance(entry, str) else []
+    if parts[:2] == ["gymnasium", "envs"] and len(parts) > 2 and parts[2] in _EXTRAS:
+        return f'pip install "gymnasium[{_EXTRAS[parts[2]]}]"'
+    return None
 
 
 class GymEnv(BoundEnv):
@@ -46,55 +86,78 @@ class GymEnv(BoundEnv):
 
     def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None) -> None:
         super().__init__()
-        if env is None:
-            with without_settotalmass_warning():
-                env = gymnasium.make(env_id)
-        self.raw = env
+        self.raw = env if env is not None else make(env_id, ast.Span.unknown())
         self._seed = seed
         self._info: dict = dict(info or {})  # a template until the first step, so keys resolve
-        self._obs = self._next_obs = np.zeros(self.raw.observation_space.shape)
-        self._action = np.zeros(self.raw.action_space.shape)
+        self._spaces = {"action": self.raw.action_space, "obs": self.raw.observation_space,
+                        "next_obs": self.raw.observation_space}
+        self._flat = {name: spaces.flat(space) for name, space in self._spaces.items()}
+        self._raw = {name: spaces.middle(space) for name, space in self._spaces.items()}  # until the first step
+        self._values = {name: self._read(name, value) for name, value in self._raw.items()}
 
-    def probe(self) -> "GymEnv":
-        """Reset and take one step (mid-range, or action 0), so that info keys and data are real."""
-        self.reset()
-        low, high = action_bounds(self.raw.action_space)
-        self.step(((low + high) / 2).astype(self.raw.action_space.dtype))
+    def _read(self, name: str, value):
+        """The flat float64 value of a space's value, or the value itself if the space has no flat form."""
+        form = self._flat[name]
+        return form.read(value) if form is not None else value
+
+    def probe(self, span: ast.Span) -> "GymEnv":
+        """Reset and take one step, so that info keys and data are real; SpecError if that fails."""
+        try:
+            self.reset()
+            self.step(spaces.middle(self.raw.action_space))
+        except Exception as err:
+            raise fail(E_ENV_UNAVAILABLE, f"{self.raw.spec.id} fails on reset or step: {type(err).__name__}: {err}",
+                       span) from None
         return self
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
+    def reset(self, seed: int | None = None):
         if seed is None:
             seed, self._seed = self._seed, None
         obs, _ = self.raw.reset(seed=seed)
-        self._obs = flat(obs)
-        return self._obs
+        self.observe_reset(obs)
+        return self._values["obs"]
 
-    def step(self, action: np.ndarray) -> Step:
+    def step(self, action) -> Step:
+        self.check(action)
         obs, reward, terminated, truncated, info = self.raw.step(action)
         signals = self.observe(action, obs, info)
-        return Step(self._next_obs, float(reward), bool(terminated), bool(truncated), signals)
+        return Step(self._values["next_obs"], float(reward), bool(terminated), bool(truncated), signals)
+
+    def check(self, action) -> None:
+        """ValueError if `action` lies outside the action space's bounds (see `check_action`)."""
+        form = self._flat["action"]
+        if form is not None:
+            check_action(form.read(action), form.low, form.high)
 
     def observe(self, action, obs, info: dict) -> dict[str, np.ndarray]:
         """Read every signal after a step that someone else ran on `raw`."""
-        self._action = np.asarray(action, dtype=np.float64)  # signals copy what they read
-        self._next_obs, self._info = flat(obs), info
+        self._set("action", action)
+        self._set("next_obs", obs)
+        self._info = info
         signals = self.read_signals()
-        self._obs = self._next_obs
+        self._raw["obs"], self._values["obs"] = self._raw["next_obs"], self._values["next_obs"]
         return signals
 
     def observe_reset(self, obs) -> None:
-        self._obs = flat(obs)
+        self._set("obs", obs)
 
-    def resolve(self, expr: ast.Expr) -> Getter | None:
+    def _set(self, name: str, value) -> None:
+        self._raw[name], self._values[name] = value, self._read(name, value)
+
+    # -- sources ---------------------------------------------------------------------------
+
+    def resolve(self, expr: ast.Expr) -> Getter | Known | None:
+        root = root_of(expr)
+        if root is not None and root.id not in _ROOTS:
+            raise fail(E_UNKNOWN_SOURCE, f"unknown gymnasium source '{root.id}'", root.span,
+                       choices_hint(root.id, _ROOTS, "sources"))
+        if isinstance(expr, ast.Name) and expr.id in _SPACES:
+            return self._space_value(expr)
+        if isinstance(expr, ast.Index):
+            return self._entry(expr)
         if isinstance(expr, ast.Name):
-            getters = {"action": lambda: self._action, "obs": lambda: self._obs, "next_obs": lambda: self._next_obs}
-            if expr.id in getters:
-                return getters[expr.id]
-            if expr.id in _BUILTINS:
-                raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a key after it", expr.span,
-                           f"e.g. {expr.id}.{'x_velocity' if expr.id == 'info' else 'qpos'}")
-            raise fail(E_UNKNOWN_SOURCE, f"unknown gymnasium source '{expr.id}'", expr.span,
-                       choices_hint(expr.id, _BUILTINS, "sources"))
+            raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a key after it", expr.span,
+                       f"e.g. {expr.id}.{'x_velocity' if expr.id == 'info' else 'qpos'}")
         if isinstance(expr, ast.Attribute) and isinstance(expr.value, ast.Name):
             if expr.value.id == "info":
                 return self._info_key(expr)
@@ -105,6 +168,53 @@ class GymEnv(BoundEnv):
                        "use info.<key>, data.<field>, action, obs or next_obs")
         return None
 
+    def _space_value(self, expr: ast.Name) -> Known:
+        name, form = expr.id, self._flat[expr.id]
+        if form is None:
+            raise fail(E_BAD_SIGNAL, f"{name} of {self.raw.spec.id} has no single numeric value: its space is "
+                       f"{spaces.describe(self._spaces[name])}", expr.span, spaces.selector_hint(name, self._spaces[name]))
+        values = self._values
+        low, high = (form.low, form.high) if name == "action" else form.exact_bounds()
+        return Known(lambda: values[name], low, high)
+
+    def _entry(self, expr: ast.Index) -> Known | None:
+        """`obs[0]`, `obs["key"]`, `obs["a"][1]`: an entry of a Tuple or Dict space; None for an index
+        into a flat value, which the caller handles like any array index."""
+        found = self._structured(expr)
+        if found is None:
+            return None
+        get, space = found
+        form = spaces.flat(space)
+        if form is None:
+            raise fail(E_BAD_SIGNAL, f"'{dotted(expr)}' has no single numeric value: its space is "
+                       f"{spaces.describe(space)}", expr.span, spaces.selector_hint(dotted(expr), space))
+        return Known(lambda: form.read(get()), *form.exact_bounds())
+
+    def _structured(self, expr: ast.Expr):
+        """(raw getter, space) of a chain of entries into a space with entries, else None."""
+        if isinstance(expr, ast.Name):
+            if expr.id not in _SPACES:
+                return None
+            raw, name = self._raw, expr.id
+            return (lambda: raw[name]), self._spaces[name]
+        if not isinstance(expr, ast.Index):
+            return None
+        parent = self._structured(expr.value)
+        keys = spaces.entries(parent[1]) if parent is not None else None
+        if not keys:
+            return None
+        key = expr.index.value if isinstance(expr.index, ast.String) else constant(expr.index)
+        what = dotted(expr.value)
+        if key is None:
+            raise fail(E_BAD_INDEX, "an entry is selected by a literal integer or string", expr.index.span,
+                       spaces.selector_hint(what, parent[1]))
+        if key not in keys:
+            code = E_UNKNOWN_SOURCE if isinstance(keys[0], str) else E_BAD_INDEX
+            raise fail(code, f"{what} has no entry {key!r}", expr.index.span, spaces.selector_hint(what, parent[1]))
+        key = key if isinstance(key, str) else int(key)
+        get = parent[0]
+        return (lambda: get()[key]), parent[1][key]
+
     def _info_key(self, expr: ast.Attribute) -> Getter:
         numeric = [k for k, v in self._info.items() if np.asarray(v).dtype.kind in "biuf"]
         if expr.attr not in numeric:
@@ -113,9 +223,10 @@ class GymEnv(BoundEnv):
         key = expr.attr
         return lambda: self._info[key]
 
-    def _data_field(self, expr: ast.Attribute) -> Getter:
+    def _data_field(self, expr: ast.Attribute) -> Known:
         data = getattr(self.raw.unwrapped, "data", None)
-        if data is None:
+        model = getattr(self.raw.unwrapped, "model", None)
+        if data is None or model is None:
             raise fail(E_UNKNOWN_SOURCE, f"{self.raw.spec.id} is not a MuJoCo env: it has no data.*", expr.span,
                        "use info.<key>, action, obs or next_obs")
         fields = [f for f in dir(data) if not f.startswith("_") and isinstance(getattr(data, f), np.ndarray)]
@@ -123,20 +234,31 @@ class GymEnv(BoundEnv):
             raise fail(E_UNKNOWN_SOURCE, f"MjData has no array field '{expr.attr}'", expr.span,
                        choices_hint(expr.attr, fields, "fields"))
         array = getattr(data, expr.attr)  # a view into MjData's memory, valid for the env's life
-        return lambda: array
+        if expr.attr == "ctrl":
+            form = self._flat["action"]
+            bounds = ctrl_bounds(model, form.low, form.high) if form is not None else (-np.inf, np.inf)
+        else:
+            bounds = field_bounds(model, expr.attr)
+        return Known(lambda: array, *bounds)
 
 
 class GymBinding(Binding):
     kind = "gym"
     default_action_repeat = 1
 
-    def __init__(self, env_id: str) -> None:
-        probe = GymEnv(env_id, seed=0).probe()
+    def __init__(self, env_id: str, span: ast.Span | None = None) -> None:
+        span = span or ast.Span.unknown()
+        probe = GymEnv(env_id, seed=0, env=make(env_id, span)).probe(span)
         super().__init__(probe)
         self.id = env_id
-        self.action_shape = tuple(probe.raw.action_space.shape)
-        self.action_low, self.action_high = action_bounds(probe.raw.action_space)
-        self.obs_shape = tuple(flat(probe.raw.observation_space.sample()).shape)
+        self.action_space = probe.raw.action_space
+        action, obs = spaces.flat(self.action_space), spaces.flat(probe.raw.observation_space)
+        self.action_shape = action.shape if action is not None else None  # None: a Tuple or Dict space
+        self.action_low, self.action_high = (action.low, action.high) if action is not None else (None, None)
+        self.obs_shape = obs.shape if obs is not None else None
+
+    def sample_action(self, rng: np.random.Generator):
+        return spaces.sample(self.action_space, rng)
 
     def _new_env(self, seed: int) -> GymEnv:
         return GymEnv(self.id, seed, info=self._probe._info)
@@ -144,3 +266,6 @@ class GymBinding(Binding):
     def wrap(self, env, signals: dict[str, ast.Expr]) -> GymEnv:
         """Attach a spec's signals to an existing env instance of this id."""
         return GymEnv(self.id, None, env=env, info=self._probe._info).attach(signals)
+
+
+BINDING = GymBinding

@@ -18,7 +18,7 @@ class Rollout:
 
 
 def random_rollout(binding: Binding, env: BoundEnv, steps: int, seed: int, repeat: int = 1) -> Rollout:
-    """`steps` agent steps of uniform random actions in native bounds, each repeated `repeat` times.
+    """`steps` agent steps of uniform random actions (of any action space), each repeated `repeat` times.
 
     An episode that ends inside a repeat ends that agent step, as in the trainer; the env is then
     reset and the rollout continues.
@@ -27,12 +27,8 @@ def random_rollout(binding: Binding, env: BoundEnv, steps: int, seed: int, repea
     rows, rewards, owner = [], [], []
     env.reset(seed=seed)
     episodes = 1
-    discrete = binding.action_shape == ()  # a gymnasium Discrete space: actions low .. high
     for i in range(steps):
-        if discrete:
-            action = int(rng.integers(binding.action_low, binding.action_high + 1))
-        else:
-            action = rng.uniform(binding.action_low, binding.action_high)
+        action = binding.sample_action(rng)
         for _ in range(repeat):
             step = env.step(action)
             rows.append(step.signals)

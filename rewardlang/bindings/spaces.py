@@ -1,0 +1,104 @@
+"""gymnasium spaces as signals: which values read as numbers, their shapes and guaranteed bounds.
+
+    Box (any dtype or shape)     flat float64, C order; a shape-() Box is a scalar
+    Discrete                     a scalar: start .. start + n - 1
+    MultiDiscrete, MultiBinary   flat, per element
+    Tuple of scalars             a vector: entry i is `obs[i]` (Blackjack's (sum, card, ace))
+    other Tuple, Dict            no flat form: select an entry, `obs[0]`, `obs["position"]`
+    Text, Graph, Sequence, ...   not numbers: no signal reads them
+
+Bounds are per element. `bounds` is what the space declares; `exact_bounds` only what holds for
+every value by construction (finite sets and integer dtypes), since an env may return an
+observation outside a float Box it declares. Actions are checked against `bounds` at each step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+
+@dataclass(frozen=True)
+class Flat:
+    shape: tuple[int, ...]
+    low: np.ndarray  # what the space declares, per element (float64, `shape`)
+    high: np.ndarray
+    exact: bool  # every value of the space lies within [low, high] by construction
+
+    def read(self, value) -> np.ndarray:
+        return np.asarray(value, dtype=np.float64).reshape(self.shape)
+
+    def exact_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.exact:
+            return self.low, self.high
+        return np.full(self.shape, -np.inf), np.full(self.shape, np.inf)
+
+
+def flat(space) -> Flat | None:
+    """The flat form of `space`, or None if it has none (see the module docstring)."""
+    if isinstance(space, spaces.Box):
+        low, high = (np.asarray(b, dtype=np.float64).ravel() for b in (space.low, space.high))
+        shape = (space.low.size,) if space.shape else ()
+        exact = np.issubdtype(space.dtype, np.integer) or space.dtype == np.bool_
+        if exact:  # an integer array holds only values its dtype can represent
+            info = np.iinfo(space.dtype) if space.dtype != np.bool_ else np.iinfo(np.uint8)
+            low, high = np.maximum(low, info.min), np.minimum(high, 1 if space.dtype == np.bool_ else info.max)
+        return Flat(shape, low.reshape(shape), high.reshape(shape), bool(exact))
+    if isinstance(space, spaces.Discrete):
+        return Flat((), np.float64(space.start), np.float64(space.start + space.n - 1), True)
+    if isinstance(space, spaces.MultiDiscrete):
+        start = np.broadcast_to(space.start, space.nvec.shape).astype(np.float64).ravel()
+        return Flat((space.nvec.size,), start, start + space.nvec.ravel() - 1, True)
+    if isinstance(space, spaces.MultiBinary):
+        n = int(np.prod(space.shape))
+        return Flat((n,), np.zeros(n), np.ones(n), True)
+    if isinstance(space, spaces.Tuple) and space.spaces:
+        parts = [flat(s) for s in space.spaces]
+        if all(p is not None and p.shape == () for p in parts):
+            low, high = (np.array([getattr(p, b) for p in parts], dtype=np.float64) for b in ("low", "high"))
+            return Flat((len(parts),), low, high, all(p.exact for p in parts))
+    return None
+
+
+def entries(space) -> list | None:
+    """The keys that select an entry of a Tuple (0, 1, ...) or Dict ("name", ...); else None."""
+    if isinstance(space, spaces.Tuple):
+        return list(range(len(space.spaces)))
+    if isinstance(space, spaces.Dict):
+        return list(space.spaces)
+    return None
+
+
+def describe(space) -> str:
+    text = repr(space)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def selector_hint(name: str, space) -> str:
+    keys = entries(space)
+    if not keys:
+        return f"{name} is {type(space).__name__}, which holds no numbers a reward can read"
+    shown = ", ".join(f"{name}[{k!r}]" if isinstance(k, str) else f"{name}[{k}]" for k in keys[:6])
+    return f"select an entry: {shown}" + (", ..." if len(keys) > 6 else "")
+
+
+def sample(space, rng: np.random.Generator):
+    """A uniform random value of `space` drawn from `rng` (so a rollout depends on its seed only)."""
+    if isinstance(space, spaces.Discrete):
+        return int(rng.integers(space.start, space.start + space.n))
+    if isinstance(space, spaces.Box) and space.is_bounded():
+        if np.issubdtype(space.dtype, np.integer):
+            return rng.integers(space.low, space.high, endpoint=True).astype(space.dtype)
+        if np.issubdtype(space.dtype, np.floating):
+            return rng.uniform(space.low.astype(np.float64), space.high.astype(np.float64))
+    space.seed(int(rng.integers(2**31)))
+    return space.sample()
+
+
+def middle(space):
+    """A value of `space` to probe the env with: mid-range for a bounded float Box, else a sample."""
+    if isinstance(space, spaces.Box) and space.is_bounded() and np.issubdtype(space.dtype, np.floating):
+        return ((space.low.astype(np.float64) + space.high) / 2).astype(space.dtype)
+    return sample(space, np.random.default_rng(0))
