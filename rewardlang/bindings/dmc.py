@@ -27,9 +27,11 @@ does not hard-enforce joint limits.
 
 from __future__ import annotations
 
+import gc
 import inspect
 import operator
 import os
+import sys
 from collections.abc import Mapping
 
 import numpy as np
@@ -298,17 +300,30 @@ def _literal(expr: ast.Expr) -> float:
     return value
 
 
+def _probe(domain: str, task: str, span: ast.Span) -> DmcEnv:
+    """The probe env; SpecError at the env line if the task fails to load. A half-built renderer
+    (a task that needs OpenGL) complains from its finalizer: that complaint is not shown."""
+    hook, sys.unraisablehook = sys.unraisablehook, lambda _: None
+    try:
+        try:
+            return DmcEnv(domain, task, seed=0)
+        except Exception as err:
+            failure = f"{type(err).__name__}: {err}"
+        gc.collect()  # the failed load's objects are finalized here, while the hook is quiet
+    finally:
+        sys.unraisablehook = hook
+    hint = ("this task renders: give MuJoCo an OpenGL backend, e.g. MUJOCO_GL=egl"
+            if "OpenGL" in failure else None)
+    raise fail(E_ENV_UNAVAILABLE, f"dm_control's {domain}-{task} fails to load: {failure}", span, hint)
+
+
 class DmcBinding(Binding):
     kind = "dmc"
     default_action_repeat = 2
 
     def __init__(self, domain: str, task: str, span: ast.Span | None = None) -> None:
         self._domain, self._task = domain, task
-        try:
-            probe = DmcEnv(domain, task, seed=0)
-        except Exception as err:
-            raise fail(E_ENV_UNAVAILABLE, f"dm_control's {domain}-{task} fails to load: {type(err).__name__}: {err}",
-                       span or ast.Span.unknown()) from None
+        probe = _probe(domain, task, span or ast.Span.unknown())
         super().__init__(probe)
         self.id = f"{domain}-{task}"
         spec = probe.raw.action_spec()

@@ -7,14 +7,11 @@ nothing uses.
 from __future__ import annotations
 
 from rewardlang import ast
+from rewardlang.bindings.kinds import source_roots
 from rewardlang.check.builtins import BUILTINS, CONSTANTS, check_call
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import names_in
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error, warning
-
-SOURCE_ROOTS = frozenset({"action", "obs", "next_obs", "physics", "data", "info", "model", "sensors"})
-"""Names that read the environment; they belong in `signal` declarations."""
-
 
 def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
     """Check every name in terms and rewards; return each definition's global uses.
@@ -24,11 +21,12 @@ def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
     """
     out: list[Diagnostic] = []
     deps: dict[str, set[str]] = {}
+    roots = source_roots(_env_kind(scope))
     for term in scope.terms.values():
-        deps[term.name] = _Resolver(scope, {}, out).uses(term.expr)
+        deps[term.name] = _Resolver(scope, {}, out, roots).uses(term.expr)
     for reward in scope.rewards.values():
         local = {p.name: p for p in reward.params}
-        deps[reward.name] = _Resolver(scope, local, out).uses(reward.expr)
+        deps[reward.name] = _Resolver(scope, local, out, roots).uses(reward.expr)
         read = set(names_in(reward.expr))
         for p in reward.params:
             if p.name not in read:
@@ -38,9 +36,17 @@ def resolve(scope: Scope) -> tuple[dict[str, set[str]], list[Diagnostic]]:
     return deps, out
 
 
+def _env_kind(scope: Scope) -> str | None:
+    """The kind of the declared env (`dmc`, `gym`), whose source roots a term must not read."""
+    target = scope.envs[0].target if scope.envs else None
+    if isinstance(target, ast.Call) and isinstance(target.func, ast.Name):
+        return target.func.id
+    return None
+
+
 class _Resolver:
-    def __init__(self, scope: Scope, local: dict, out: list[Diagnostic]):
-        self.scope, self.local, self.out = scope, local, out
+    def __init__(self, scope: Scope, local: dict, out: list[Diagnostic], roots: frozenset[str]):
+        self.scope, self.local, self.out, self.roots = scope, local, out, roots
         self.used: set[str] = set()
 
     def uses(self, expr: ast.Expr) -> set[str]:
@@ -101,7 +107,7 @@ class _Resolver:
             self.out.append(
                 error("E205", f"built-in function '{n}' used as a value", e.span, f"call it: {n}(...)")
             )
-        elif n in SOURCE_ROOTS:
+        elif n in self.roots:
             self.out.append(
                 error(
                     "E206",

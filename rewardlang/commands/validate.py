@@ -3,7 +3,12 @@
 The central figure is the largest |spec nominal reward - env reward| over the rollout: a shipped
 spec must reproduce its env's reward to 1e-5. Around it, the observed behaviour of every term and
 family member on the same data: ranges next to the statically proven ones, NaN/inf, members that
-coincide on the data (the paper's ARC de-duplication), correlations, and scale problems.
+coincide on the data (the paper's ARC de-duplication), correlations, and scale problems. A signal
+observed outside its declared range (`signal s = ... in [lo, hi]`) fails validation as a mismatch
+does: the static analysis relied on that range.
+
+Exit codes: 0 valid, 1 invalid (a mismatch, NaN/inf members, a declared range left) or a spec error
+(E101 when the spec declares no env to roll), 2 usage error.
 """
 
 from __future__ import annotations
@@ -30,13 +35,15 @@ class Report:
     nominal: str
     max_abs_error: float
     env_reward: dict
+    signals: list[dict] = field(default_factory=list)
     terms: list[dict] = field(default_factory=list)
     families: list[dict] = field(default_factory=list)
     warnings: list[dict] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
-        return self.max_abs_error <= TOLERANCE and not any(f["nonfinite_members"] for f in self.families)
+        return (self.max_abs_error <= TOLERANCE and not any(f["nonfinite_members"] for f in self.families)
+                and not any(s["steps_outside"] for s in self.signals))
 
 
 def run_validate(path: Path, steps: int = 2000, seed: int = 0, as_json: bool = False, plot: Path | None = None) -> int:
@@ -45,8 +52,8 @@ def run_validate(path: Path, steps: int = 2000, seed: int = 0, as_json: bool = F
     from rewardlang.bindings.rollout import random_rollout
 
     spec = rewardlang.load(path)
+    binding = bind(spec.env, spec.path)
     compiled = rewardlang.compile(spec, seed=seed)
-    binding = bind(spec.env)
     env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
     rollout = random_rollout(binding, env, steps, seed)
     report, rewards = build_report(spec, compiled, rollout, f"{binding.kind}:{binding.id}", seed)
@@ -73,6 +80,8 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
     if nominal.size == 0 or np.ptp(nominal) == 0:
         report.warnings.append(_warn(f"the nominal reward is constant ({_g(nominal[:1].sum())}) on this rollout, "
                                      "so matching the env proves little", "roll more steps (--steps)"))
+    for name, values in rollout.signals.items():
+        report.signals.append(_signal_row(name, values, spec.signals[name].range, report))
     for name, values in compiled.term_values(rollout.signals).items():
         report.terms.append(_term_row(name, values, spec.terms[name].interval, report))
     rewards = {}
@@ -81,6 +90,21 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
         report.families.append(row)
         rewards[name] = (labels, member_rewards)
     return report, rewards
+
+
+def _signal_row(name, values, declared, report) -> dict:
+    """The observed range of a signal and, if it declares one, the steps that leave it."""
+    values = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    row = {"name": name, **_stats(values), "declared": list(declared) if declared else None, "steps_outside": 0}
+    if declared is not None and values.size:
+        outside = ~np.all((values >= declared[0]) & (values <= declared[1]), axis=1)  # NaN is outside too
+        row["steps_outside"] = int(np.sum(outside))
+    if row["steps_outside"]:
+        report.warnings.append(_warn(
+            f"signal '{name}' left its declared range {_range(*declared)} on {row['steps_outside']} of "
+            f"{len(values)} steps (observed {_range(row['min'], row['max'])})",
+            "the static analysis relied on the declared range: widen it to what the env produces"))
+    return row
 
 
 def _term_row(name, values, interval, report) -> dict:
@@ -228,6 +252,15 @@ def print_report(report: Report) -> None:
     console.print(f"nominal [bold]{report.nominal}[/]: max |spec - env| = [bold]{report.max_abs_error:.3g}[/] "
                   f"{verdict} (tolerance {TOLERANCE:g}); env reward mean {_g(report.env_reward['mean'])}, "
                   f"range {_range(report.env_reward['min'], report.env_reward['max'])}")
+
+    declared = [s for s in report.signals if s["declared"] is not None]
+    if declared:
+        table = Table("signal", "observed", "declared", "steps outside", title="signals with a declared range")
+        for s in declared:
+            style = "red" if s["steps_outside"] else ""
+            table.add_row(s["name"], _range(s["min"], s["max"]), _range(*s["declared"]),
+                          f"[{style}]{s['steps_outside']}[/]" if style else "0")
+        console.print(table)
 
     terms = Table("term", "mean", "std", "observed", "proven", "NaN/inf", title="terms (nominal params)")
     for t in report.terms:
