@@ -11,7 +11,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E003 | error | syntax: unexpected end of input |
 | E004 | error | expression nested too deeply |
 | E005 | error | number literal too large for a float |
-| E101 | error | malformed `env` declaration, or more than one |
+| E101 | error | malformed `env` declaration, or more than one; none where a command needs an env (`validate`, `train`) |
 | E102 | error | no reward declared, or no `nominal` where several rewards exist |
 | E103 | error | more than one `nominal` declaration |
 | E104 | error | not a reward instance (`R` or `R(p=v, ...)`) where one is required |
@@ -54,13 +54,15 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E701 | error | a reward or parameter value outside what this compiled spec's psi layout can express |
 | E702 | error | a signal's shape is unknown (its env could not be bound), so it cannot be compiled |
 | E703 | error | a compiled artifact does not match its hash |
-| E801 | error | unknown env (dm_control domain or task, gymnasium id) |
+| E801 | error | unknown env (dm_control domain or task, gymnasium id), or a version the installed gymnasium no longer supports |
 | E802 | error | unknown signal source (with "did you mean") |
 | E803 | error | index out of range for a source |
 | E804 | error | bad call of a Physics method (arguments do not fit its signature) |
-| E805 | error | not a source: a signal reads env sources and may combine them arithmetically |
+| E805 | error | not a numeric source: a signal reads env sources (numbers; an entry of a Dict or Tuple space) and may combine them arithmetically |
 | E806 | error | the gymnasium wrapper was given an env other than the spec's |
 | E807 | error | a vector reward needs a spec whose nominal is a linear `sum` |
+| E808 | error | the env cannot be made on this machine (a missing optional dependency, or it fails to load, reset or step) |
+| E809 | error | a declared signal range contradicts the range the env guarantees for that source |
 | W201 | warning | unused declaration |
 | W501 | warning | division by a value that can be zero |
 | W701 | warning | two members of a family are structurally identical |

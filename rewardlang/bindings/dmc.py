@@ -61,7 +61,7 @@ _ROTATION_METHODS = {  # task methods that return rotation-matrix entries (read 
 }
 
 
-def _suite():
+def suite_module():
     """dm_control's suite. Rewards need no rendering: on a machine without a display, pick no
     OpenGL backend (unless the user chose one) instead of letting GLFW warn on import."""
     if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
@@ -72,14 +72,14 @@ def _suite():
 
 
 def load(domain: str, task: str, seed: int):
-    suite = _suite()
+    suite = suite_module()
     with without_settotalmass_warning():
         return suite.load(domain, task, task_kwargs={"random": seed})
 
 
 def check_ref(args: tuple[str, ...], span: ast.Span) -> None:
     """Unknown domain or task -> SpecError at the env declaration."""
-    suite = _suite()
+    suite = suite_module()
 
     if len(args) != 2:
         raise fail(E_UNKNOWN_ENV, "dmc(...) takes a domain and a task", span, 'e.g. env dmc("hopper", "hop")')

@@ -20,6 +20,8 @@ integer Boxes, and the MjData facts of `mujoco_facts.py`.
 
 from __future__ import annotations
 
+import re
+
 import gymnasium
 import numpy as np
 
@@ -58,7 +60,7 @@ def make(env_id: str, span: ast.Span):
             raise fail(E_UNKNOWN_ENV, f"{env_id} is not supported by the installed gymnasium: {err}", span,
                        f"use {newer}, the newest version") from None
         raise fail(E_ENV_UNAVAILABLE, f"{env_id} needs a package that is not installed: {err}", span,
-                   _install_hint(env_id)) from None
+                   _install_hint(env_id, str(err))) from None
     except Exception as err:
         raise fail(E_ENV_UNAVAILABLE, f"gymnasium.make('{env_id}') failed: {type(err).__name__}: {err}", span,
                    "an env that needs arguments cannot be declared by id alone") from None
@@ -73,12 +75,14 @@ def _replacement(env_id: str) -> str | None:
     return newest.id if newest is not None and newest.entry_point != spec.entry_point else None
 
 
-def _install_hint(env_id: str) -> str | None:
+def _install_hint(env_id: str, message: str) -> str:
+    """The gymnasium extra of the env's group, else the install command gymnasium's message names."""
     entry = gymnasium.envs.registry[env_id].entry_point
     parts = entry.split(":")[0].split(".") if isinstance(entry, str) else []
     if parts[:2] == ["gymnasium", "envs"] and len(parts) > 2 and parts[2] in _EXTRAS:
         return f'pip install "gymnasium[{_EXTRAS[parts[2]]}]"'
-    return None
+    named = re.search(r"pip install [^`']+", message)
+    return named.group(0).strip() if named else "install the package the message names"
 
 
 class GymEnv(BoundEnv):
