@@ -20,7 +20,8 @@ Ranges the checker may rely on (facts of MuJoCo and of the task code, each teste
 random physics states): actions within the action spec (checked at each step) and `control`
 within `actuator_ctrlrange` where an actuator is limited (the action is what the task sets);
 entries of rotation matrices and unit quaternions (`xmat`, `site_xmat`, `xquat`, ...) and the task
-methods that return them (`*_upright`, `pole_angle_cosine`, ...) within [-1, 1]; sensors with a
+methods that return them (`*_upright`, `pole_angle_cosine`, ...) within [-1, 1] (read clipped to
+it: rounding can overshoot by an ulp); sensors with a
 `cutoff`, which MuJoCo clamps to it; `physics.time()` >= 0. Joint positions get no range: MuJoCo
 does not hard-enforce joint limits.
 """
@@ -39,7 +40,7 @@ import numpy as np
 from rewardlang import ast
 from rewardlang.bindings.base import Binding, BoundEnv, Step, check_action
 from rewardlang.bindings.kinds import KINDS
-from rewardlang.bindings.mujoco_facts import ctrl_bounds, field_bounds
+from rewardlang.bindings.mujoco_facts import ROTATIONS, ctrl_bounds, field_bounds, rotation
 from rewardlang.bindings.quiet import without_settotalmass_warning
 from rewardlang.bindings.sources import (
     E_BAD_CALL, E_ENV_UNAVAILABLE, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, Known, choices_hint, constant, dotted, fail,
@@ -200,7 +201,7 @@ class DmcEnv(BoundEnv):
         get = (lambda: method(*args, **kwargs)) if args or kwargs else method
         domain = type(self._physics).__module__.rsplit(".", 1)[-1]
         if func.attr in _ROTATION_METHODS.get(domain, ()):
-            return Known(get, -1.0, 1.0)
+            return Known(rotation(get), -1.0, 1.0)
         if func.attr == "time":
             return Known(get, 0.0)
         if func.attr == "control":
@@ -243,7 +244,8 @@ class DmcEnv(BoundEnv):
             raise fail(E_UNKNOWN_SOURCE, f"physics.data has no field '{field}'", span,
                        choices_hint(field, fields, "fields"))
         data = self._physics.data
-        return Known(lambda: getattr(data, field), *self._field_bounds(field))
+        get = (lambda: getattr(data, field))
+        return Known(rotation(get) if field in ROTATIONS else get, *self._field_bounds(field))
 
     def _field_bounds(self, field: str) -> tuple:
         if field == "ctrl":
@@ -265,7 +267,8 @@ class DmcEnv(BoundEnv):
         index = _single(indexer._convert_key(name))
         read = operator.attrgetter(field)
         data = self._physics.data
-        return Known(lambda: read(data)[index], low[index], high[index])
+        get = (lambda: read(data)[index])
+        return Known(rotation(get) if field in ROTATIONS else get, low[index], high[index])
 
 
 def _single(index):

@@ -29,7 +29,7 @@ from rewardlang import ast
 from rewardlang.bindings import spaces
 from rewardlang.bindings.base import Binding, BoundEnv, Step, check_action
 from rewardlang.bindings.kinds import KINDS
-from rewardlang.bindings.mujoco_facts import ctrl_bounds, field_bounds
+from rewardlang.bindings.mujoco_facts import ROTATIONS, ctrl_bounds, field_bounds, rotation
 from rewardlang.bindings.quiet import without_settotalmass_warning
 from rewardlang.bindings.sources import (
     E_BAD_INDEX, E_BAD_SIGNAL, E_ENV_UNAVAILABLE, E_UNKNOWN_ENV, E_UNKNOWN_SOURCE, Getter, Known, choices_hint,
@@ -238,6 +238,8 @@ class GymEnv(BoundEnv):
             raise fail(E_UNKNOWN_SOURCE, f"MjData has no array field '{expr.attr}'", expr.span,
                        choices_hint(expr.attr, fields, "fields"))
         array = getattr(data, expr.attr)  # a view into MjData's memory, valid for the env's life
+        if expr.attr in ROTATIONS:
+            return Known(rotation(lambda: array), -1.0, 1.0)
         if expr.attr == "ctrl":
             form = self._flat["action"]
             bounds = ctrl_bounds(model, form.low, form.high) if form is not None else (-np.inf, np.inf)

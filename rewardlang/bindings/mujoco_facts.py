@@ -1,6 +1,8 @@
 """Ranges of MjData fields that MuJoCo itself guarantees, shared by both env kinds.
 
-Rotation matrices and unit quaternions have entries in [-1, 1]; a sensor with `cutoff` > 0 is
+Rotation matrices and unit quaternions have entries in [-1, 1] (MuJoCo computes them in floating
+point, so an entry can exceed 1 in magnitude by an ulp: `rotation` reads them clipped, which makes
+the range exact and moves a value by ~1e-16 at most); a sensor with `cutoff` > 0 is
 clamped by MuJoCo after it is computed (engine_sensor.c, apply_cutoff: a real-valued sensor to
 [-cutoff, cutoff], a positive one to at most cutoff). Joint positions get no range: MuJoCo does
 not hard-enforce joint limits. The control's range comes from the action, so the bindings add it.
@@ -11,6 +13,11 @@ from __future__ import annotations
 import numpy as np
 
 ROTATIONS = ("xmat", "ximat", "geom_xmat", "site_xmat", "cam_xmat", "xquat")
+
+
+def rotation(get):
+    """A getter of rotation-matrix or unit-quaternion entries, clipped to their range [-1, 1]."""
+    return lambda: np.clip(get(), -1.0, 1.0)
 
 
 def field_bounds(model, field: str) -> tuple:
