@@ -137,3 +137,70 @@ def test_gym_binding_of_a_discrete_env():
     b = bind(EnvRef("gym", ("CartPole-v1",), Span.unknown()))
     assert (b.obs_shape, b.action_shape, b.action_low, b.action_high) == ((4,), (), 0.0, 1.0)
     assert error_of(b, "data.qpos").message == "CartPole-v1 is not a MuJoCo env: it has no data.*"
+
+
+@pytest.mark.parametrize("env, text, code, bad", [
+    (HOPPER, "physics.height(3)", "E804", "physics.height(3)"),
+    (HOPPER, 'physics.named.data.xpos["nope"]', "E802", 'physics.named.data.xpos["nope"]'),
+    (HOPPER, 'physics.speed("x")', "E804", '"x"'),
+    (EnvRef("dmc", ("quadruped", "walk"), Span.unknown()), "physics.rangefinder()", "E804",
+     "physics.rangefinder()"),  # reads sites the walk task's model does not have
+])
+def test_physics_methods_called_wrongly_are_errors_at_the_signal(env, text, code, bad):
+    diag = error_of(bind(env), text)
+    assert diag.code == code
+    assert diag.span.col == len("signal x = ") + text.index(bad) + 1
+
+
+def test_a_source_that_gives_no_numbers_is_an_error():
+    from rewardlang.bindings.sources import compile_source
+
+    with pytest.raises(SpecError) as info:
+        compile_source(source("physics.info()"), lambda expr: lambda: {"a": 1})
+    (diag,) = info.value.diagnostics
+    assert (diag.code, diag.message) == ("E805", "'physics.info(...)' does not give numbers (it gives a dict)")
+
+
+@pytest.mark.parametrize("env, text, hint", [
+    (HOPPER, "physcs.height()", "did you mean 'physics'?"),
+    (HOPPER, "sensr.torso_subtreelinvel", "did you mean 'sensor'?"),
+    (CHEETAH_V5, "inf.x_velocity", "did you mean 'info'?"),
+])
+def test_an_unknown_source_root_gets_a_did_you_mean_from_the_envs_roots(env, text, hint):
+    diag = error_of(bind(env), text)
+    assert (diag.code, diag.hint, diag.span.col) == ("E802", hint, len("signal x = ") + 1)
+
+
+@pytest.mark.parametrize("env", [HOPPER, CHEETAH_V5], ids=["dmc", "gym"])
+def test_every_registered_root_is_a_source_of_its_env(env):
+    from rewardlang.bindings.kinds import KINDS
+
+    for root in KINDS[env.kind].roots:
+        try:
+            bind(env).source_shape(source(root))
+        except SpecError as err:  # a root that needs a name after it: `sensor`, `physics`, `info`
+            assert "needs a" in err.diagnostics[0].message, (root, err.diagnostics[0].message)
+
+
+def test_the_name_check_reads_the_envs_roots():
+    import rewardlang
+
+    def codes(text):
+        try:
+            return [d.code for d in rewardlang.loads(text, "t.rew").warnings]
+        except SpecError as err:
+            return [d.code for d in err.diagnostics if d.is_error]
+
+    assert codes('env dmc("hopper", "hop")\nterm t = sensor\nreward r = sum(1.0 * t)\n') == ["E206"]
+    assert codes('env gym("Hopper-v5")\nterm t = physics\nreward r = sum(1.0 * t)\n') == ["E201"]
+    assert codes("term t = qvel\nreward r = sum(1.0 * t)\n") == ["E206"]  # no env: any kind's roots
+
+
+def test_the_checker_imports_no_env_library():
+    import subprocess
+    import sys
+
+    code = ("import sys, rewardlang\nrewardlang.loads('signal a = action\\nterm t = a\\nreward r = sum(1.0 * t)\\n')\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'gymnasium', 'dm_control', 'mujoco'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

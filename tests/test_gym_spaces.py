@@ -5,12 +5,15 @@ import sys
 
 import gymnasium
 import numpy as np
+from gymnasium import spaces
 import pytest
 from typer.testing import CliRunner
 
 import rewardlang
 from rewardlang.ast import Span
 from rewardlang.bindings import bind
+from rewardlang.bindings.spaces import flat
+from rewardlang.bindings.spaces import sample as space_sample
 from rewardlang.bindings.rollout import random_rollout
 from rewardlang.cli import app
 from rewardlang.diagnostics import SpecError
@@ -18,6 +21,7 @@ from rewardlang.spec import EnvRef
 
 DICT_PENDULUM = "rewardlang-test/DictPendulum-v0"
 WIDE_REACHER = "rewardlang-test/WideReacher-v0"
+GRID_REACHER = "rewardlang-test/GridReacher-v0"
 
 
 def _dict_pendulum():
@@ -25,7 +29,7 @@ def _dict_pendulum():
     space = gymnasium.spaces.Dict({"angle": gymnasium.spaces.Box(-1, 1, (2,)),
                                    "speed": gymnasium.spaces.Box(-8, 8, ())})
     return gymnasium.wrappers.TransformObservation(
-        gymnasium.make("Pendulum-v1"), lambda o: {"angle": o[:2], "speed": np.float32(o[2])}, space)
+        gymnasium.make("Pendulum-v1"), lambda o: {"angle": o[:2], "speed": np.asarray(o[2], np.float32)}, space)
 
 
 def _wide_reacher():
@@ -34,13 +38,53 @@ def _wide_reacher():
                                             np.array([1.0, 3.0], np.float32))
 
 
+def _grid_reacher():
+    """Reacher-v5 with a MultiDiscrete action: 5 bins per joint."""
+    return gymnasium.wrappers.DiscretizeAction(gymnasium.make("Reacher-v5"), bins=5, multidiscrete=True)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def registered_test_envs():
-    gymnasium.register(DICT_PENDULUM, entry_point=_dict_pendulum)
-    gymnasium.register(WIDE_REACHER, entry_point=_wide_reacher)
+    makers = {DICT_PENDULUM: _dict_pendulum, WIDE_REACHER: _wide_reacher, GRID_REACHER: _grid_reacher}
+    for env_id, maker in makers.items():
+        gymnasium.register(env_id, entry_point=maker)
     yield
-    for env_id in (DICT_PENDULUM, WIDE_REACHER):
+    for env_id in makers:
         del gymnasium.registry[env_id]
+
+
+@pytest.mark.parametrize("space, shape, low, high", [
+    (spaces.Box(0, 255, (2, 2, 3), np.uint8), (12,), 0, 255),
+    (spaces.Box(-1, 1, ()), (), -np.inf, np.inf),  # a float Box guarantees nothing of observations
+    (spaces.Discrete(5, start=-2), (), -2, 2),
+    (spaces.MultiDiscrete([3, 4], start=[1, 0]), (2,), [1, 0], [3, 3]),
+    (spaces.MultiBinary((2, 3)), (6,), 0, 1),
+    (spaces.Tuple((spaces.Discrete(2), spaces.Discrete(3))), (2,), 0, [1, 2]),
+])
+def test_space_forms_and_exact_ranges(space, shape, low, high):
+    form = flat(space)
+    exact_low, exact_high = form.exact_bounds()
+    assert form.shape == shape
+    np.testing.assert_array_equal(np.broadcast_to(exact_low, shape), np.broadcast_to(low, shape))
+    np.testing.assert_array_equal(np.broadcast_to(exact_high, shape), np.broadcast_to(high, shape))
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # every value of the space lies within the exact range
+        value = form.read(space_sample(space, rng))
+        assert np.all(value >= exact_low) and np.all(value <= exact_high)
+
+
+@pytest.mark.parametrize("space", [spaces.Tuple((spaces.Discrete(2), spaces.Box(0, 1, (2,)))),
+                                   spaces.Dict({"a": spaces.Discrete(2)}), spaces.Text(5)])
+def test_spaces_without_a_flat_form(space):
+    assert flat(space) is None
+
+
+def test_a_multidiscrete_action_is_a_vector_of_its_bins():
+    s = spec(GRID_REACHER, "signal a = action\nterm t = sum(a)\nreward r = sum(1.0 * t)\n")
+    assert s.signals["a"].shape == (2,) and s.terms["t"].interval == (0.0, 8.0)
+    binding = bind(s.env)
+    rollout = random_rollout(binding, binding.make({"a": s.signals["a"].expr}, seed=0), 30, seed=0)
+    assert set(np.unique(rollout.signals["a"])) <= {0.0, 1.0, 2.0, 3.0, 4.0}
 
 
 def spec(env_id: str, body: str):
@@ -137,7 +181,7 @@ def test_a_removed_version_is_an_error_naming_the_supported_one(tmp_path):
     path.write_text('env gym("HalfCheetah-v3")\nsignal a = action\nterm t = sum(a)\nreward r = sum(1.0 * t)\n')
     for command in ("check", "compile", "validate"):
         result = CliRunner().invoke(app, [command, str(path)])
-        assert result.exit_code == 1 and result.exception is None or isinstance(result.exception, SystemExit)
+        assert result.exit_code == 1 and isinstance(result.exception, (SystemExit, type(None)))  # no traceback
         assert "E801" in result.output
 
 

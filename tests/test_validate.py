@@ -72,3 +72,25 @@ def test_continuous_families_are_sampled(tmp_path, capsys):
     cont, speeds = report["families"][-2:]
     assert code == 0
     assert (cont["size"], cont["evaluated"], speeds["kind"]) == (None, 257, "sample")
+
+
+def test_a_declared_range_the_env_leaves_exits_1(tmp_path, capsys):
+    spec = tmp_path / "declared.rew"
+    spec.write_text(CHEETAH + "\nsignal slow = physics.speed() in [-0.1, 0.1]\n"
+                    "term calm = tolerance(slow, bounds=(0, 0), margin=1)\nreward c = prod(calm ^ 1.0)\n"
+                    "family extra = set(c)\n")
+    code, report = validate_json(spec, capsys, steps=200)
+    (row,) = [s for s in report["signals"] if s["name"] == "slow"]
+    assert code == 1 and not report["ok"] and report["max_abs_error"] <= 1e-5
+    assert row["declared"] == [-0.1, 0.1] and 0 < row["steps_outside"] <= 200
+    assert row["min"] < -0.1 or row["max"] > 0.1
+    assert any("left its declared range" in w["message"] for w in report["warnings"])
+
+
+def test_a_spec_without_an_env_line_checks_but_does_not_validate(tmp_path):
+    spec = tmp_path / "noenv.rew"
+    spec.write_text("signal a = action\nterm t = tolerance(a, bounds=(0, 1))\nreward r = prod(t ^ 1.0)\n")
+    assert CliRunner().invoke(app, ["check", str(spec)]).exit_code == 0
+    result = CliRunner().invoke(app, ["validate", str(spec)])
+    assert result.exit_code == 1 and isinstance(result.exception, (SystemExit, type(None)))  # no traceback
+    assert f"{spec}:1:1: error[E101]: this spec declares no env" in result.output
