@@ -31,6 +31,7 @@ class RewardSpecWrapper(gymnasium.Wrapper):
 
     `info` gets `env_reward` (the env's own), `reward_terms` (each term under nominal params),
     `stored` (the per-step vector the replay would keep) and `psi` (the nominal parameters).
+    An action outside the action space's bounds is refused (ValueError): the checker relied on them.
     With `family=` a finite family's name, `family_rewards` holds every member's reward (row 0 is
     the nominal), so counterfactual rewards come for free on the same step.
 
@@ -82,6 +83,7 @@ class RewardSpecWrapper(gymnasium.Wrapper):
         return obs, info
 
     def step(self, action):
+        self._bound.check(action)  # the spec's analysis assumes actions within the action space
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         signals = self._bound.observe(action, obs, info)
         stored = self.compiled.store(signals)

@@ -188,3 +188,15 @@ def test_a_removed_version_is_an_error_naming_the_supported_one(tmp_path):
 def test_an_unknown_id_gets_a_did_you_mean():
     (diag,) = errors("CartPole-v9", "signal a = action\nreward r = sum(a)\n")
     assert (diag.code, diag.hint) == ("E801", "did you mean 'CartPole-v1'?")
+
+
+def test_the_wrapper_refuses_an_action_outside_the_action_space():
+    from pathlib import Path
+
+    from rewardlang.gym import RewardSpecWrapper
+
+    env = RewardSpecWrapper(gymnasium.make("Hopper-v5"), Path(__file__).parent.parent / "specs" / "gym" / "hopper.rew")
+    env.reset(seed=0)
+    env.step(np.full(3, 1.0))  # on the bound is inside
+    with pytest.raises(ValueError, match="outside the action bounds"):
+        env.step(np.full(3, 1.5))

@@ -1,7 +1,7 @@
 """The env kinds a spec can declare, registered once: the roots of their sources and their loader.
 
-Everything that needs to know which names read an env (the binding itself, the checker's name
-resolution) asks this registry. It imports no env library: a binding module (and with it
+Everything that needs to know an env kind (the checker's `env` line and name resolution, the
+binding itself) asks this registry. It imports no env library: a binding module (and with it
 dm_control or gymnasium) is imported only when an env of its kind is bound.
 """
 
@@ -14,16 +14,17 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class EnvKind:
     name: str
+    fields: tuple[str, ...]  # the strings `env <name>(...)` takes
     module: str  # the binding module: `check_ref(args, span)` and `BINDING(*args, span=span)`
     roots: tuple[str, ...]  # the names a signal's source may start with
     example: str
 
 
 KINDS = {kind.name: kind for kind in (
-    EnvKind("dmc", "rewardlang.bindings.dmc",
+    EnvKind("dmc", ("domain", "task"), "rewardlang.bindings.dmc",
             ("physics", "sensor", "body", "qpos", "qvel", "control", "action", "obs", "next_obs"),
             'dmc("hopper", "hop")'),
-    EnvKind("gym", "rewardlang.bindings.gym", ("info", "data", "action", "obs", "next_obs"), 'gym("Hopper-v5")'),
+    EnvKind("gym", ("id",), "rewardlang.bindings.gym", ("info", "data", "action", "obs", "next_obs"), 'gym("Hopper-v5")'),
 )}
 
 

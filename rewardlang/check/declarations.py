@@ -6,12 +6,13 @@ from __future__ import annotations
 import math
 
 from rewardlang import ast
+from rewardlang.bindings.kinds import KINDS
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import NotStatic, evaluate
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 from rewardlang.spec import EnvRef, ParamDef, RewardInstance, RewardParamDef
 
-ENV_KINDS = {"dmc": ("domain", "task"), "gym": ("id",)}
+ENV_KINDS = {name: kind.fields for name, kind in KINDS.items()}
 
 
 def constant(e, what: str, out: list[Diagnostic]) -> float | None:
