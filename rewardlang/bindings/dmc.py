@@ -21,9 +21,8 @@ random physics states): actions within the action spec (checked at each step) an
 within `actuator_ctrlrange` where an actuator is limited (the action is what the task sets);
 entries of rotation matrices and unit quaternions (`xmat`, `site_xmat`, `xquat`, ...) and the task
 methods that return them (`*_upright`, `pole_angle_cosine`, ...) within [-1, 1] (read clipped to
-it: rounding can overshoot by an ulp); sensors with a
-`cutoff`, which MuJoCo clamps to it; `physics.time()` >= 0. Joint positions get no range: MuJoCo
-does not hard-enforce joint limits.
+it, as rounding can overshoot by an ulp); sensors with a `cutoff`, which MuJoCo clamps to it;
+`physics.time()` >= 0. Joint positions get no range: MuJoCo does not hard-enforce joint limits.
 """
 
 from __future__ import annotations
@@ -126,7 +125,8 @@ class DmcEnv(BoundEnv):
         self._methods = physics_methods(self._physics)
         spec = self.raw.action_spec()
         self._action = np.zeros(spec.shape)
-        self._action_bounds = tuple(np.broadcast_to(b, spec.shape).astype(np.float64) for b in (spec.minimum, spec.maximum))
+        self._action_bounds = tuple(np.broadcast_to(b, spec.shape).astype(np.float64)
+                                    for b in (spec.minimum, spec.maximum))
         first = self.raw.reset().observation
         self._flat = flattener(first)
         self._obs = flat(first)
@@ -315,8 +315,8 @@ def _probe(domain: str, task: str, span: ast.Span) -> DmcEnv:
         gc.collect()  # the failed load's objects are finalized here, while the hook is quiet
     finally:
         sys.unraisablehook = hook
-    hint = ("this task renders: give MuJoCo an OpenGL backend, e.g. MUJOCO_GL=egl"
-            if "OpenGL" in failure else None)
+    hint = ("this task renders: give MuJoCo an OpenGL backend, e.g. MUJOCO_GL=egl" if "OpenGL" in failure
+            else "the task's own code failed to load it")
     raise fail(E_ENV_UNAVAILABLE, f"dm_control's {domain}-{task} fails to load: {failure}", span, hint)
 
 

@@ -173,10 +173,10 @@ class GymEnv(BoundEnv):
         return None
 
     def _space_value(self, expr: ast.Name) -> Known:
-        name, form = expr.id, self._flat[expr.id]
+        name, form, space = expr.id, self._flat[expr.id], self._spaces[expr.id]
         if form is None:
             raise fail(E_BAD_SIGNAL, f"{name} of {self.raw.spec.id} has no single numeric value: its space is "
-                       f"{spaces.describe(self._spaces[name])}", expr.span, spaces.selector_hint(name, self._spaces[name]))
+                       f"{spaces.describe(space)}", expr.span, spaces.selector_hint(name, space))
         values = self._values
         low, high = (form.low, form.high) if name == "action" else form.exact_bounds()
         return Known(lambda: values[name], low, high)
