@@ -160,3 +160,10 @@ def test_a_declared_range_disjoint_from_the_env_is_an_error_with_the_known_range
 def test_a_declared_range_narrower_than_the_env_is_the_users_claim():
     text = 'env gym("Pendulum-v1")\nsignal a = action in [0, 1]\nterm t = sqrt(a)\nreward r = sum(1.0 * t)\n'
     assert rewardlang.loads(text, "t.rew").terms["t"].interval == (0.0, 1.0)
+
+
+def test_a_declared_range_overlapping_the_envs_is_narrowed_to_both():
+    text = 'env gym("Pendulum-v1")\nsignal a = action in [-5, 1]\nterm t = sqrt(a + 2)\nreward r = sum(1.0 * t)\n'
+    spec = rewardlang.loads(text, "t.rew")
+    assert spec.terms["t"].interval == (0.0, np.sqrt(3.0))
+    assert spec.signals["a"].range == (-5.0, 1.0)  # the declaration itself is kept, for validate

@@ -33,10 +33,10 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     reward_params = {name: declarations.reward_param_defs(d, out) for name, d in scope.rewards.items()}
     _stop(out, source)
 
-    signal_shapes, signal_intervals = bind_signals(env, scope, out)
+    signal_shapes, signal_intervals = bind_signals(env, scope, declared, out)
     ranges = {n: (p.low, p.high) for n, p in params.items()}
     shapes: dict = {n: () for n in params} | signal_shapes
-    intervals: dict = dict(ranges) | signal_intervals | declared
+    intervals: dict = dict(ranges) | signal_intervals
     terms = {}
     for name in _term_order(scope, deps):
         terms[name] = _term(scope.terms[name], shapes, intervals, ranges, out)
