@@ -18,6 +18,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E105 | error | unknown parameter type (only `real`) |
 | E106 | error | a range must be `[lo, hi]` |
 | E107 | error | a constant number is required here |
+| E108 | error | a parameter's value or range bound is not a finite float32 (psi is float32) |
 | E201 | error | unknown name (with "did you mean") |
 | E202 | error | duplicate declaration |
 | E203 | error | cycle between definitions |
@@ -30,7 +31,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E303 | error | wrong number of arguments |
 | E304 | error | unknown or repeated keyword argument |
 | E305 | error | `tolerance` bounds must be a 2-tuple `(lo, hi)` |
-| E306 | error | `tolerance` bounds are inverted (lo > hi) |
+| E306 | error | bounds are inverted (lo > hi) or unmeetable, for some parameter value: `tolerance` bounds, `clip(x, lo, hi)` |
 | E307 | error | invalid `tolerance` option (sigmoid, margin, value_at_margin) |
 | E308 | error | argument must be static (constants and params only) |
 | E309 | error | a string, tuple or vector is used where a number is expected |
@@ -45,6 +46,8 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E501 | error | `sqrt` of a value that can be negative |
 | E502 | error | `log` of a value that can be zero or negative |
 | E503 | error | non-integer power of a value that can be negative |
+| E504 | error | arithmetic on known values is undefined (`inf - inf`, `0 * inf`) or overflows (`10 ^ 400`) |
+| E505 | error | division by the constant zero |
 | E601 | error | unknown family kind |
 | E602 | error | `perturb` needs a reward whose top level is `sum(...)` or `prod(...)` with coefficient slots |
 | E603 | error | perturbed `prod` exponent on a term that can be negative |
@@ -63,7 +66,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E807 | error | a vector reward needs a spec whose nominal is a linear `sum` |
 | W201 | warning | unused declaration |
 | W501 | warning | division by a value that can be zero |
-| W701 | warning | two members of a family are structurally identical |
+| W701 | warning | two members of a family are the same reward (`check`: identical members; `compile`: identical psi) |
 """
 
 from __future__ import annotations

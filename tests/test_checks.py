@@ -101,9 +101,9 @@ def test_every_documented_code_has_a_broken_spec():
 
     documented = set(re.findall(r"^\| ([EW]\d{3}) \|", diagnostics_module.__doc__, re.M))
     covered = {p.stem.split("_")[0] for p in BROKEN}
-    # E004 (deep nesting) is tested in test_parser.py; the E7xx/W701 codes come from `compile`
+    # E004 (deep nesting) is tested in test_parser.py; the E7xx codes come from `compile`
     # and E806/E807 from the gymnasium wrapper, not from `load`.
-    assert documented - covered == {"E004", "E701", "E702", "E703", "W701", "E806", "E807"}
+    assert documented - covered == {"E004", "E701", "E702", "E703", "E806", "E807"}
 
 
 # --- coefficient slots -----------------------------------------------------------------------

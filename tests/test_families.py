@@ -142,7 +142,7 @@ def test_continuous_sample_support_and_cond(compiled):
     assert (psi[:, 0] == 1).all()
 
 
-def test_identical_members_warn():
+def test_identical_members_warn_at_check_and_once():
     spec = loads(SPEC.split("family prc")[0] + "family dup = set(track(v=2.0), track(v=2.0))\n")
-    warnings = rewardlang.compile(spec).warnings
-    assert [w.code for w in warnings] == ["W701"]
+    assert [w.code for w in spec.warnings] == ["W701"]
+    assert [w.code for w in rewardlang.compile(spec).warnings] == []  # not repeated by compile

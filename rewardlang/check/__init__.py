@@ -11,7 +11,7 @@ from __future__ import annotations
 from rewardlang import ast
 from rewardlang.check import declarations
 from rewardlang.check.families import FamilyContext, reduce_family, slots
-from rewardlang.check.intervals import IntervalChecker
+from rewardlang.check.intervals import IntervalChecker, unranged_sources
 from rewardlang.check.names import cycles, resolve, unused
 from rewardlang.check.scope import Scope, collect
 from rewardlang.check.shapes import ShapeChecker, check_reward_scalar
@@ -37,17 +37,18 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     ranges = {n: (p.low, p.high) for n, p in params.items()}
     shapes: dict = {n: () for n in params} | signal_shapes
     intervals: dict = dict(ranges) | signal_intervals | declared
+    unranged = unranged_sources(scope, deps, intervals)
     terms = {}
     for name in _term_order(scope, deps):
-        terms[name] = _term(scope.terms[name], shapes, intervals, ranges, out)
+        terms[name] = _term(scope.terms[name], shapes, intervals, ranges, unranged, out)
     rewards = {
-        name: _reward(decl, reward_params[name], shapes, intervals, ranges, out)
+        name: _reward(decl, reward_params[name], shapes, intervals, ranges, unranged, out)
         for name, decl in scope.rewards.items()
     }
     _stop(out, source)
 
     nominal = declarations.nominal(scope, rewards, params, path, out)
-    ctx = FamilyContext(scope, rewards, params, nominal, out)
+    ctx = FamilyContext(scope, rewards, params, nominal, out, unranged)
     families = {}
     for name, decl in scope.families.items():
         fam = reduce_family(decl, ctx)
@@ -74,24 +75,26 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     )
 
 
-def _term(decl: ast.TermDecl, shapes: dict, intervals: dict, ranges: dict, out: list) -> TermDef:
+def _term(decl: ast.TermDecl, shapes: dict, intervals: dict, ranges: dict, unranged: dict,
+          out: list) -> TermDef:
     """Check a term; record its shape and interval for the terms and rewards that use it."""
     shapes[decl.name] = ShapeChecker(shapes, ranges, out).shape(decl.expr)
     quiet_shapes = ShapeChecker(shapes, ranges, [])
-    intervals[decl.name] = IntervalChecker(intervals, quiet_shapes, out).interval(decl.expr)
+    intervals[decl.name] = IntervalChecker(intervals, quiet_shapes, out, unranged).interval(decl.expr)
     return TermDef(decl.name, decl.expr, shapes[decl.name], intervals[decl.name], decl.span)
 
 
 def _reward(
-    decl: ast.RewardDecl, params: tuple, shapes: dict, intervals: dict, ranges: dict, out: list
+    decl: ast.RewardDecl, params: tuple, shapes: dict, intervals: dict, ranges: dict, unranged: dict,
+    out: list
 ) -> RewardDef:
     """Check a reward in the scope of its own parameters: a scalar, with its interval and slots."""
     ranges = ranges | {p.name: (p.low, p.high) for p in params}
     shapes = shapes | {p.name: () for p in params}
     intervals = intervals | {p.name: (p.low, p.high) for p in params}
-    check_reward_scalar(decl.name, decl.expr, ShapeChecker(shapes, ranges, out).shape(decl.expr), out)
+    check_reward_scalar(decl.name, decl.expr, ShapeChecker(shapes, ranges, out), out)
     quiet_shapes = ShapeChecker(shapes, ranges, [])
-    interval = IntervalChecker(intervals, quiet_shapes, out).interval(decl.expr)
+    interval = IntervalChecker(intervals, quiet_shapes, out, unranged).interval(decl.expr)
     combination = slots(decl.expr, IntervalChecker(intervals, quiet_shapes, []).interval, quiet_shapes.shape)
     return RewardDef(decl.name, params, decl.expr, interval, decl.span, combination)
 

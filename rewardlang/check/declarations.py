@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from rewardlang import ast
 from rewardlang.check.scope import Scope
-from rewardlang.check.static import NotStatic, evaluate
+from rewardlang.check.static import NotStatic, evaluate, first_nonfinite, nonfinite_error
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error
 from rewardlang.spec import EnvRef, ParamDef, RewardInstance, RewardParamDef
 
 ENV_KINDS = {"dmc": ("domain", "task"), "gym": ("id",)}
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def constant(e, what: str, out: list[Diagnostic]) -> float | None:
@@ -22,6 +25,11 @@ def constant(e, what: str, out: list[Diagnostic]) -> float | None:
         value = evaluate(e)
     except NotStatic as exc:
         out.append(error("E107", f"{what} must be a constant number", exc.node.span))
+        return None
+    bad = first_nonfinite(e)
+    if bad is not None:
+        code, message, hint = nonfinite_error(*bad, what)
+        out.append(error(code, message, bad[0].span, hint))
         return None
     if math.isnan(value):
         out.append(error("E107", f"{what} is not a number", e.span))
@@ -42,6 +50,25 @@ def number_range(e, what: str, out: list[Diagnostic]) -> tuple[float, float] | N
         out.append(error("E401", f"the range of {what} is empty: {lo:g} > {hi:g}", e.span, "write [lo, hi]"))
         return None
     return lo, hi
+
+
+def psi_number(value: float, what: str, span, out: list[Diagnostic]) -> bool:
+    """Parameter values travel in the float32 psi vector: they must be finite there."""
+    if abs(value) <= FLOAT32_MAX:
+        return True
+    out.append(error("E108", f"{what} = {value:g} is not a finite float32", span,
+                     "parameters are stored as float32 (|x| <= 3.4e38); use a smaller range"))
+    return False
+
+
+def param_range(e, what: str, out: list[Diagnostic]) -> tuple[float, float] | None:
+    """A parameter's range: a `[lo, hi]` range whose ends are finite float32 numbers."""
+    rng = number_range(e, what, out)
+    if rng is None:
+        return None
+    ok = [psi_number(v, f"the {end} of {what}", item.span, out)
+          for v, end, item in zip(rng, ("lower bound", "upper bound"), e.items)]
+    return rng if all(ok) else None
 
 
 def inside(value: float, rng: tuple[float, float]) -> bool:
@@ -90,7 +117,7 @@ def signal_ranges(scope: Scope, out: list[Diagnostic]) -> dict[str, tuple[float,
 def param_defs(scope: Scope, out: list[Diagnostic]) -> dict[str, ParamDef]:
     params = {}
     for decl in scope.params.values():
-        rng = number_range(decl.range, f"param '{decl.name}'", out)
+        rng = param_range(decl.range, f"param '{decl.name}'", out)
         nominal = constant(decl.value, f"the value of param '{decl.name}'", out)
         if rng is None or nominal is None:
             continue
@@ -117,7 +144,7 @@ def reward_param_defs(decl: ast.RewardDecl, out: list[Diagnostic]) -> tuple[Rewa
                 error("E105", f"unknown parameter type '{p.type}'", p.type_span, "parameters are `real`")
             )
             ok = False
-        rng = number_range(p.range, what, out)
+        rng = param_range(p.range, what, out)
         default = None if p.default is None else constant(p.default, f"the default of {what}", out)
         if rng is None or (p.default is not None and default is None):
             ok = False

@@ -8,14 +8,14 @@ is well formed, and the nominal reward lies inside its support.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rewardlang import ast
 from rewardlang.check.declarations import constant, inside, instance
-from rewardlang.check.intervals import fmt
+from rewardlang.check.intervals import fmt, range_hint
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import NotStatic, evaluate
-from rewardlang.diagnostics import Diagnostic, did_you_mean, error
+from rewardlang.diagnostics import Diagnostic, did_you_mean, error, warning
 from rewardlang.spec import (
     Combination,
     Distribution,
@@ -98,6 +98,7 @@ class FamilyContext:
     params: dict[str, ParamDef]
     nominal: RewardInstance | None
     out: list[Diagnostic]
+    unranged: dict[str, str] = field(default_factory=dict)  # see intervals.unranged_sources
 
 
 def reduce_family(decl: ast.FamilyDecl, ctx: FamilyContext) -> FamilyDef | None:
@@ -244,9 +245,11 @@ def _perturb_dist(call: ast.Call, out: list[Diagnostic]) -> tuple[str, float, fl
     name, values = parsed
     if name == "loguniform":
         low, high = values
-        if not 0 < low <= high < math.inf:
+        if not 0 < low < high < math.inf:
             out.append(
-                error("E604", f"loguniform needs 0 < lo <= hi < inf, got ({low:g}, {high:g})", call.span)
+                error("E604", f"loguniform needs 0 < lo < hi < inf, got ({low:g}, {high:g})", call.span,
+                      "a zero-width range perturbs nothing; the nominal is member 0 anyway"
+                      if low == high else None)
             )
             return None
         return ("loguniform", low, high, 0.0)
@@ -304,7 +307,8 @@ def _check_slots(decl, reward: RewardDef, ctx: FamilyContext) -> None:
                     "E603",
                     f"perturbed exponent on a value that can be negative (in {fmt(slot.interval)})",
                     slot.body.span,
-                    f"family '{decl.name}' makes this exponent non-integer; keep the factor >= 0",
+                    range_hint(slot.body, ctx.unranged,
+                               f"family '{decl.name}' makes this exponent non-integer; keep the factor >= 0"),
                 )
             )
 
@@ -341,6 +345,11 @@ def _grid(decl: ast.FamilyDecl, ctx: FamilyContext) -> GridFamily | None:
                     error("E402", f"grid value {arg.name} = {v:g} is outside its range {fmt(rng)}", span)
                 )
                 break
+        repeated = next(((v, span) for i, (v, span) in enumerate(values)
+                         if v in [w for w, _ in values[:i]]), None)
+        if repeated is not None:
+            ctx.out.append(warning("W701", f"grid axis '{arg.name}' lists {repeated[0]:g} twice: its "
+                                   "members are the same reward", repeated[1], "drop one"))
         axes.append((arg.name, tuple(v for v, _ in values)))
     if len(decl.args) < 2:
         ctx.out.append(error("E606", "grid needs at least one axis", decl.span, f"e.g. {_usage('grid')}"))
@@ -394,13 +403,13 @@ def _axis_values(arg, out: list[Diagnostic]) -> list[tuple[float, object]] | Non
     if lo > hi:
         out.append(error("E401", f"grid axis '{arg.name}' is empty: {lo:g} > {hi:g}", arg.span))
         return None
-    count = (hi - lo) / step + 1e-9
+    count = (hi - lo) / step
     if not count < MAX_GRID:
         out.append(error("E407", f"grid axis '{arg.name}' has more than {MAX_GRID} values", arg.span))
         return None
-    n = math.floor(count) + 1
+    n = math.floor(count * (1 + 1e-9)) + 1  # a relative tolerance: 1e-13 .. 1e-12 step 1e-13 is 10
     span = arg.span
-    return [(round(lo + i * step, 12), span) for i in range(n)]
+    return [(min(float(f"{lo + i * step:.12g}"), hi), span) for i in range(n)]
 
 
 # --- set -------------------------------------------------------------------------------------
@@ -417,7 +426,25 @@ def _set(decl: ast.FamilyDecl, ctx: FamilyContext) -> SetFamily | None:
             members.append(member)
     if not decl.args:
         ctx.out.append(error("E606", "set needs at least one reward", decl.span, f"e.g. {_usage('set')}"))
+    _duplicates(decl, members, ctx)
     return SetFamily(tuple(members))
+
+
+def _duplicates(decl, members: list[RewardInstance], ctx: FamilyContext) -> None:
+    """W701 for members that bind the same reward to the same values."""
+    seen: dict[tuple, int] = {}
+    for i, m in enumerate(members, start=1):
+        key = (m.reward, tuple(sorted(m.args)))
+        if key in seen:
+            ctx.out.append(warning("W701", f"members {seen[key]} and {i} of family '{decl.name}' are "
+                                   f"the same reward ({_label(m)})", m.span,
+                                   "drop one, or vary a parameter the reward reads"))
+        seen.setdefault(key, i)
+
+
+def _label(m: RewardInstance) -> str:
+    args = ", ".join(f"{k}={v:g}" for k, v in m.args)
+    return f"{m.reward}({args})" if args else m.reward
 
 
 # --- sample ----------------------------------------------------------------------------------
@@ -478,19 +505,20 @@ def _sample_dist(e, out: list[Diagnostic]) -> Distribution | None:
         return None
     name, (a, b) = parsed
     bad = {
-        "uniform": not (math.isfinite(a) and math.isfinite(b) and a <= b),
-        "loguniform": not (0 < a <= b < math.inf),
+        "uniform": not (math.isfinite(a) and math.isfinite(b) and a < b),
+        "loguniform": not (0 < a < b < math.inf),
         "normal": not (math.isfinite(a) and 0 < b < math.inf),
         "lognormal": not (math.isfinite(a) and 0 < b < math.inf),
     }[name]
     if bad:
         need = {
-            "uniform": "finite lo <= hi",
-            "loguniform": "0 < lo <= hi < inf",
+            "uniform": "finite lo < hi",
+            "loguniform": "0 < lo < hi < inf",
             "normal": "(mean, std) with std > 0",
             "lognormal": "(mu, sigma) of log(x) with sigma > 0",
         }[name]
-        out.append(error("E604", f"invalid {name}({a:g}, {b:g}): needs {need}", e.span))
+        hint = "a single value is a grid axis: p in [v]" if a == b and name in ("uniform", "loguniform") else None
+        out.append(error("E604", f"invalid {name}({a:g}, {b:g}): needs {need}", e.span, hint))
         return None
     return Distribution(name, (a, b))
 

@@ -1,140 +1,70 @@
 """Interval analysis: a proven [lo, hi] for every term and reward, and the domain errors it exposes.
 
 Signals are unbounded unless the env says otherwise (actions lie within the action bounds); params
-range over their declared ranges. `tolerance` lies in [0, 1], squares and `abs` are >= 0, `exp` > 0.
-With these facts the checker proves that `sqrt`, `log` and non-integer powers only see values they
-are defined on, and warns where a divisor can be zero.
+range over their declared ranges. Each built-in's interval rule and domain come from the registry
+(`tolerance` lies in [0, 1], `exp` > 0, `sqrt` needs >= 0, ...); squares `e * e` and `e ^ 2k` are
+>= 0. With these facts the checker proves that `sqrt`, `log` and non-integer powers only see values
+they are defined on, and warns where a divisor can be zero. Arithmetic on known values is exact:
+`inf - inf`, `0 * inf`, `10 ^ 400` and a division by the constant 0 are errors at their span.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from rewardlang import ast
+from rewardlang.builtins import BUILTINS, CONSTANTS
+from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contains_zero, div,
+                                          fmt, hull, int_power, is_point, mul, neg, real_power)
 from rewardlang.check.builtins import bind
-from rewardlang.check.shapes import ShapeChecker
-from rewardlang.check.static import NotStatic, evaluate
+from rewardlang.check.static import (NotStatic, affine, binop, corners, evaluate, names_in,
+                                     nonfinite_error)
 from rewardlang.diagnostics import Diagnostic, error, warning
 
-Interval = tuple[float, float]
-UNBOUNDED: Interval = (-math.inf, math.inf)
-UNIT: Interval = (0.0, 1.0)
+__all__ = ["UNBOUNDED", "UNIT", "Interval", "IntervalChecker", "counterexample", "fmt", "hull"]
 
 
-def fmt(iv: Interval) -> str:
-    return f"[{iv[0]:g}, {iv[1]:g}]"
+class _Scalars:
+    """The shapes of static expressions: all scalars, over no parameter ranges."""
 
+    ranges: dict = {}
 
-def _clean(lo: float, hi: float) -> Interval:
-    return (-math.inf if math.isnan(lo) else lo, math.inf if math.isnan(hi) else hi)
-
-
-def hull(*ivs: Interval) -> Interval:
-    return (min(i[0] for i in ivs), max(i[1] for i in ivs))
-
-
-def add(a: Interval, b: Interval) -> Interval:
-    return _clean(a[0] + b[0], a[1] + b[1])
-
-
-def neg(a: Interval) -> Interval:
-    return (-a[1], -a[0])
-
-
-def _times(x: float, y: float) -> float:
-    return 0.0 if x == 0 or y == 0 else x * y
-
-
-def mul(a: Interval, b: Interval) -> Interval:
-    products = [_times(x, y) for x in a for y in b]
-    return (min(products), max(products))
-
-
-def contains_zero(a: Interval) -> bool:
-    return a[0] <= 0 <= a[1]
-
-
-def div(a: Interval, b: Interval) -> Interval:
-    if contains_zero(b):
-        return (0.0, 0.0) if a == (0.0, 0.0) else UNBOUNDED
-    return mul(a, (1 / b[1], 1 / b[0]))
-
-
-def _pow(x: float, e: float) -> float:
-    try:
-        return math.pow(x, e)
-    except OverflowError:
-        return math.inf
-    except (ZeroDivisionError, ValueError):
-        return math.inf if x == 0 else math.nan
-
-
-def int_power(a: Interval, n: int) -> Interval:
-    """a ^ n for an integer n >= 0."""
-    if n == 0:
-        return (1.0, 1.0)
-    ends = (_pow(a[0], n), _pow(a[1], n))
-    if n % 2 == 1:
-        return ends
-    if contains_zero(a):
-        return (0.0, max(ends))
-    return (min(ends), max(ends))
-
-
-def real_power(a: Interval, e: Interval) -> Interval:
-    """a ^ e for a >= 0 and any exponent range: x^e is monotone in each argument."""
-    vals = [_pow(x, y) for x in a for y in e]
-    vals = [v for v in vals if not math.isnan(v)] or [0.0, math.inf]
-    return (min(vals), max(vals))
-
-
-def scale_sum(a: Interval, n: int | None) -> Interval:
-    """The sum of n elements each in a (n unknown: any n >= 1)."""
-    if n is not None:
-        return mul(a, (float(n), float(n)))
-    return (a[0] if a[0] >= 0 else -math.inf, a[1] if a[1] <= 0 else math.inf)
-
-
-def product_of(a: Interval, n: int | None) -> Interval:
-    """The product of n elements each in a (n unknown: any n >= 1)."""
-    if n is not None and n <= 64:
-        out = a
-        for _ in range(n - 1):
-            out = mul(out, a)
-        return out
-    if a[0] >= 0:
-        return (0.0 if a[0] < 1 else a[0], a[1] if a[1] <= 1 else math.inf)
-    return UNBOUNDED
-
-
-def _monotone(f, a: Interval) -> Interval:
-    def safe(x):
-        try:
-            return f(x)
-        except OverflowError:
-            return math.inf
-        except ValueError:
-            return -math.inf
-
-    return _clean(safe(a[0]), safe(a[1]))
+    @staticmethod
+    def shape(e):
+        return ()
 
 
 class IntervalChecker:
-    """Intervals of expressions in one scope; `names` maps each visible name to its interval."""
+    """Intervals of expressions in one scope; `names` maps each visible name to its interval.
 
-    def __init__(self, names: dict[str, Interval], shapes: ShapeChecker, out: list[Diagnostic]):
-        self.names, self.shapes, self.out = names, shapes, out
+    `unranged` maps a name to the signal whose unknown range it reads (`unranged_sources`): a
+    diagnostic caused by one says how to declare that signal's range.
+    """
+
+    def __init__(self, names: dict[str, Interval], shapes, out: list[Diagnostic],
+                 unranged: dict[str, str] | None = None):
+        self.names, self.shapes, self.out, self.unranged = names, shapes, out, unranged or {}
 
     def interval(self, e) -> Interval:
         if isinstance(e, ast.Number):
             return (e.value, e.value)
         if isinstance(e, ast.Name):
-            return self.names.get(e.id, UNBOUNDED)
+            if e.id in self.names:
+                return self.names[e.id]
+            return (CONSTANTS[e.id],) * 2 if e.id in CONSTANTS else UNBOUNDED
         if isinstance(e, ast.UnaryOp):
             a = self.interval(e.operand)
             return neg(a) if e.op == "-" else a
         if isinstance(e, ast.BinOp):
-            return self.binop(e)
+            spine = [e]  # a left-nested chain, from its innermost link outwards
+            while isinstance(spine[-1].left, ast.BinOp):
+                spine.append(spine[-1].left)
+            a = self.interval(spine[-1].left)
+            for link in reversed(spine):
+                a = self.binop(link, a)
+            return a
         if isinstance(e, ast.Vector):
             return hull(*(self.interval(i) for i in e.items)) if e.items else (0.0, 0.0)
         if isinstance(e, ast.Index):
@@ -143,43 +73,65 @@ class IntervalChecker:
             return self.call(e)
         return UNBOUNDED
 
-    def binop(self, e: ast.BinOp) -> Interval:
+    def binop(self, e: ast.BinOp, a: Interval) -> Interval:
+        """`e` whose left operand has interval `a`."""
+        b = self.interval(e.right)
+        if is_point(a) and is_point(b) and e.op != "^":
+            return self.point(e, [a[0], b[0]], exact(e.op, a[0], b[0]))
         if e.op == "^":
-            return self.power(e)
-        a, b = self.interval(e.left), self.interval(e.right)
+            return self.power(e, a, b)
         if e.op == "+":
             return add(a, b)
         if e.op == "-":
-            return add(a, neg(b))
+            return (0.0, 0.0) if e.left == e.right and math.isfinite(a[0]) and math.isfinite(a[1]) \
+                else add(a, neg(b))
         if e.op == "*":
+            if e.left == e.right:
+                return int_power(a, 2)
+            for inf, other in ((a, b), (b, a)):
+                if is_point(inf) and math.isinf(inf[0]) and contains_zero(other):
+                    self.out.append(error("E504", f"0 * inf is undefined (nan): a factor in "
+                                          f"{fmt(other)} times inf", e.span,
+                                          "keep the other factor away from 0, or drop the inf"))
+                    return UNBOUNDED
             return mul(a, b)
         if e.op == "/":
+            if b == (0.0, 0.0):
+                self.out.append(error("E505", "division by zero", e.right.span,
+                                      "a divisor must not be 0"))
+                return UNBOUNDED
             if contains_zero(b):
                 self.out.append(
                     warning(
                         "W501",
                         f"division by a value that can be zero (divisor in {fmt(b)})",
                         e.right.span,
-                        "guard it, e.g. x / max(d, 1e-6)",
+                        self.hint(e.right, "guard it, e.g. x / max(d, 1e-6)"),
                     )
                 )
             return div(a, b)
         return UNIT  # comparisons are 0 or 1
 
-    def power(self, e: ast.BinOp) -> Interval:
-        base, expo = self.interval(e.left), self.interval(e.right)
-        n = _constant(e.right)
+    def point(self, e, operands: list[float], value: float) -> Interval:
+        """The exact value of arithmetic on known values; an error where it stops being a number."""
+        if (math.isnan(value) and not any(math.isnan(o) for o in operands)) or (
+                math.isinf(value) and all(math.isfinite(o) for o in operands)):
+            code, message, hint = nonfinite_error(e, value)
+            self.out.append(error(code, message, e.span, hint))
+            return UNBOUNDED
+        return (value, value)
+
+    def power(self, e: ast.BinOp, base: Interval, expo: Interval) -> Interval:
+        if is_point(base) and is_point(expo):
+            value = exact("^", base[0], expo[0])
+            if not (math.isnan(value) and base[0] < 0):  # that one is E503's
+                return self.point(e, [base[0], expo[0]], value)
+        n = expo[0] if is_point(expo) else None
         if n is not None and math.isfinite(n) and n == int(n):
             if n >= 0:
                 return int_power(base, int(n))
             if contains_zero(base):
-                self.out.append(
-                    warning(
-                        "W501",
-                        f"negative power of a value that can be zero (base in {fmt(base)})",
-                        e.left.span,
-                    )
-                )
+                self.negative_power_warning(e, base)
             return div((1.0, 1.0), int_power(base, int(-n)))
         if base[0] < 0:
             self.out.append(
@@ -187,51 +139,68 @@ class IntervalChecker:
                     "E503",
                     f"non-integer power of a value that can be negative (base in {fmt(base)})",
                     e.left.span,
-                    "take abs(...) or clip(...) of the base first",
+                    self.hint(e.left, "take abs(...) or clip(...) of the base first"),
                 )
             )
             return UNBOUNDED
+        if expo[0] < 0 and contains_zero(base):
+            self.negative_power_warning(e, base)
         return real_power(base, expo)
 
-    def call(self, e: ast.Call) -> Interval:
-        fname = e.func.id
-        args = bind(e, fname)
-        if fname == "tolerance":
-            self.interval(args["x"])
-            return UNIT
-        if fname in ("sum", "prod", "min", "max"):
-            ivs = [self.interval(a) for a in e.args]
-            if len(ivs) == 1:
-                n = _size(self.shapes.shape(e.args[0]))
-                if fname == "sum":
-                    return scale_sum(ivs[0], n)
-                if fname == "prod":
-                    return product_of(ivs[0], n)
-                return ivs[0]
-            if fname == "sum":
-                out = ivs[0]
-                for iv in ivs[1:]:
-                    out = add(out, iv)
-                return out
-            if fname == "prod":
-                out = ivs[0]
-                for iv in ivs[1:]:
-                    out = mul(out, iv)
-                return out
-            pick = min if fname == "min" else max
-            return (pick(i[0] for i in ivs), pick(i[1] for i in ivs))
-        if fname == "clip":
-            x, lo, hi = (self.interval(args[k]) for k in ("x", "lo", "hi"))
-            m = (max(x[0], lo[0]), max(x[1], lo[1]))
-            return (min(m[0], hi[0]), min(m[1], hi[1]))
-        if fname == "where":
-            self.interval(args["cond"])
-            then_names, else_names = self.narrowed(args["cond"])
-            return hull(
-                IntervalChecker(then_names, self.shapes, self.out).interval(args["a"]),
-                IntervalChecker(else_names, self.shapes, self.out).interval(args["b"]),
+    def negative_power_warning(self, e: ast.BinOp, base: Interval) -> None:
+        self.out.append(
+            warning(
+                "W501",
+                f"negative power of a value that can be zero (base in {fmt(base)})",
+                e.left.span,
+                self.hint(e.left, "keep the base away from 0, e.g. max(x, 1e-6) ^ -0.5"),
             )
-        return self.unary(e, fname, self.interval(args["x"]), args["x"])
+        )
+
+    def call(self, e: ast.Call) -> Interval:
+        builtin = BUILTINS[e.func.id]
+        bound = bind(e, e.func.id)
+        exprs = list(e.args) if builtin.variadic else [bound[p] for p in builtin.params]
+        if builtin.chooses:
+            return self.choose(exprs)
+        if builtin.variadic:
+            ivs = [self.interval(x) for x in exprs]
+        else:
+            used = builtin.shaped_by or builtin.params  # the rest are static options
+            ivs = [self.interval(x) if p in used else None for p, x in zip(builtin.params, exprs)]
+        if builtin.domain is not None and not builtin.domain.ok(ivs[0]):
+            d = builtin.domain
+            self.out.append(error(d.code, d.message.format(fmt(ivs[0])), exprs[0].span,
+                                  self.hint(exprs[0], d.hint)))
+        if builtin.ordered is not None:
+            self.ordered(e, builtin, bound)
+        if builtin.static is not None and all(i is not None and is_point(i) for i in ivs):
+            values = [i[0] for i in ivs]
+            return self.point(e, values, evaluate(ast.Call(e.func, tuple(ast.Number(v) for v in values))))
+        return builtin.interval(ivs, _Sizes(exprs, self.shapes))
+
+    def choose(self, exprs) -> Interval:
+        """`where(cond, a, b)`: each branch seen under its side of the condition."""
+        cond, a, b = exprs
+        self.interval(cond)
+        then_names, else_names = self.narrowed(cond)
+        return hull(
+            IntervalChecker(then_names, self.shapes, self.out, self.unranged).interval(a),
+            IntervalChecker(else_names, self.shapes, self.out, self.unranged).interval(b),
+        )
+
+    def ordered(self, e: ast.Call, builtin, bound: dict) -> None:
+        """Static bounds (`clip(x, lo, hi)`) must satisfy lo <= hi for every parameter value."""
+        lo, hi = (bound[p] for p in builtin.ordered)
+        try:
+            found = counterexample([lo, hi], self.shapes.ranges, lambda a, b: a <= b,
+                                   lambda I: I(lo)[1] <= I(hi)[0])
+        except NotStatic:
+            return
+        if found is not None:
+            self.out.append(error("E306", f"{e.func.id} bounds are inverted: {builtin.ordered[0]} > "
+                                  f"{builtin.ordered[1]}{at(found, [lo, hi])}", e.span,
+                                  f"write {builtin.signature} with lo <= hi"))
 
     def narrowed(self, cond) -> tuple[dict, dict]:
         """Names as each branch of `where(x > c, a, b)` sees them: x > c in a, x <= c in b.
@@ -256,50 +225,55 @@ class IntervalChecker:
             branches.append(self.names | {name.id: iv} if iv[0] <= iv[1] else self.names)
         return branches[0], branches[1]
 
-    def unary(self, e: ast.Call, fname: str, a: Interval, x) -> Interval:
-        if fname == "abs":
-            if a[0] >= 0:
-                return a
-            if a[1] <= 0:
-                return neg(a)
-            return (0.0, max(-a[0], a[1]))
-        if fname == "sqrt":
-            if a[0] < 0:
-                self.out.append(
-                    error(
-                        "E501",
-                        f"sqrt of a value that can be negative (argument in {fmt(a)})",
-                        x.span,
-                        "take abs(...) or clip(..., 0, inf) first",
-                    )
-                )
-            return _monotone(math.sqrt, (max(a[0], 0.0), max(a[1], 0.0)))
-        if fname == "log":
-            if a[0] <= 0:
-                self.out.append(
-                    error(
-                        "E502",
-                        f"log of a value that can be zero or negative (argument in {fmt(a)})",
-                        x.span,
-                        "add a positive offset or clip it, e.g. log(clip(x, 1e-6, inf))",
-                    )
-                )
-            return _monotone(lambda v: math.log(v) if v > 0 else -math.inf, a)
-        if fname == "exp":
-            return _monotone(math.exp, a)
-        if fname == "tanh":
-            return _monotone(math.tanh, a)
-        if fname in ("cos", "sin"):
-            return (-1.0, 1.0)
-        if fname == "mean":
-            return a
-        n = _size(self.shapes.shape(x))  # norm
-        top = _times(max(abs(a[0]), abs(a[1])), math.sqrt(n) if n is not None else math.inf)
-        low = 0.0 if contains_zero(a) else _times(min(abs(a[0]), abs(a[1])), math.sqrt(n or 1))
-        return (low, top)
+    def hint(self, e, default: str) -> str:
+        """How to declare a range, when an unranged signal is what the analysis lacks."""
+        return range_hint(e, self.unranged, default)
+
+
+def unranged_sources(scope, deps: dict[str, set[str]], intervals: dict) -> dict[str, str]:
+    """Each signal whose range nothing bounds, and each term that reads one (directly or through
+    other terms), mapped to that signal."""
+    found = {s: s for s in scope.signals if intervals.get(s, UNBOUNDED) == UNBOUNDED}
+    changed = True
+    while changed:
+        changed = False
+        for term in scope.terms:
+            if term not in found:
+                source = next((found[d] for d in sorted(deps.get(term, ())) if d in found), None)
+                if source is not None:
+                    found[term], changed = source, True
+    return found
+
+
+def range_hint(e, unranged: dict[str, str], default: str) -> str:
+    """`default`, preceded by how to declare a range where an unranged signal is the cause."""
+    signal = next((unranged[n] for n in names_in(e) if n in unranged), None)
+    if signal is None:
+        return default
+    return (f"the range of signal '{signal}' is unknown; if the env bounds it, declare it as "
+            f"`signal {signal} = ... in [lo, hi]`; else {default}")
+
+
+class _Sizes:
+    """Element counts of a call's arguments, computed only for the rules that read them."""
+
+    def __init__(self, exprs, shapes):
+        self.exprs, self.shapes = exprs, shapes
+
+    def __getitem__(self, i: int) -> int | None:
+        shape = self.shapes.shape(self.exprs[i])
+        return None if shape is None else math.prod(shape)
 
 
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
+UNPROVEN = "somewhere"
+MAX_BOXES = 256
+
+
+def exact(op: str, a: float, b: float) -> float:
+    """NumPy float64 arithmetic on two known values, as the generated code computes it."""
+    with np.errstate(all="ignore"):
+        return float(binop(op, np.float64(a), np.float64(b)))
 
 
 def _constant(e) -> float | None:
@@ -309,5 +283,43 @@ def _constant(e) -> float | None:
         return None
 
 
-def _size(shape) -> int | None:
-    return None if shape is None else math.prod(shape)
+def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
+    """Where a condition on static expressions fails over the box of parameter ranges.
+
+    `holds(*values)` tests one point; `proven(interval_of)` tests a whole box, `interval_of(expr)`
+    giving an expression's interval over it. Corners are tried first; affine expressions take
+    their extremes there, so corners decide. Otherwise the box is split until every part is proven
+    or a failing midpoint is found. Returns None (holds everywhere), the failing parameter values,
+    or UNPROVEN (it may fail somewhere; no failing point was found). Raises NotStatic.
+    """
+    for point in corners(ranges, exprs):
+        if not holds(*(evaluate(x, point) for x in exprs)):
+            return point
+    params = {n for x in exprs for n in names_in(x) if n in ranges}
+    if all(affine(x, params) for x in exprs):
+        return None
+    boxes = [{n: ranges[n] for n in params}]
+    for _ in range(MAX_BOXES):
+        if not boxes:
+            return None
+        box = boxes.pop(0)
+        checker = IntervalChecker(box, _Scalars, [])
+        if proven(checker.interval):
+            continue
+        mid = {n: 0.5 * (lo + hi) for n, (lo, hi) in box.items()}
+        if not holds(*(evaluate(x, mid) for x in exprs)):
+            return mid
+        widest = max(box, key=lambda n: box[n][1] - box[n][0], default=None)
+        if widest is None or not box[widest][0] < mid[widest] < box[widest][1]:
+            return UNPROVEN
+        lo, hi = box[widest]
+        boxes += [box | {widest: (lo, mid[widest])}, box | {widest: (mid[widest], hi)}]
+    return UNPROVEN if boxes else None
+
+
+def at(found, exprs=()) -> str:
+    """' with p = 0.5' for failing parameter values; a note where none was found."""
+    if found == UNPROVEN:
+        params = sorted({n for x in exprs for n in names_in(x)} - set(CONSTANTS))
+        return f" for some value of {', '.join(params)} in its range" if params else ""
+    return (" with " + ", ".join(f"{k} = {v:g}" for k, v in found.items())) if found else ""

@@ -12,15 +12,13 @@ import math
 import numpy as np
 
 from rewardlang import ast
-from rewardlang.check.builtins import BUILTINS, bind
+from rewardlang.builtins import BUILTINS
+from rewardlang.check.builtins import bind
 from rewardlang.check.static import NotStatic, evaluate
 from rewardlang.check.tolerance import check_tolerance
 from rewardlang.diagnostics import Diagnostic, error
 
 Shape = tuple[int, ...] | None
-
-_ELEMENTWISE = {"abs", "sqrt", "exp", "log", "cos", "sin", "tanh"}
-_REDUCE_OR_COMBINE = {"sum", "prod", "min", "max"}
 
 
 class ShapeChecker:
@@ -51,7 +49,13 @@ class ShapeChecker:
         if isinstance(e, ast.UnaryOp):
             return self.shape(e.operand)
         if isinstance(e, ast.BinOp):
-            return self.broadcast([e.left, e.right], e)
+            spine = [e]  # a left-nested chain, from its innermost link outwards
+            while isinstance(spine[-1].left, ast.BinOp):
+                spine.append(spine[-1].left)
+            shape = self.shape(spine[-1].left)
+            for link in reversed(spine):
+                shape = self.combine([shape, self.shape(link.right)], link)
+            return shape
         if isinstance(e, ast.Index):
             return self.index(e)
         if isinstance(e, ast.Call):
@@ -59,8 +63,8 @@ class ShapeChecker:
         self.out.append(error("E206", "env sources can only be read in a signal declaration", e.span))
         return ()
 
-    def broadcast(self, operands, where) -> Shape:
-        shapes = [self.shape(o) for o in operands]
+    def combine(self, shapes: list[Shape], where) -> Shape:
+        """The elementwise combination of shapes (NumPy broadcasting), or an error at `where`."""
         if any(s is None for s in shapes):
             return None
         try:
@@ -88,22 +92,15 @@ class ShapeChecker:
         return (len(e.items),)
 
     def call(self, e: ast.Call) -> Shape:
-        fname = e.func.id
-        args = bind(e, fname)
-        if fname == "tolerance":
+        builtin = BUILTINS[e.func.id]
+        args = bind(e, e.func.id)
+        if e.func.id == "tolerance":
             self.out.extend(check_tolerance(e, args, self.ranges))
-            return self.shape(args["x"])
-        if fname in _ELEMENTWISE:
-            return self.shape(args["x"])
-        if fname in ("mean", "norm"):
-            self.shape(args["x"])
-            return ()
-        if fname in _REDUCE_OR_COMBINE:
-            if len(e.args) == 1:
-                self.shape(e.args[0])
-                return ()
-            return self.broadcast(e.args, e)
-        return self.broadcast([args[p] for p in BUILTINS[fname].params], e)  # clip, where
+        if builtin.variadic:
+            exprs = list(e.args)
+        else:
+            exprs = [args[p] for p in builtin.shaped_by or builtin.params]
+        return builtin.shape([self.shape(x) for x in exprs], lambda shapes: self.combine(shapes, e))
 
     def index(self, e: ast.Index) -> Shape:
         base = self.shape(e.value)
@@ -147,7 +144,10 @@ def _describe(s: Shape) -> str:
     return "a scalar" if s == () else f"shape {s}"
 
 
-def check_reward_scalar(name: str, expr, shape: Shape, out: list[Diagnostic]) -> None:
+def check_reward_scalar(name: str, expr, checker: ShapeChecker, out: list[Diagnostic]) -> None:
+    """A reward is a scalar, and so is each summand or factor of its top-level `sum` or `prod`:
+    those are the slots `perturb` scales, and a vector there would be reduced silently."""
+    shape = checker.shape(expr)
     if shape not in ((), None):
         out.append(
             error(
@@ -157,3 +157,22 @@ def check_reward_scalar(name: str, expr, shape: Shape, out: list[Diagnostic]) ->
                 "reduce it with sum(...), mean(...) or norm(...)",
             )
         )
+        return
+    if not (isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name)
+            and expr.func.id in ("sum", "prod")):
+        return
+    quiet = ShapeChecker(checker.names, checker.ranges, [])
+    what = "summand" if expr.func.id == "sum" else "factor"
+    for arg in expr.args:
+        s = quiet.shape(arg)
+        if s not in ((), None):
+            out.append(
+                error(
+                    "E302",
+                    f"this {what} of reward '{name}' has {_describe(s)}; each {what} of a reward's "
+                    f"top-level {expr.func.id}(...) must be a scalar",
+                    arg.span,
+                    "reduce the vector first with sum(...), mean(...) or norm(...), "
+                    "e.g. in its own term",
+                )
+            )

@@ -1,7 +1,9 @@
 """Evaluation of static expressions: numbers, constants and parameters combined arithmetically.
 
 Ranges, defaults, grid values and `tolerance` options must be static. Parameters are evaluated at
-given values, which lets the checker test a condition at every corner of the parameters' ranges.
+given values, which lets the checker test a condition at chosen points of the parameters' ranges.
+Values follow NumPy float64 arithmetic, as the generated code computes them: `1 / 0` is inf,
+`inf - inf` is nan, `10 ^ 400` overflows to inf.
 """
 
 from __future__ import annotations
@@ -9,18 +11,11 @@ from __future__ import annotations
 import itertools
 import math
 
-from rewardlang import ast
-from rewardlang.check.builtins import CONSTANTS
+import numpy as np
 
-_UNARY = {
-    "abs": abs,
-    "sqrt": math.sqrt,
-    "exp": math.exp,
-    "log": math.log,
-    "cos": math.cos,
-    "sin": math.sin,
-    "tanh": math.tanh,
-}
+from rewardlang import ast
+from rewardlang.builtins import BUILTINS, CONSTANTS
+
 MAX_CORNER_PARAMS = 8
 
 
@@ -32,41 +27,70 @@ class NotStatic(Exception):
 
 
 def evaluate(e, values: dict[str, float] | None = None) -> float:
-    """The value of a static expression; NaN where the arithmetic is undefined."""
-    values = values or {}
-    try:
-        return float(_eval(e, values))
-    except (ArithmeticError, ValueError, TypeError):
-        return math.nan
+    """The value of a static expression (nan where the arithmetic is undefined)."""
+    with np.errstate(all="ignore"):
+        return float(_eval(e, values or {}, None))
 
 
-def _eval(e, values):
+def first_nonfinite(e, values: dict[str, float] | None = None):
+    """(node, value) of the innermost sub-expression that turns finite operands into inf or nan
+    (or numbers into nan), or None; the value of `e` must be static."""
+    found = []
+    with np.errstate(all="ignore"):
+        _eval(e, values or {}, found)
+    return found[0] if found else None
+
+
+def _eval(e, values, found):
     if isinstance(e, ast.Number):
-        return e.value
+        return np.float64(e.value)
     if isinstance(e, ast.Name):
         if e.id in values:
-            return values[e.id]
+            return np.float64(values[e.id])
         if e.id in CONSTANTS:
-            return CONSTANTS[e.id]
+            return np.float64(CONSTANTS[e.id])
         raise NotStatic(e)
     if isinstance(e, ast.UnaryOp):
-        v = _eval(e.operand, values)
+        v = _eval(e.operand, values, found)
         return -v if e.op == "-" else v
     if isinstance(e, ast.BinOp):
-        a, b = _eval(e.left, values), _eval(e.right, values)
-        return _binop(e.op, a, b)
+        spine = [e]  # a left-nested chain, evaluated from its innermost link outwards
+        while isinstance(spine[-1].left, ast.BinOp):
+            spine.append(spine[-1].left)
+        v = _eval(spine[-1].left, values, found)
+        for link in reversed(spine):
+            b = _eval(link.right, values, found)
+            v = _note(link, (v, b), binop(link.op, v, b), found)
+        return v
     if isinstance(e, ast.Call) and isinstance(e.func, ast.Name) and not e.kwargs:
-        args = [_eval(a, values) for a in e.args]
-        if e.func.id in _UNARY and len(args) == 1:
-            return _UNARY[e.func.id](args[0])
-        if e.func.id in ("min", "max") and len(args) >= 2:
-            return (min if e.func.id == "min" else max)(args)
-        if e.func.id == "clip" and len(args) == 3:
-            return min(max(args[0], args[1]), args[2])
+        builtin = BUILTINS.get(e.func.id)
+        if builtin is not None and builtin.static is not None and (
+                builtin.variadic or len(e.args) == len(builtin.params)):
+            args = [_eval(a, values, found) for a in e.args]
+            return _note(e, args, np.float64(builtin.static(*args)), found)
     raise NotStatic(e)
 
 
-def _binop(op, a, b):
+def nonfinite_error(node, value: float, what: str = "this arithmetic"):
+    """(code, message, hint) for arithmetic that made a value nan or infinite."""
+    if isinstance(node, ast.BinOp) and node.op == "/" and math.isinf(value):
+        return "E505", f"{what} divides by zero", "a divisor must not be 0"
+    if math.isnan(value):
+        return "E504", f"{what} is undefined (nan)", "inf - inf, 0 * inf and inf / inf have no value"
+    return "E504", f"{what} overflows to {value:g}", "the largest float32 is about 3.4e38"
+
+
+def _note(node, operands, value, found):
+    """Record the first place where the arithmetic itself makes a value non-finite."""
+    if found is not None and not found and not math.isfinite(value):
+        if math.isnan(value) and not any(math.isnan(o) for o in operands):
+            found.append((node, float(value)))
+        elif math.isinf(value) and all(math.isfinite(o) for o in operands):
+            found.append((node, float(value)))
+    return value
+
+
+def binop(op, a, b):
     if op == "+":
         return a + b
     if op == "-":
@@ -76,8 +100,8 @@ def _binop(op, a, b):
     if op == "/":
         return a / b
     if op == "^":
-        return a**b
-    return float({"==": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op])
+        return np.power(a, b)
+    return np.float64({"==": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op])
 
 
 def names_in(e) -> list[str]:
@@ -113,3 +137,30 @@ def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, flo
     choices = [sorted({ranges[n][0], ranges[n][1]}) for n in names]
     return [dict(zip(names, combo)) for combo in itertools.product(*choices)]
 
+
+def affine(e, params) -> bool:
+    """Whether a static expression is affine in the named parameters (finite coefficients), so
+    that its extremes over a box of parameter values lie at the box's corners."""
+    stack = [e]
+    while stack:
+        node = stack.pop()
+        if not any(n in params for n in names_in(node)):
+            continue  # a constant
+        if isinstance(node, ast.Name):
+            continue
+        if isinstance(node, ast.UnaryOp):
+            stack.append(node.operand)
+        elif isinstance(node, ast.BinOp) and node.op in ("+", "-"):
+            stack.extend((node.left, node.right))
+        elif isinstance(node, ast.BinOp) and node.op in ("*", "/"):
+            sides = (node.right,) if node.op == "/" else (node.left, node.right)
+            const = next((s for s in sides if not any(n in params for n in names_in(s))), None)
+            if const is None:
+                return False
+            c = evaluate(const)
+            if not math.isfinite(c) or (node.op == "/" and c == 0):
+                return False
+            stack.append(node.left if const is node.right else node.right)
+        else:
+            return False
+    return True

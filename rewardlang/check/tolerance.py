@@ -1,18 +1,20 @@
 """Static checks of `tolerance(...)` calls, mirroring what dm_control's `tolerance` would reject
-at run time: bounds must be a `(lo, hi)` pair with lo <= hi, margin >= 0, a known sigmoid, and a
-value_at_margin that sigmoid accepts. Options may depend on parameters; each condition is tested
-at every corner of the parameters' ranges."""
+at run time, and what would make it leave [0, 1] or return nan: bounds must be a `(lo, hi)` pair
+of numbers with lo <= hi, lo < inf and hi > -inf; margin a finite number >= 0; a known sigmoid; a
+value_at_margin that sigmoid accepts. Options may depend on parameters; each condition must hold
+for every parameter value in the ranges (see `intervals.counterexample`), not only at the corners.
+"""
 
 from __future__ import annotations
 
 import math
 
 from rewardlang import ast
-from rewardlang.check.builtins import SIGMOIDS
-from rewardlang.check.static import NotStatic, corners, evaluate
+from rewardlang.builtins import SIGMOIDS
+from rewardlang.check.intervals import at, counterexample
+from rewardlang.check.static import NotStatic, evaluate, first_nonfinite, nonfinite_error
+from rewardlang.codegen.tolerance import ZERO_AT_MARGIN
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error
-
-_ZERO_OK = {"cosine", "linear", "quadratic"}
 
 
 def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, float]]) -> list[Diagnostic]:
@@ -23,17 +25,13 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
         out.append(error("E305", "tolerance bounds must be a pair (lo, hi)", span, "e.g. bounds=(0.6, 2.0)"))
         return out
     lo, hi = bounds.items
-    points = corners(ranges, [lo, hi, args["margin"], args["value_at_margin"]])
-    values = {}
-    exprs = {
-        "lower bound": lo,
-        "upper bound": hi,
-        "margin": args["margin"],
-        "value_at_margin": args["value_at_margin"],
-    }
+    margin, vam = args["margin"], args["value_at_margin"]
+    exprs = {"lower bound": lo, "upper bound": hi, "margin": margin, "value_at_margin": vam}
     for key, expr in exprs.items():
         try:
-            values[key] = [evaluate(expr, p) for p in points]
+            if isinstance(expr, (ast.String, ast.Tuple, ast.Vector)):
+                raise NotStatic(expr)
+            evaluate(expr, {n: r[0] for n, r in ranges.items()})
         except NotStatic as exc:
             out.append(
                 error(
@@ -45,19 +43,15 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
             )
     if out:
         return out
-    for p, a, b in zip(points, values["lower bound"], values["upper bound"]):
-        if a > b:
-            out.append(
-                error(
-                    "E306",
-                    f"tolerance bounds are inverted: {a:g} > {b:g}{_at(p)}",
-                    bounds.span,
-                    "bounds are (lower, upper)",
-                )
-            )
-            break
-    if any(m < 0 or math.isnan(m) for m in values["margin"]):
-        out.append(error("E307", "tolerance margin must be non-negative", args["margin"].span))
+    found = counterexample([lo, hi], ranges, lambda a, b: a <= b and a < math.inf and b > -math.inf,
+                           lambda I: I(lo)[1] <= I(hi)[0] and I(lo)[1] < math.inf and I(hi)[0] > -math.inf)
+    if found is not None:
+        out.append(_undefined(bounds, found, [lo, hi]) or _inverted(bounds, found, lo, hi))
+    found = counterexample([margin], ranges, lambda m: 0 <= m < math.inf,
+                           lambda I: 0 <= I(margin)[0] and I(margin)[1] < math.inf)
+    if found is not None:
+        out.append(_undefined(margin, found, [margin]) or error(
+            "E307", f"tolerance margin must be a finite number >= 0{at(found, [margin])}", margin.span))
     sigmoid = args["sigmoid"]
     if not isinstance(sigmoid, ast.String):
         out.append(
@@ -68,21 +62,52 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
         hint = did_you_mean(sigmoid.value, SIGMOIDS) or f"one of {', '.join(SIGMOIDS)}"
         out.append(error("E307", f"unknown sigmoid '{sigmoid.value}'", sigmoid.span, hint))
         return out
-    if any(m > 0 for m in values["margin"]):
-        zero_ok = sigmoid.value in _ZERO_OK
-        for p, v in zip(points, values["value_at_margin"]):
-            if not ((0 <= v < 1) if zero_ok else (0 < v < 1)):
-                interval = "[0, 1)" if zero_ok else "(0, 1)"
-                out.append(
-                    error(
-                        "E307",
-                        f"value_at_margin = {v:g}{_at(p)} must be in {interval} for sigmoid '{sigmoid.value}'",
-                        args["value_at_margin"].span,
-                    )
-                )
-                break
+    if _always_zero(margin):
+        return out  # a zero margin never reads value_at_margin
+    zero_ok = sigmoid.value in ZERO_AT_MARGIN
+    low_ok = (lambda v: 0 <= v) if zero_ok else (lambda v: 0 < v)
+    found = counterexample([vam], ranges, lambda v: low_ok(v) and v < 1,
+                           lambda I: low_ok(I(vam)[0]) and I(vam)[1] < 1)
+    if found is not None:
+        value = "" if not isinstance(found, dict) else f" = {evaluate(vam, found):g}"
+        out.append(_undefined(vam, found, [vam]) or error(
+            "E307",
+            f"value_at_margin{value}{at(found, [vam])} must be in {'[0, 1)' if zero_ok else '(0, 1)'} "
+            f"for sigmoid '{sigmoid.value}'",
+            vam.span,
+        ))
     return out
 
 
-def _at(point: dict[str, float]) -> str:
-    return (" with " + ", ".join(f"{k} = {v:g}" for k, v in point.items())) if point else ""
+def _undefined(where, found, exprs) -> Diagnostic | None:
+    """E504 at the sub-expression that makes an option nan or overflow, at the failing point."""
+    if not isinstance(found, dict):
+        return None
+    for e in exprs:
+        bad = first_nonfinite(e, found)
+        if bad is not None:
+            code, message, hint = nonfinite_error(*bad, "this tolerance option")
+            return error(code, message + at(found), bad[0].span, hint)
+    return None
+
+
+def _inverted(bounds, found, lo, hi) -> Diagnostic:
+    if isinstance(found, dict):
+        a, b = evaluate(lo, found), evaluate(hi, found)
+        if math.isnan(a) or math.isnan(b):
+            problem = f"({a:g}, {b:g})"
+        elif a > b:
+            problem = f"inverted: {a:g} > {b:g}"
+        else:
+            problem = f"({a:g}, {b:g}), which no value can meet"
+    else:
+        problem = "inverted"
+    return error("E306", f"tolerance bounds are {problem}{at(found, [lo, hi])}", bounds.span,
+                 "bounds are (lower, upper) with lower <= upper, lower < inf and upper > -inf")
+
+
+def _always_zero(margin) -> bool:
+    try:
+        return evaluate(margin) == 0
+    except NotStatic:
+        return False

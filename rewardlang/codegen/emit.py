@@ -8,19 +8,19 @@ and stored (..., k) broadcast over any common leading dims.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable, Iterable
 
 import numpy as np
 
-from rewardlang.codegen.lower import ELEMENTWISE, Shapes, call_parts
-from rewardlang.codegen.tolerance import DEFAULT_VALUE_AT_MARGIN, sigmoid_scale, tolerance
-from rewardlang.diagnostics import SpecError, error
-from rewardlang.ast import Span
+from rewardlang.codegen.lower import Shapes, bound
+from rewardlang.codegen.tolerance import tolerance
 
 COMPARISONS = ("==", "!=", "<", "<=", ">", ">=")
 NONNEGATIVE_POWER = "^+"  # t ^ e where the checker proved t >= 0 (perturbed `prod` exponents)
 _ARITH = {"+": "+", "-": "-", "*": "*", "/": "/"}
+CHUNK = 32  # operands per generated line: wide calls become a few short lines, never one long one
 
 
 def literal(x: float) -> str:
@@ -32,12 +32,20 @@ def literal(x: float) -> str:
 
 
 class Emitter:
-    """Accumulates assignment lines; `value(node)` returns the expression text of a node."""
+    """Accumulates assignment lines; `value(node)` returns the expression text of a node.
+
+    A comparison's value is a boolean array; a product of booleans stays one (`*` is `and`);
+    every other use reads it as a float (1.0 or 0.0), so `-(x > 0)` or a sum of comparisons
+    computes numbers under NumPy and JAX alike. A left-nested chain (`a + b + c ...`) is emitted
+    from its innermost link outwards, so recursion follows the tree's real nesting, not its length.
+    """
 
     def __init__(self, shapes: Shapes, leaf: Callable[[tuple], str]):
         self.shapes, self.leaf = shapes, leaf
         self.lines: list[str] = []
         self._memo: dict[tuple, str] = {}
+        self._fresh = 0
+        self._boolean: dict[tuple, bool] = {}
 
     def value(self, node: tuple) -> str:
         tag = node[0]
@@ -48,19 +56,56 @@ class Emitter:
         if tag in ("sig", "psi", "stored"):
             return self.leaf(node)
         if node not in self._memo:
-            code = self._code(node)
-            name = f"v{len(self._memo)}"
-            self.lines.append(f"{name} = {code}")
-            self._memo[node] = name
+            for link in reversed(self._spine(node)):
+                if link not in self._memo:
+                    self._memo[link] = self.let(self._code(link))
         return self._memo[node]
+
+    def _spine(self, node: tuple) -> list[tuple]:
+        """The node and its chain of not yet emitted left operands (`bin` and `neg` links)."""
+        spine = [node]
+        while True:
+            last = spine[-1]
+            nxt = last[2] if last[0] in ("bin", "neg") else None
+            if nxt is None or nxt[0] not in ("bin", "neg") or nxt in self._memo:
+                return spine
+            spine.append(nxt)
+
+    def let(self, code: str) -> str:
+        """A fresh variable assigned `code`."""
+        name = f"v{self._fresh}"
+        self._fresh += 1
+        self.lines.append(f"{name} = {code}")
+        return name
 
     def expanded(self, node: tuple, shape: tuple) -> str:
         """The node's value with trailing axes added so it broadcasts against `shape`."""
+        text = self._raw(node, shape)
+        return f"(1.0 * {text})" if self.boolean(node) else text
+
+    def _raw(self, node: tuple, shape: tuple) -> str:
         text = self.value(node)
         own = self.shapes(node)
-        if own == shape or _literal(node) or not shape:
+        if own == shape or not shape or _literal(node):
             return text
         return f"{text}[..., {', '.join(['None'] * (len(shape) - len(own)))}]"
+
+    def boolean(self, node: tuple) -> bool:
+        """A comparison, or a product of booleans."""
+        if node[0] != "bin":
+            return False
+        if node not in self._boolean:
+            self._boolean[node] = node[1] in COMPARISONS or (
+                node[1] == "*" and self.boolean(node[2]) and self.boolean(node[3]))
+        return self._boolean[node]
+
+    def condition(self, node: tuple, shape: tuple) -> str:
+        """A node as a boolean: a comparison itself, any other value compared with zero."""
+        if node[0] == "bin" and node[1] in COMPARISONS:
+            return f"({self.expanded(node[2], shape)} {node[1]} {self.expanded(node[3], shape)})"
+        if self.boolean(node):
+            return self._raw(node, shape)
+        return f"({self.expanded(node, shape)} != 0)"
 
     def _lib(self, nodes: Iterable[tuple]) -> str:
         """`sx` for an operation on single values (NumPy's scalar fast path), else `xp`."""
@@ -75,23 +120,31 @@ class Emitter:
     def _code(self, node: tuple) -> str:
         tag = node[0]
         if tag == "neg":
-            return f"-{self.value(node[2])}"
+            return f"-{self.expanded(node[2], self.shapes(node[2]))}"
         if tag == "bin":
             return self._binary(node[1], node[2], node[3])
         if tag == "vec":
-            items = ", ".join(self.value(c) for c in node[2:])
-            return f"xp.stack(xp.broadcast_arrays({items}), axis=-1)"
+            items = [self.expanded(c, ()) for c in node[2:]]
+            parts = [f"xp.stack(xp.broadcast_arrays({', '.join(items[i:i + CHUNK])}), axis=-1)"
+                     for i in range(0, len(items), CHUNK)]
+            return parts[0] if len(parts) == 1 else \
+                f"xp.concatenate([{', '.join(self.let(p) for p in parts)}], axis=-1)"
         if tag == "index":
             return f"{self.value(node[2])}[..., {node[1]}]"
         if tag == "slice":
             lo, hi, st = ("" if b is None else str(b) for b in node[1])
             return f"{self.value(node[2])}[..., {lo}:{hi}:{st}]"
         if tag == "call":
-            return self._call(node)
+            builtin, nodes = bound(node)
+            return builtin.emit(Site(self, nodes))
         raise ValueError(f"cannot emit {tag}")
 
     def _binary(self, op: str, left: tuple, right: tuple) -> str:
         shape = self._joint((left, right))
+        if op in COMPARISONS:
+            return self.condition(("bin", op, left, right), shape)
+        if op == "*" and self.boolean(left) and self.boolean(right):
+            return f"({self._raw(left, shape)} * {self._raw(right, shape)})"
         a, b = self.expanded(left, shape), self.expanded(right, shape)
         if op in ("^", NONNEGATIVE_POWER):
             if right[0] == "num" and float(right[1]).is_integer() and abs(right[1]) <= 64:
@@ -100,89 +153,82 @@ class Emitter:
             if op == NONNEGATIVE_POWER:  # exp(e log t): several times faster than XLA's pow
                 return f"{x}.where({b} == 0, 1.0, {x}.exp({b} * {x}.log({a})))"
             return f"{x}.power({a}, {b})"
-        if op in COMPARISONS or op in _ARITH:
+        if op in _ARITH:
             return f"({a} {op} {b})"
         raise ValueError(f"unknown operator {op}")
 
-    def _call(self, node: tuple) -> str:
-        fname, args, kwargs = call_parts(node)
-        if fname == "tolerance":
-            return self._tolerance(args, kwargs)
-        shape = self._joint(args)
-        if fname == "prod" and len(args) > 1:
-            return self._product(args, shape)
-        vals = [self.expanded(a, shape) for a in args]
-        x = self._lib(args)
-        if fname in ELEMENTWISE:
-            return f"{x}.{fname}({vals[0]})"
-        if fname == "norm":
-            own = self.shapes(args[0])
-            if not own:
-                return f"sx.abs({vals[0]})"
-            return f"xp.sqrt(xp.sum({vals[0]} * {vals[0]}, axis={_axes(own)}))"
-        if fname in ("sum", "mean", "prod", "min", "max") and len(args) == 1:
-            own = self.shapes(args[0])
-            return f"xp.{fname}({vals[0]}, axis={_axes(own)})" if own else vals[0]
-        if fname == "sum":
-            return "(" + " + ".join(vals) + ")"
-        if fname == "mean":
-            return f"(({' + '.join(vals)}) / {len(vals)})"
-        if fname in ("min", "max"):
-            out = vals[0]
-            for v in vals[1:]:
-                out = f"{x}.{fname}imum({out}, {v})"
-            return out
-        if fname == "clip":
-            return f"{x}.minimum({x}.maximum({vals[0]}, {vals[1]}), {vals[2]})"
-        if fname == "where":
-            cond = args[0]
-            c = vals[0] if cond[0] == "bin" and cond[1] in COMPARISONS else f"({vals[0]} != 0)"
-            return f"{x}.where({c}, {vals[1]}, {vals[2]})"
-        raise SpecError([error("E204", f"unknown function '{fname}'", Span.unknown())])
+    def fold(self, vals: list[str], join: Callable[[list[str]], str]) -> str:
+        """`join` of many operands, CHUNK at a time, each chunk on its own line."""
+        while len(vals) > CHUNK:
+            vals = [self.let(join(vals[i:i + CHUNK])) for i in range(0, len(vals), CHUNK)]
+        return join(vals)
 
-    def _product(self, args: tuple, shape: tuple) -> str:
+    def product(self, args: list[tuple], shape: tuple) -> str:
         """prod(t_i ^ e_i, ...) with psi exponents on nonnegative t_i as exp(sum e_i log t_i):
         one exp per evaluation instead of one pow per term (t ^ 0 stays 1, also at t = 0)."""
+        times = lambda vals: "(" + " * ".join(vals) + ")"  # noqa: E731
         powers = [a for a in args if a[0] == "bin" and a[1] == NONNEGATIVE_POWER
                   and a[3][0] != "num"]
         if len(powers) < 2:
-            return "(" + " * ".join(self.expanded(a, shape) for a in args) + ")"
+            return self.fold([self.expanded(a, shape) for a in args], times)
         x = "sx" if shape == () else "xp"
         logs = []
         for _, _, base, exponent in powers:
             t, e = self.expanded(base, shape), self.expanded(exponent, shape)
             logs.append(f"{x}.where({e} == 0, 0.0, {e} * {x}.log({t}))")
+        total = self.fold(logs, lambda vals: " + ".join(vals) if len(vals) == len(logs)
+                          else "(" + " + ".join(vals) + ")")
         rest = [self.expanded(a, shape) for a in args if a not in powers]
-        return " * ".join([f"{x}.exp({' + '.join(logs)})"] + rest)
+        return self.fold([f"{x}.exp({total})"] + rest, lambda vals: " * ".join(vals))
 
-    def _tolerance(self, args: tuple, kwargs: dict) -> str:
-        names = ("x", "bounds", "margin", "sigmoid", "value_at_margin")
-        bound = dict(zip(names, args)) | kwargs
-        x = bound["x"]
-        lo, hi = bound["bounds"][2:] if "bounds" in bound else (("num", 0.0), ("num", 0.0))
-        shape = self._joint((x, lo, hi))
-        margin = bound.get("margin", ("num", 0.0))
-        vam = bound.get("value_at_margin", ("num", DEFAULT_VALUE_AT_MARGIN))
-        sigmoid = bound["sigmoid"][1] if "sigmoid" in bound else "gaussian"
-        parts = [self.expanded(n, shape) for n in (x, lo, hi, margin)]
-        scale = ""
-        if vam[0] == "num":
-            scale = f", scale={literal(float(sigmoid_scale(np, np.float64(vam[1]), sigmoid)))}"
-        return (f"tolerance({'sx' if shape == () else 'xp'}, {', '.join(parts)}, {sigmoid!r}, "
-                f"{self.expanded(vam, shape)}{scale})")
+
+class Site:
+    """A call being emitted, as a built-in's `emit` rule sees it: its argument nodes in parameter
+    order (defaults filled in), their joint shape, and the emitter's helpers."""
+
+    literal = staticmethod(literal)
+
+    def __init__(self, emitter: Emitter, nodes: list[tuple]):
+        self.emitter, self.nodes = emitter, nodes
+        self.shape = emitter._joint(nodes)
+        self.lib = "sx" if self.shape == () else "xp"
+
+    @functools.cached_property
+    def vals(self) -> list[str]:
+        return [self.expand(n) for n in self.nodes]
+
+    @property
+    def shapes(self) -> list[tuple]:
+        return [self.emitter.shapes(n) for n in self.nodes]
+
+    def expand(self, node: tuple, shape: tuple | None = None) -> str:
+        return self.emitter.expanded(node, self.shape if shape is None else shape)
+
+    def joint(self, nodes) -> tuple:
+        return self.emitter._joint(nodes)
+
+    def condition(self, i: int) -> str:
+        return self.emitter.condition(self.nodes[i], self.shape)
+
+    def fold(self, vals: list[str], join: Callable[[list[str]], str]) -> str:
+        return self.emitter.fold(vals, join)
+
+    def product(self) -> str:
+        return self.emitter.product(self.nodes, self.shape)
 
 
 def _literal(node: tuple) -> bool:
     """A number or arithmetic on numbers (`-1`): a Python float, broadcasting as it is."""
-    if node[0] == "num":
-        return True
-    if node[0] == "neg":
-        return _literal(node[2])
-    return node[0] == "bin" and _literal(node[2]) and _literal(node[3])
-
-
-def _axes(shape: tuple) -> str:
-    return "-1" if len(shape) == 1 else repr(tuple(range(-len(shape), 0)))
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        if n[0] == "neg":
+            stack.append(n[2])
+        elif n[0] == "bin":
+            stack.extend(n[2:])
+        elif n[0] != "num":
+            return False
+    return True
 
 
 def namespace(xp, sx=None) -> dict:

@@ -10,16 +10,14 @@ Shapes are the trailing (per-transition) dims; leading batch dims are implicit e
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 from rewardlang import ast
+from rewardlang.builtins import BUILTINS, CONSTANTS, Builtin
 from rewardlang.diagnostics import SpecError, error
 
 LEAVES = ("num", "str", "sig", "psi", "stored")
-CONSTANTS = {"inf": math.inf, "pi": math.pi}
-ELEMENTWISE = ("abs", "sqrt", "exp", "log", "cos", "sin", "tanh")
-REDUCERS = ("sum", "mean", "prod", "min", "max")
+__all__ = ["CONSTANTS", "bound", "lower", "Shapes", "render"]
 
 
 def num(x: float) -> tuple:
@@ -46,8 +44,36 @@ def call_parts(node: tuple) -> tuple[str, tuple, dict]:
     return fname, kids[:nargs], dict(zip(kwnames, kids[nargs:]))
 
 
+def bound(node: tuple) -> tuple[Builtin, list[tuple]]:
+    """A call's built-in and its argument nodes in parameter order, defaults filled in (a
+    variadic built-in's arguments in call order)."""
+    fname, args, kwargs = call_parts(node)
+    builtin = BUILTINS[fname]
+    if builtin.variadic:
+        return builtin, list(args)
+    named = dict(zip(builtin.params, args)) | kwargs
+    return builtin, [named[p] if p in named else _constant_node(builtin.defaults[p])
+                     for p in builtin.params]
+
+
+def _constant_node(value) -> tuple:
+    if isinstance(value, str):
+        return ("str", value)
+    if isinstance(value, tuple):
+        return ("tuple", None, *(num(v) for v in value))
+    return num(value)
+
+
 def contains(node: tuple, tag: str) -> bool:
-    return node[0] == tag or any(contains(c, tag) for c in children(node))
+    stack, seen = [node], set()
+    while stack:
+        n = stack.pop()
+        if n[0] == tag:
+            return True
+        if id(n) not in seen:
+            seen.add(id(n))
+            stack.extend(children(n))
+    return False
 
 
 def _fail(msg: str, span, code="E309") -> SpecError:
@@ -66,7 +92,13 @@ def lower(expr: ast.Expr, resolve: Callable[[ast.Name], tuple]) -> tuple:
         inner = lower(expr.operand, resolve)
         return inner if expr.op == "+" else ("neg", None, inner)
     if isinstance(expr, ast.BinOp):
-        return ("bin", expr.op, lower(expr.left, resolve), lower(expr.right, resolve))
+        spine = [expr]
+        while isinstance(spine[-1].left, ast.BinOp):
+            spine.append(spine[-1].left)
+        node = lower(spine[-1].left, resolve)
+        for link in reversed(spine):  # a left-nested chain, innermost link first
+            node = ("bin", link.op, node, lower(link.right, resolve))
+        return node
     if isinstance(expr, (ast.Tuple, ast.Vector)):
         tag = "tuple" if isinstance(expr, ast.Tuple) else "vec"
         return (tag, None, *(lower(x, resolve) for x in expr.items))
@@ -108,7 +140,11 @@ class Shapes:
 
     def __call__(self, node: tuple) -> tuple:
         if node not in self._memo:
-            self._memo[node] = self._compute(node)
+            spine = [node]  # a chain of unary/binary links, innermost computed first
+            while spine[-1][0] in ("bin", "neg") and spine[-1][2] not in self._memo:
+                spine.append(spine[-1][2])
+            for link in reversed(spine):
+                self._memo[link] = self._compute(link)
         return self._memo[node]
 
     def _compute(self, node: tuple) -> tuple:
@@ -130,19 +166,17 @@ class Shapes:
         if tag == "slice":
             shape = self(node[2])
             return (len(range(*slice(*node[1]).indices(shape[0]))),) + shape[1:]
-        fname, args, kwargs = call_parts(node)
-        if fname in REDUCERS and len(args) == 1 or fname == "norm":
-            return ()
-        if fname == "tolerance":
-            shape = self(args[0])
-            bounds = kwargs.get("bounds", args[1] if len(args) > 1 else None)
-            for b in children(bounds) if bounds is not None else ():
-                shape = broadcast(shape, self(b))
-            return shape
-        shape = ()
-        for a in args:
-            shape = broadcast(shape, self(a))
-        return shape
+        builtin, args = bound(node)
+        if builtin.shaped_by is not None:
+            args = [a for p, a in zip(builtin.params, args) if p in builtin.shaped_by]
+        return builtin.shape([self(a) for a in args], _broadcast_all)
+
+
+def _broadcast_all(shapes) -> tuple:
+    shape = ()
+    for s in shapes:
+        shape = broadcast(shape, s)
+    return shape
 
 
 def render(node: tuple, names: Callable[[tuple], str | None] = lambda n: None) -> str:
@@ -162,9 +196,14 @@ def render(node: tuple, names: Callable[[tuple], str | None] = lambda n: None) -
         return f"{tag}[{node[1]}]"
     if tag == "neg":
         return f"-{r(node[2])}"
-    if tag == "bin":
-        op = "^" if node[1] == "^+" else node[1]
-        return f"({r(node[2])} {op} {r(node[3])})"
+    if tag == "bin":  # a left-nested chain, innermost link first
+        spine = [node]
+        while spine[-1][2][0] == "bin" and names(spine[-1][2]) is None:
+            spine.append(spine[-1][2])
+        text = r(spine[-1][2])
+        for link in reversed(spine):
+            text = f"({text} {'^' if link[1] == '^+' else link[1]} {r(link[3])})"
+        return text
     if tag == "tuple":
         return "(" + ", ".join(r(c) for c in node[2:]) + ")"
     if tag == "vec":

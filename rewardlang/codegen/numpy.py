@@ -106,15 +106,14 @@ def store_function(nodes: list[tuple], signal_shape) -> callable:
 def _signals_of(nodes: list[tuple]) -> list[str]:
     """Signal names in first-use order."""
     seen: list[str] = []
-
-    def visit(node):
+    stack, visited = list(reversed(nodes)), set()
+    while stack:
+        node = stack.pop()
         if node[0] == "sig" and node[1] not in seen:
             seen.append(node[1])
-        for c in children(node):
-            visit(c)
-
-    for n in nodes:
-        visit(n)
+        if id(node) not in visited:
+            visited.add(id(node))
+            stack.extend(reversed(children(node)))
     return seen
 
 

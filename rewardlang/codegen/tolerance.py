@@ -13,6 +13,8 @@ import numpy as np
 
 SIGMOIDS = ("gaussian", "hyperbolic", "long_tail", "reciprocal", "cosine", "linear", "quadratic",
             "tanh_squared")
+"""dm_control's sigmoids; `cosine`, `linear` and `quadratic` also accept value_at_margin = 0."""
+ZERO_AT_MARGIN = ("cosine", "linear", "quadratic")
 DEFAULT_VALUE_AT_MARGIN = 0.1
 
 
