@@ -73,13 +73,19 @@ def perturbation_sampler(kind: S.PerturbFamily, m: int):
 
         return draw, lambda log_delta: log_delta / sigma
     a, b = math.log(kind.low), math.log(kind.high)
-    mid, scale = 0.5 * (a + b), (b - a) / _SQRT12
+    mid, scale = 0.5 * (a + b), _width(a, b)
 
     def draw(key, n):
         log_delta = a + (b - a) * _uniforms(key, n, m, kind.stratified)
         return log_delta, (log_delta - mid) / scale
 
     return draw, lambda log_delta: (log_delta - mid) / scale
+
+
+def _width(lo: float, hi: float) -> float:
+    """The standard deviation of uniform(lo, hi), the unit of its standardized conditioning; a
+    zero-width range (`spread=1`) has one value, standardized to 0 rather than 0 / 0."""
+    return (hi - lo) / _SQRT12 if hi > lo else 1.0
 
 
 def _seed_key(seed: int, name: str) -> jax.Array:
@@ -163,7 +169,7 @@ def _axis_sampler(dist: S.Distribution):
     kind, args = dist.kind, tuple(float(a) for a in dist.args)
     if kind in ("uniform", "loguniform"):
         lo, hi = (math.log(args[0]), math.log(args[1])) if kind == "loguniform" else args
-        mid, scale = 0.5 * (lo + hi), (hi - lo) / _SQRT12
+        mid, scale = 0.5 * (lo + hi), _width(lo, hi)
         to_value = jnp.exp if kind == "loguniform" else (lambda z: z)
         to_space = np.log if kind == "loguniform" else (lambda z: z)
 

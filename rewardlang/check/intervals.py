@@ -193,8 +193,9 @@ class IntervalChecker:
         """Static bounds (`clip(x, lo, hi)`) must satisfy lo <= hi for every parameter value."""
         lo, hi = (bound[p] for p in builtin.ordered)
         try:
+            gap = ast.BinOp("-", lo, hi, e.span)
             found = counterexample([lo, hi], self.shapes.ranges, lambda a, b: a <= b,
-                                   lambda I: I(lo)[1] <= I(hi)[0])
+                                   lambda I: I(lo)[1] <= I(hi)[0] or I(gap)[1] <= 0)
         except NotStatic:
             return
         if found is not None:

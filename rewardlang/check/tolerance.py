@@ -43,8 +43,10 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
             )
     if out:
         return out
+    gap = ast.BinOp("-", lo, hi, bounds.span)
     found = counterexample([lo, hi], ranges, lambda a, b: a <= b and a < math.inf and b > -math.inf,
-                           lambda I: I(lo)[1] <= I(hi)[0] and I(lo)[1] < math.inf and I(hi)[0] > -math.inf)
+                           lambda I: (I(lo)[1] <= I(hi)[0] or I(gap)[1] <= 0)
+                           and I(lo)[1] < math.inf and I(hi)[0] > -math.inf)
     if found is not None:
         out.append(_undefined(bounds, found, [lo, hi]) or _inverted(bounds, found, lo, hi))
     found = counterexample([margin], ranges, lambda m: 0 <= m < math.inf,
