@@ -268,3 +268,77 @@ def test_shipped_linear_and_multiplicative_specs_match_references():
     stand = dm_tolerance(sig["height"], (0.6, 2.0)) * small_control
     np.testing.assert_allclose(hopper.reward_np(hopper.family("tasks").members[2], hopper.store(sig)),
                                stand, rtol=1e-6, atol=1e-7)
+
+
+# --- boolean arithmetic, wide calls and long chains ------------------------------------------
+
+CHEETAH = 'env dmc("cheetah", "run")\nsignal h = physics.speed()\nsignal a = action\n'
+
+
+def _twins_agree(text: str, n: int = 64) -> np.ndarray:
+    """NumPy (batched and single-transition) and JAX rewards of the nominal: equal and finite."""
+    c = rewardlang.compile(loads(CHEETAH + text))
+    rng = np.random.default_rng(0)
+    signals = {"h": rng.normal(0, 2, n), "a": rng.uniform(-1, 1, (n, 6))}
+    stored = c.store(signals)
+    psi = np.broadcast_to(c.nominal_psi, (n, c.psi_size))
+    batched = c.reward_np(psi, stored)
+    single = np.array([c.reward_np(c.nominal_psi, c.store({k: v[i] for k, v in signals.items()}))
+                       for i in range(n)])
+    jitted = np.asarray(jax.jit(c.reward)(jnp.asarray(psi), jnp.asarray(stored)))
+    assert np.isfinite(batched).all()
+    np.testing.assert_allclose(single, batched, rtol=1e-12)
+    np.testing.assert_allclose(jitted, batched, rtol=1e-5, atol=1e-5)
+    return batched
+
+
+@pytest.mark.parametrize("text, reference", [
+    ("reward r = sum(-(h > 0.5), h)", lambda h, a: h - (h > 0.5)),
+    ("term t = (h > 1) - (h > 2)\nreward r = sum(t)", lambda h, a: (h > 1) & (h <= 2)),
+    ("term t = (h > 0) * (a[0] > 0)\nreward r = sum(t, 1)", lambda h, a: 1 + ((h > 0) & (a[:, 0] > 0))),
+    ("term t = (h > 0) + (a[0] > 0)\nreward r = sum(t)", lambda h, a: (h > 0) * 1.0 + (a[:, 0] > 0)),
+    ("term t = where(h > 0, h, -h) + where((h > 1) - (h > 2), 1, 0)\nreward r = sum(t)",
+     lambda h, a: abs(h) + ((h > 1) & (h <= 2))),
+    ("term t = sum(a > 0) - mean(a < 0)\nreward r = sum(t)",
+     lambda h, a: (a > 0).sum(-1) - (a < 0).mean(-1)),
+    ("reward r = prod((h > 0) ^ 1.0, (h < 3) ^ 1.0)\nfamily f = perturb(r, loguniform(0.5, 2))",
+     lambda h, a: (h > 0) & (h < 3)),
+    ("reward r = h > 0.3", lambda h, a: h > 0.3),
+    ("term t = sum([h > 0, h < 1] - 0.5)\nreward r = sum(t)", lambda h, a: (h > 0) * 1.0 + (h < 1) - 1.0),
+])
+def test_arithmetic_on_comparisons_runs_in_numpy_and_jax(text, reference):
+    rng = np.random.default_rng(0)
+    h, a = rng.normal(0, 2, 64), rng.uniform(-1, 1, (64, 6))
+    np.testing.assert_allclose(_twins_agree(text), reference(h, a) * 1.0, rtol=1e-6)  # stored: float32
+
+
+@pytest.mark.parametrize("fname, reduce", [("sum", np.sum), ("prod", np.prod), ("min", np.min),
+                                           ("max", np.max)])
+def test_calls_with_thousands_of_arguments_compile(fname, reduce):
+    args = [f"{(i % 7) / 4} * h + {i % 3}" if fname != "prod" else f"1 + {(i % 5) * 1e-4} * h"
+            for i in range(3000)]
+    values = _twins_agree(f"term t = {fname}({', '.join(args)})\nreward r = t + 0", n=8)
+    h = np.random.default_rng(0).normal(0, 2, 8)
+    expected = reduce(np.stack([eval(arg, {"h": h}) for arg in args]), axis=0)  # noqa: S307
+    np.testing.assert_allclose(values, expected, rtol=1e-6)
+
+
+def test_a_flat_chain_of_thousands_of_operands_lowers_and_runs():
+    """The checker and code generator follow a left-nested chain without recursing per operand."""
+    from rewardlang import ast
+    from rewardlang.check.intervals import IntervalChecker
+    from rewardlang.check.shapes import ShapeChecker
+    from rewardlang.codegen.emit import Emitter, build, function
+    from rewardlang.codegen.lower import Shapes, lower
+
+    chain = ast.Name("h")
+    for i in range(3000):
+        chain = ast.BinOp("+" if i % 2 else "-", chain, ast.BinOp("*", ast.Number(float(i % 5)), ast.Name("h")))
+    expected = 1 + sum((1 if i % 2 else -1) * (i % 5) for i in range(3000))
+    assert ShapeChecker({"h": (3,)}, {}, []).shape(chain) == (3,)
+    lo, hi = IntervalChecker({"h": (-1.0, 1.0)}, ShapeChecker({"h": ()}, {}, []), []).interval(chain)
+    assert lo <= -abs(expected) and hi >= abs(expected)
+    body = Emitter(Shapes(lambda s: ()), lambda node: "h")
+    value = body.value(lower(chain, lambda name: ("sig", name.id)))
+    fn = build(function("f", "h", [], body, [f"return {value}"]), "f", np)
+    assert fn(np.float64(2.0)) == 2.0 * expected
