@@ -146,3 +146,18 @@ def test_identical_members_warn_at_check_and_once():
     spec = loads(SPEC.split("family prc")[0] + "family dup = set(track(v=2.0), track(v=2.0))\n")
     assert [w.code for w in spec.warnings] == ["W701"]
     assert [w.code for w in rewardlang.compile(spec).warnings] == []  # not repeated by compile
+
+
+@pytest.mark.parametrize("name", ["prc", "fixed", "plain", "lnorm", "speeds", "tasks", "cont"])
+def test_every_family_that_checks_samples_finite_psi_and_cond(compiled, name):
+    fam = compiled.family(name)
+    psi, cond = fam.sample(jax.random.PRNGKey(3), 256)
+    assert np.isfinite(np.asarray(psi)).all() and np.isfinite(np.asarray(cond)).all()
+    assert np.isfinite(np.asarray(fam.nominal_cond, np.float64)).all()
+
+
+def test_a_zero_width_perturbation_conditions_on_zero_not_nan(compiled):
+    fam = compiled.family("prc", spread=1.0)  # loguniform(1, 1): every Delta is 1
+    psi, cond = fam.sample(jax.random.PRNGKey(0), 16)
+    assert (np.asarray(cond) == 0).all() and np.isfinite(np.asarray(fam.nominal_cond)).all()
+    np.testing.assert_allclose(np.asarray(psi), np.broadcast_to(compiled.nominal_psi, psi.shape), rtol=1e-6)
