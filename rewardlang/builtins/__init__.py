@@ -17,7 +17,8 @@ from typing import Callable, Mapping
 import numpy as np
 
 from rewardlang.builtins import interval as iv
-from rewardlang.codegen.tolerance import DEFAULT_VALUE_AT_MARGIN, SIGMOIDS, sigmoid_scale
+from rewardlang.codegen.tolerance import (DEFAULT_SIGMOID, DEFAULT_VALUE_AT_MARGIN, SIGMOIDS,
+                                          sigmoid_scale)
 
 CONSTANTS: dict[str, float] = {"inf": math.inf, "pi": math.pi}
 
@@ -101,14 +102,14 @@ def _reduce_or_combine(shapes, broadcast):
 
 def _elementwise(name: str, interval: Callable, static: Callable, doc: str, **kw) -> Builtin:
     return Builtin(name, ("x",), doc, _same, lambda ivs, sizes: interval(ivs[0]),
-                   lambda c: f"{c.lib}.{name}({c.vals[0]})", static, **kw)
+                   lambda c: f"{c.lib}.{name}({c.val(0)})", static, **kw)
 
 
 def _reduction(name: str):
     """Along every per-transition axis of one argument; a single value is returned as is."""
     def emit(c):
         own = c.shapes[0]
-        return f"xp.{name}({c.vals[0]}, axis={_axes(own)})" if own else c.vals[0]
+        return f"xp.{name}({c.val(0)}, axis={_axes(own)})" if own else c.val(0)
     return emit
 
 
@@ -161,13 +162,13 @@ def _tolerance_emit(c) -> str:
 
 def _norm_interval(ivs, sizes):
     a, n = ivs[0], sizes[0]
-    top = iv._times(max(abs(a[0]), abs(a[1])), math.sqrt(n) if n is not None else math.inf)
-    low = 0.0 if iv.contains_zero(a) else iv._times(min(abs(a[0]), abs(a[1])), math.sqrt(n or 1))
+    top = iv.times(max(abs(a[0]), abs(a[1])), math.sqrt(n) if n is not None else math.inf)
+    low = 0.0 if iv.contains_zero(a) else iv.times(min(abs(a[0]), abs(a[1])), math.sqrt(n or 1))
     return (low, top)
 
 
 def _norm_emit(c) -> str:
-    own, v = c.shapes[0], c.vals[0]
+    own, v = c.shapes[0], c.val(0)
     return f"xp.sqrt(xp.sum({v} * {v}, axis={_axes(own)}))" if own else f"sx.abs({v})"
 
 
@@ -178,7 +179,7 @@ def _clip_interval(ivs, sizes):
 
 
 def _where_emit(c) -> str:
-    return f"{c.lib}.where({c.condition(0)}, {c.vals[1]}, {c.vals[2]})"
+    return f"{c.lib}.where({c.condition(0)}, {c.val(1)}, {c.val(2)})"
 
 
 def _log(v: float) -> float:
@@ -191,7 +192,7 @@ _ENTRIES = (
         "exactly `dm_control.utils.rewards.tolerance`: 1 inside the bounds, decaying by the sigmoid "
         f"outside to value_at_margin at distance margin; sigmoids {', '.join(f'`{s}`' for s in SIGMOIDS)}",
         _same, lambda ivs, sizes: iv.UNIT, _tolerance_emit, required=1,
-        defaults={"bounds": (0.0, 0.0), "margin": 0.0, "sigmoid": "gaussian",
+        defaults={"bounds": (0.0, 0.0), "margin": 0.0, "sigmoid": DEFAULT_SIGMOID,
                   "value_at_margin": DEFAULT_VALUE_AT_MARGIN},
         shaped_by=("x",)),
     _elementwise("abs", iv.magnitude, np.abs, "absolute value, elementwise"),

@@ -35,12 +35,12 @@ def neg(a: Interval) -> Interval:
     return (-a[1], -a[0])
 
 
-def _times(x: float, y: float) -> float:
+def times(x: float, y: float) -> float:
     return 0.0 if x == 0 or y == 0 else x * y
 
 
 def mul(a: Interval, b: Interval) -> Interval:
-    products = [_times(x, y) for x in a for y in b]
+    products = [times(x, y) for x in a for y in b]
     return (min(products), max(products))
 
 

@@ -174,9 +174,12 @@ class IntervalChecker:
                                   self.hint(exprs[0], d.hint)))
         if builtin.ordered is not None:
             self.ordered(e, builtin, bound)
-        if builtin.static is not None and all(i is not None and is_point(i) for i in ivs):
+        if builtin.static is not None and all(i is not None and is_point(i) for i in ivs) and all(
+                self.shapes.shape(x) == () for x in exprs):  # known single values: exact
             values = [i[0] for i in ivs]
-            return self.point(e, values, evaluate(ast.Call(e.func, tuple(ast.Number(v) for v in values))))
+            with np.errstate(all="ignore"):
+                value = float(builtin.static(*(np.float64(v) for v in values)))
+            return self.point(e, values, value)
         return builtin.interval(ivs, _Sizes(exprs, self.shapes))
 
     def choose(self, exprs) -> Interval:

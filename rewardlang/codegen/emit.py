@@ -8,7 +8,6 @@ and stored (..., k) broadcast over any common leading dims.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Callable, Iterable
 
@@ -192,10 +191,18 @@ class Site:
         self.emitter, self.nodes = emitter, nodes
         self.shape = emitter._joint(nodes)
         self.lib = "sx" if self.shape == () else "xp"
+        self._vals: dict[int, str] = {}
 
-    @functools.cached_property
+    @property
     def vals(self) -> list[str]:
-        return [self.expand(n) for n in self.nodes]
+        """Every argument's text, broadcast to the joint shape."""
+        return [self.val(i) for i in range(len(self.nodes))]
+
+    def val(self, i: int) -> str:
+        """Argument i's text, broadcast to the joint shape (emitted only when asked for)."""
+        if i not in self._vals:
+            self._vals[i] = self.expand(self.nodes[i])
+        return self._vals[i]
 
     @property
     def shapes(self) -> list[tuple]:

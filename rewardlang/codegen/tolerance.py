@@ -15,7 +15,7 @@ SIGMOIDS = ("gaussian", "hyperbolic", "long_tail", "reciprocal", "cosine", "line
             "tanh_squared")
 """dm_control's sigmoids; `cosine`, `linear` and `quadratic` also accept value_at_margin = 0."""
 ZERO_AT_MARGIN = ("cosine", "linear", "quadratic")
-DEFAULT_VALUE_AT_MARGIN = 0.1
+DEFAULT_SIGMOID, DEFAULT_VALUE_AT_MARGIN = "gaussian", 0.1
 
 
 def sigmoid_scale(xp, value_at_1, kind: str):
@@ -59,7 +59,7 @@ def _sigmoid(xp, d, scale, kind):
     return 1 - xp.tanh(scaled) ** 2  # tanh_squared
 
 
-def tolerance(xp, x, lower, upper, margin=0.0, sigmoid="gaussian",
+def tolerance(xp, x, lower, upper, margin=0.0, sigmoid=DEFAULT_SIGMOID,
               value_at_margin=DEFAULT_VALUE_AT_MARGIN, scale=None):
     """1 inside [lower, upper], decaying by `sigmoid` outside to `value_at_margin` at `margin`.
 
