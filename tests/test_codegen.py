@@ -342,3 +342,10 @@ def test_a_flat_chain_of_thousands_of_operands_lowers_and_runs():
     value = body.value(lower(chain, lambda name: ("sig", name.id)))
     fn = build(function("f", "h", [], body, [f"return {value}"]), "f", np)
     assert fn(np.float64(2.0)) == 2.0 * expected
+
+
+def test_a_vector_literal_of_thousands_of_items_compiles():
+    items = ", ".join(f"h * {i % 9}" for i in range(3000))
+    values = _twins_agree(f"term v = [{items}]\nreward r = sum(v) + max(v)", n=8)
+    h = np.random.default_rng(0).normal(0, 2, 8)
+    np.testing.assert_allclose(values, h * sum(i % 9 for i in range(3000)) + np.maximum(8 * h, 0), rtol=1e-6)

@@ -202,9 +202,12 @@ class IntervalChecker:
         except NotStatic:
             return
         if found is not None:
-            self.out.append(error("E306", f"{e.func.id} bounds are inverted: {builtin.ordered[0]} > "
-                                  f"{builtin.ordered[1]}{at(found, [lo, hi])}", e.span,
-                                  f"write {builtin.signature} with lo <= hi"))
+            names = builtin.ordered
+            values = ([f"{n} = {evaluate(x, found):g}" for n, x in zip(names, (lo, hi))]
+                      if isinstance(found, dict) else list(names))
+            self.out.append(error("E306", f"{e.func.id} bounds are inverted: {values[0]} > {values[1]}"
+                                  f"{at(found, [lo, hi])}", e.span,
+                                  f"{builtin.signature} needs {names[0]} <= {names[1]}"))
 
     def narrowed(self, cond) -> tuple[dict, dict]:
         """Names as each branch of `where(x > c, a, b)` sees them: x > c in a, x <= c in b.
