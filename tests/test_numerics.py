@@ -32,6 +32,8 @@ REJECTED = [
     ("term t = tolerance(speed, bounds=(0 * inf, 1), margin=1)\nreward r = sum(t, a[0])", "E504", 1, 35),
     ("term t = speed * 10 ^ 400\nreward r = sum(t, a[0])", "E504", 1, 18),
     ("term t = speed / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
+    ("term t = speed * 0 ^ -1\nreward r = sum(t, a[0])", "E505", 1, 18),
+    ("param k = 1 / 0 in [0, 1]\nreward r = sum(k * speed, a[0])", "E505", 1, 11),
     ("param k = 1 in [0, 1] \nterm t = k * inf\nreward r = sum(t, a[0])", "E504", 2, 10),
     ("param k = 1e39 in [0, 1e39]\nreward r = sum(k * speed, a[0])", "E108", 1, 23),
     ("param k = 1 in [0, 3.5e38]\nreward r = sum(k * speed, a[0])", "E108", 1, 20),

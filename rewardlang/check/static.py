@@ -73,11 +73,19 @@ def _eval(e, values, found):
 
 def nonfinite_error(node, value: float, what: str = "this arithmetic"):
     """(code, message, hint) for arithmetic that made a value nan or infinite."""
-    if isinstance(node, ast.BinOp) and node.op == "/" and math.isinf(value):
-        return "E505", f"{what} divides by zero", "a divisor must not be 0"
+    if isinstance(node, ast.BinOp) and node.op in ("/", "^") and math.isinf(value) and (
+            node.op == "/" or _is_zero(node.left)):
+        return "E505", f"{what} divides by zero", "a divisor (or the base of a negative power) must not be 0"
     if math.isnan(value):
         return "E504", f"{what} is undefined (nan)", "inf - inf, 0 * inf and inf / inf have no value"
     return "E504", f"{what} overflows to {value:g}", "the largest float32 is about 3.4e38"
+
+
+def _is_zero(e) -> bool:
+    try:
+        return evaluate(e) == 0
+    except NotStatic:
+        return False
 
 
 def _note(node, operands, value, found):
