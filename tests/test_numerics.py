@@ -102,9 +102,12 @@ def test_always_defined_spec_passes(text):
     assert not [d for d in diagnostics(text) if d.is_error]
 
 
-def test_a_square_is_nonnegative():
-    spec = loads(PREAMBLE + "term t = sqrt(speed * speed)\nreward r = sum(t, a[0])")
+@pytest.mark.parametrize("square", ["speed * speed", "0.5 * speed * speed", "speed * 2 * speed",
+                                    "(speed - 1) ^ 2 * 3", "speed * speed * speed * speed"])
+def test_a_square_is_nonnegative(square):
+    spec = loads(PREAMBLE + f"term t = {square}\nterm s = sqrt(t)\nreward r = sum(s, a[0])")
     assert spec.terms["t"].interval == (0.0, math.inf)
+    assert ("E501", 2, 15) in found("term t = speed * speed * speed\nterm s = sqrt(t)\nreward r = sum(s, a[0])")
 
 
 def test_tiny_grid_steps_count_with_a_relative_tolerance():

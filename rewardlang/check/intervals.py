@@ -17,7 +17,8 @@ import numpy as np
 from rewardlang import ast
 from rewardlang.builtins import BUILTINS, CONSTANTS
 from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contains_zero, div,
-                                          fmt, hull, int_power, is_point, mul, neg, real_power)
+                                          fmt, hull, int_power, is_point, mul, neg, product,
+                                          real_power)
 from rewardlang.check.builtins import bind
 from rewardlang.check.static import (NotStatic, affine, binop, corners, evaluate, names_in,
                                      nonfinite_error)
@@ -86,15 +87,13 @@ class IntervalChecker:
             return (0.0, 0.0) if e.left == e.right and math.isfinite(a[0]) and math.isfinite(a[1]) \
                 else add(a, neg(b))
         if e.op == "*":
-            if e.left == e.right:
-                return int_power(a, 2)
             for inf, other in ((a, b), (b, a)):
                 if is_point(inf) and math.isinf(inf[0]) and contains_zero(other):
                     self.out.append(error("E504", f"0 * inf is undefined (nan): a factor in "
                                           f"{fmt(other)} times inf", e.span,
                                           "keep the other factor away from 0, or drop the inf"))
                     return UNBOUNDED
-            return mul(a, b)
+            return self.repeated_factors(e) or mul(a, b)
         if e.op == "/":
             if b == (0.0, 0.0):
                 self.out.append(error("E505", "division by zero", e.right.span,
@@ -111,6 +110,24 @@ class IntervalChecker:
                 )
             return div(a, b)
         return UNIT  # comparisons are 0 or 1
+
+    def repeated_factors(self, e: ast.BinOp) -> Interval | None:
+        """A product with a repeated factor (`v * v`, `0.5 * v * v`) as the product of each
+        distinct factor's power, so that squares are >= 0; None for any other product."""
+        factors, stack = [], [e]
+        while stack and len(factors) <= MAX_FACTORS:
+            node = stack.pop()
+            if isinstance(node, ast.BinOp) and node.op == "*":
+                stack += [node.right, node.left]
+            else:
+                factors.append(node)
+        if stack or len(set(factors)) == len(factors):
+            return None
+        counts: dict = {}
+        for f in factors:
+            counts[f] = counts.get(f, 0) + 1
+        quiet = IntervalChecker(self.names, self.shapes, [], self.unranged)  # reported already
+        return product([int_power(quiet.interval(f), k) for f, k in counts.items()])
 
     def point(self, e, operands: list[float], value: float) -> Interval:
         """The exact value of arithmetic on known values; an error where it stops being a number."""
@@ -274,6 +291,7 @@ class _Sizes:
 
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
 UNPROVEN = "somewhere"
+MAX_FACTORS = 16  # products longer than this are not searched for repeated factors
 MAX_BOXES = 256
 
 
