@@ -149,7 +149,7 @@ def test_walker_reward_as_dm_control_writes_it_checks_and_compiles():
 
 
 def test_a_declared_range_disjoint_from_the_env_is_an_error_with_the_known_range():
-    text = 'env gym("Pendulum-v1")\nsignal a = action in [2.5, 3]\nterm t = tolerance(a, margin=1)\nreward r = sum(t)\n'
+    text = 'env gym("Pendulum-v1")\nsignal a = action in [2.5, 3]\nterm t = sum(tolerance(a, margin=1))\nreward r = t\n'
     with pytest.raises(SpecError) as info:
         rewardlang.loads(text, "t.rew")
     (diag,) = [d for d in info.value.diagnostics if d.is_error]
@@ -158,12 +158,12 @@ def test_a_declared_range_disjoint_from_the_env_is_an_error_with_the_known_range
 
 
 def test_a_declared_range_narrower_than_the_env_is_the_users_claim():
-    text = 'env gym("Pendulum-v1")\nsignal a = action in [0, 1]\nterm t = sqrt(a)\nreward r = sum(1.0 * t)\n'
+    text = 'env gym("Pendulum-v1")\nsignal a = action in [0, 1]\nterm t = sqrt(a)\nreward r = sum(1.0 * sum(t))\n'
     assert rewardlang.loads(text, "t.rew").terms["t"].interval == (0.0, 1.0)
 
 
 def test_a_declared_range_overlapping_the_envs_is_narrowed_to_both():
-    text = 'env gym("Pendulum-v1")\nsignal a = action in [-5, 1]\nterm t = sqrt(a + 2)\nreward r = sum(1.0 * t)\n'
+    text = 'env gym("Pendulum-v1")\nsignal a = action in [-5, 1]\nterm t = sqrt(a + 2)\nreward r = sum(1.0 * sum(t))\n'
     spec = rewardlang.loads(text, "t.rew")
     assert spec.terms["t"].interval == (0.0, np.sqrt(3.0))
     assert spec.signals["a"].range == (-5.0, 1.0)  # the declaration itself is kept, for validate
