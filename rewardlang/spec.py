@@ -7,6 +7,7 @@ intervals are known, and every family is reduced to one of four plain kinds. Exp
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Union
 
@@ -29,7 +30,8 @@ class SignalDef:
     expr: Expr  # over env sources: physics.*, data.*, info.*, action, obs, next_obs
     shape: Shape | None  # None when the env could not be bound
     span: Span
-    range: Interval | None = None  # declared `in [lo, hi]`: what interval analysis assumes
+    range: Interval | None = None  # declared `in [lo, hi]`, as written (validate holds the env to it)
+    interval: Interval = (-math.inf, math.inf)  # what the analysis assumes: the env's known range, narrowed by `range`
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     _stop(out, source)
 
     signals = {
-        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span, declared.get(n))
+        n: SignalDef(n, d.expr, signal_shapes.get(n), d.span, declared.get(n), signal_intervals[n])
         for n, d in scope.signals.items()
     }
     return Spec(
