@@ -16,13 +16,40 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rewardlang import ast, spec as S
-from rewardlang.codegen.lower import (CONSTANTS, Shapes, call_parts, children, contains, lower,
-                                      num, rebuild, render)
+from rewardlang.codegen.lower import (CONSTANTS, LEAVES, Shapes, call_parts, children, contains,
+                                      lower, num, rebuild, render)
 from rewardlang.codegen.emit import NONNEGATIVE_POWER
 from rewardlang.codegen.numpy import evaluate_constant
 from rewardlang.diagnostics import SpecError, error
 
 VARIES = object()  # a value drawn from a continuous distribution
+
+
+class Node(tuple):
+    """A lowered inner node whose hash is computed once, from its children's cached hashes.
+
+    Inlined chains of terms make trees as deep as the chain is long, and every memo of the
+    analysis and the code generator is keyed by nodes: with plain tuples each lookup would hash
+    the whole sub-tree. `intern` builds these bottom-up and shares equal sub-trees (one object),
+    so hashing and comparing a node costs its arity. They compare and hash like plain tuples.
+    """
+
+    def __new__(cls, items):
+        node = super().__new__(cls, items)
+        node._hash = tuple.__hash__(node)
+        return node
+
+    def __hash__(self) -> int:
+        return self._hash
+
+
+def intern(node: tuple, table: dict) -> tuple:
+    """`node` with every inner sub-tree a shared `Node` (leaves stay plain tuples)."""
+    if type(node) is Node or node[0] in LEAVES:
+        return node
+    kids = [intern(c, table) if isinstance(c, tuple) else c for c in children(node)]
+    made = Node(node[:2] + tuple(kids))
+    return table.setdefault(made, made)
 
 
 @dataclass(frozen=True)
@@ -84,8 +111,8 @@ class Analysis:
 
     def reads(self, reward: str) -> tuple[int, ...]:
         """The psi slots the reward's branch reads, selector included."""
-        branch = self.branches[self.rewards.index(reward)]
-        return (0,) + tuple(s.index for s in self.psi_slots if contains_psi(branch, s.index))
+        read = psi_read(self.branches[self.rewards.index(reward)])
+        return (0,) + tuple(s.index for s in self.psi_slots if s.index in read)
 
     def psi_of(self, inst: S.RewardInstance, fill_missing: bool = False) -> np.ndarray:
         """The psi vector of a bound reward instance (unbound global params at nominal)."""
@@ -123,8 +150,18 @@ class Analysis:
         raise SpecError([error("E405", f"{reward} needs a value for '{slot.name}'", rdef.span)])
 
 
-def contains_psi(node: tuple, slot: int) -> bool:
-    return node == ("psi", slot) or any(contains_psi(c, slot) for c in children(node))
+def psi_read(node: tuple) -> frozenset[int]:
+    """The psi slots a lowered tree reads (each shared sub-tree visited once)."""
+    found, seen, todo = set(), set(), [node]
+    while todo:
+        n = todo.pop()
+        if id(n) in seen:
+            continue
+        seen.add(id(n))
+        if n[0] == "psi":
+            found.add(n[1])
+        todo.extend(children(n))
+    return frozenset(found)
 
 
 def _uses(spec: S.Spec):
@@ -163,13 +200,19 @@ def _varies(vals: list) -> bool:
 class _Lowerer:
     """Resolves names to lowered nodes under the spec's global psi layout."""
 
-    def __init__(self, spec: S.Spec, slot_of: dict, folded: dict):
-        self.spec, self.slot_of, self.folded = spec, slot_of, folded
+    def __init__(self, spec: S.Spec, slot_of: dict, folded: dict, scope: str | None = None):
+        self.spec, self.slot_of, self.folded, self.scope = spec, slot_of, folded, scope
         self.terms: dict[str, tuple] = {}
+        self.nodes: dict[tuple, tuple] = {}
+
+    def expr(self, expr: ast.Expr) -> tuple:
+        """An expression in the scope of reward `scope` (None: terms and globals only)."""
+        return intern(lower(expr, lambda n: self.resolve(n, self.scope)), self.nodes)
 
     def term(self, name: str) -> tuple:
         if name not in self.terms:
-            self.terms[name] = lower(self.spec.terms[name].expr, lambda n: self.resolve(n, None))
+            tree = lower(self.spec.terms[name].expr, lambda n: self.resolve(n, None))
+            self.terms[name] = intern(tree, self.nodes)
         return self.terms[name]
 
     def resolve(self, name: ast.Name, reward: str | None) -> tuple:
@@ -193,7 +236,8 @@ class _Lowerer:
         return num(self.folded[key])
 
     def reward(self, name: str) -> tuple:
-        return lower(self.spec.rewards[name].expr, lambda n: self.resolve(n, name))
+        return intern(lower(self.spec.rewards[name].expr, lambda n: self.resolve(n, name)),
+                      self.nodes)
 
 
 def is_constant(node: tuple) -> bool:
@@ -352,11 +396,16 @@ def _signal_shape(spec: S.Spec, name: str) -> tuple:
     return tuple(sig.shape)
 
 
-def lower_nominal(spec: S.Spec, expr: ast.Expr, reward: str | None, args: dict) -> tuple:
-    """An expression with every parameter at its nominal (or given) value: no psi slots."""
+def nominal_lowerer(spec: S.Spec, reward: str | None, args: dict) -> "_Lowerer":
+    """Lowers expressions with every parameter at its nominal (or given) value: no psi slots.
+    One lowerer shares the lowered terms between all the expressions it lowers."""
     folded = {(None, g): args.get(g, p.nominal) for g, p in spec.params.items()}
     if reward is not None:
         folded |= {(reward, q.name): args.get(q.name, q.default)
                    for q in spec.rewards[reward].params}
-    lowerer = _Lowerer(spec, {}, folded)
-    return lower(expr, lambda n: lowerer.resolve(n, reward))
+    return _Lowerer(spec, {}, folded, reward)
+
+
+def lower_nominal(spec: S.Spec, expr: ast.Expr, reward: str | None, args: dict) -> tuple:
+    """An expression with every parameter at its nominal (or given) value: no psi slots."""
+    return nominal_lowerer(spec, reward, args).expr(expr)

@@ -6,21 +6,25 @@
     psi, cond = compiled.family("prc").sample(key, n)
 
 `compile -o DIR` writes the artifact that `load_artifact(DIR)` turns back into a CompiledSpec.
+Everything here that walks a spec's trees runs through `rewardlang.deep` (long chains of terms
+inline into deep trees).
 """
 
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Mapping
 
 import numpy as np
 
+from rewardlang import deep
 from rewardlang import ir as IR
 from rewardlang import spec as S
 from rewardlang.analysis import (Analysis, PsiSlot, StoredLayout, analyze, combination,
-                                 lower_nominal, split_coefficient)
+                                 lower_nominal, nominal_lowerer, split_coefficient)
 from rewardlang.codegen import jax as jax_codegen
 from rewardlang.codegen import numpy as np_codegen
 from rewardlang.codegen.lower import render
@@ -82,8 +86,9 @@ class CompiledSpec:
         if key not in self._specialized:
             branches = [(i, self.analysis.branches[i]) for i, r in enumerate(self.analysis.rewards)
                         if r in key]
-            self._specialized[key] = jax_codegen.reward_function(
-                branches, 0, [(s.offset, s.shape) for s in self.stored.slots],
+            self._specialized[key] = deep.run(
+                jax_codegen.reward_function, branches, 0,
+                [(s.offset, s.shape) for s in self.stored.slots],
                 lambda s: tuple(self.spec.signals[s].shape or ()))
         return self._specialized[key]
 
@@ -107,8 +112,8 @@ class CompiledSpec:
         fam = self.spec.families[name]
         if spread is not None and isinstance(fam.kind, S.PerturbFamily):
             fam = S.FamilyDef(fam.name, _with_spread(fam.kind, spread), fam.span)
-        return build_family(fam, self.analysis, self.nominal_psi.astype(np.float64),
-                            self.seed if seed is None else seed)
+        return deep.run(build_family, fam, self.analysis, self.nominal_psi.astype(np.float64),
+                        self.seed if seed is None else seed)
 
     def psi_of(self, instance: S.RewardInstance) -> np.ndarray:
         """The psi (p,) float32 of a reward instance, e.g. for finetuning or evaluation."""
@@ -122,14 +127,26 @@ def _with_spread(kind: S.PerturbFamily, spread: float) -> S.PerturbFamily:
 
 def compile(spec: S.Spec, seed: int = 0) -> CompiledSpec:  # noqa: A001 - the language's verb
     """Analyse psi-dependence, generate the NumPy/JAX functions and build every family."""
+    return deep.run(_compile, spec, seed)
+
+
+def _compile(spec: S.Spec, seed: int) -> CompiledSpec:
+    try:
+        return _build(spec, seed)
+    except RecursionError:
+        raise SpecError([error("E004", "the spec's expressions are nested too deeply to compile",
+                               spec.nominal.span)], spec.source) from None
+
+
+def _build(spec: S.Spec, seed: int) -> CompiledSpec:
     an = analyze(spec)
     shape_of = lambda s: tuple(spec.signals[s].shape or ())  # noqa: E731
     nodes = [slot.node for slot in an.stored.slots]
     slots = [(slot.offset, slot.shape) for slot in an.stored.slots]
     nominal = an.psi_of(spec.nominal)
     families = {name: build_family(fam, an, nominal, seed) for name, fam in spec.families.items()}
-    term_nodes = [lower_nominal(spec, t.expr, None, dict(spec.nominal.args))
-                  for t in spec.terms.values()]
+    nominal_terms = nominal_lowerer(spec, None, dict(spec.nominal.args))
+    term_nodes = [nominal_terms.term(t) for t in spec.terms]
     ir = IR.encode_spec(spec, seed)
     return CompiledSpec(
         spec=spec, ir=ir, hash=IR.content_hash(ir), seed=seed,
@@ -154,14 +171,13 @@ def _contributions(spec: S.Spec, shape_of):
         return (), None
     combiner, args = combo
     names = {("sig", s): s for s in spec.signals}
-    names |= {lower_nominal(spec, t.expr, None, dict(inst.args)): t.name
-              for t in reversed(spec.terms.values())}
-    labels = []
+    terms = nominal_lowerer(spec, None, dict(inst.args))
+    names |= {terms.term(t): t for t in reversed(spec.terms)}
+    labels, seen = [], Counter()
     for arg in args:
         label = render(split_coefficient(arg, combiner)[1], names.get)
-        while label in labels:
-            label += "'"
-        labels.append(label)
+        labels.append(label + "'" * seen[label])
+        seen[label] += 1
     return tuple(labels), np_codegen.values_function(list(args), shape_of)
 
 
@@ -191,14 +207,26 @@ def artifact_name(spec: S.Spec) -> str:
 
 def write_artifact(compiled: CompiledSpec, out: Path) -> Path:
     """DIR/<name>.ir.json (IR, hash, source, spans) and DIR/<name>.sha256; returns the IR path."""
+    return deep.run(_write_artifact, compiled, Path(out))
+
+
+def _write_artifact(compiled: CompiledSpec, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     name = artifact_name(compiled.spec)
     doc = {"hash": compiled.hash, "ir": compiled.ir, "path": compiled.spec.path,
            "source": compiled.spec.source, "spans": IR.declaration_spans(compiled.spec)}
     path = out / f"{name}{ARTIFACT_SUFFIX}"
-    path.write_text(json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    path.write_text(_document(doc))
     (out / f"{name}.sha256").write_text(f"{compiled.hash}  {path.name}\n")
     return path
+
+
+def _document(doc: dict) -> str:
+    """One top-level key per line, each value as compact JSON: an indented dump would cost time
+    quadratic in the depth of the IR (it re-yields every line through every level above it)."""
+    lines = [f" {json.dumps(k)}: {json.dumps(v, sort_keys=True, allow_nan=False)}"
+             for k, v in sorted(doc.items())]
+    return "{\n" + ",\n".join(lines) + "\n}\n"
 
 
 def _reparsed(doc: dict) -> S.Spec | None:
@@ -216,6 +244,10 @@ def _reparsed(doc: dict) -> S.Spec | None:
 
 def load_artifact(directory: str | Path) -> CompiledSpec:
     """Rebuild the CompiledSpec from an artifact directory written by `compile -o DIR`."""
+    return deep.run(_load_artifact, directory)
+
+
+def _load_artifact(directory: str | Path) -> CompiledSpec:
     directory = Path(directory)
     paths = sorted(directory.glob(f"*{ARTIFACT_SUFFIX}")) if directory.is_dir() else [directory]
     if len(paths) != 1:

@@ -1,18 +1,27 @@
-"""`load` / `loads`: a `.rew` file or string -> a checked `Spec` (or a `SpecError`)."""
+"""`load` / `loads`: a `.rew` file or string -> a checked `Spec` (or a `SpecError`).
+
+Parsing and checking run through `rewardlang.deep`, so long chains and wide calls do not meet
+Python's recursion limit; a tree too deep even for that is an E004 diagnostic.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from rewardlang import deep
 from rewardlang.ast import Span
 from rewardlang.check import check
 from rewardlang.diagnostics import SpecError, error
-from rewardlang.parser import parse
+from rewardlang.parser import parse, point
 from rewardlang.spec import Spec
 
 
 def loads(text: str, path: str = "<string>") -> Spec:
     """Parse and check spec source text; `path` names it in diagnostics."""
+    return deep.run(_loads, text, path)
+
+
+def _loads(text: str, path: str) -> Spec:
     try:
         return check(parse(text, path), text, path)
     except RecursionError:
@@ -27,8 +36,7 @@ def load(path: str | Path) -> Spec:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        line = data.count(b"\n", 0, exc.start) + 1
-        col = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
-        span = Span(str(path), line, col, line, col + 1, exc.start, exc.start + 1)
+        before = data[: exc.start].decode("utf-8")
+        span = point(str(path), before, len(before))
         raise SpecError([error("E001", "the file is not valid UTF-8", span)]) from None
     return loads(text, str(path))

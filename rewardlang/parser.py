@@ -2,8 +2,14 @@
 
 The grammar (grammar.lark) is parsed by lark's LALR parser in strict mode, so the grammar itself is
 proven free of conflicts when the parser is built. Syntax errors become `SpecError`s that name the
-expected tokens in words; trees deeper than `MAX_DEPTH` are refused before any recursive pass sees
-them, so no input can exhaust the Python stack.
+expected tokens in words. Nesting deeper than `MAX_DEPTH` (parentheses, calls, unary signs,
+powers) is refused, and so are chains of more than `MAX_CHAIN` operators: a left-nested chain of one
+precedence level (`a + b - c + ...`, `a * b / c * ...`) counts as one level of nesting, since that
+is how it reads. The later passes walk such trees on a big stack (`rewardlang.deep`).
+
+A line ends at `\n`, `\r\n` or a lone `\r`, as in Python source and in editors; the lexer sees
+every lone `\r` as `\n` (same offsets), so its line numbers are the ones `diagnostics.render` shows.
+Form feed is whitespace within a line; other Unicode line separators are not line breaks.
 """
 
 from __future__ import annotations
@@ -14,14 +20,15 @@ import re
 from functools import lru_cache
 from pathlib import Path
 
-from lark import Lark, Token, Transformer, Tree, v_args
+from lark import Lark, Token, Transformer_NonRecursive, Tree, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
 from rewardlang import ast
 from rewardlang.ast import Span
 from rewardlang.diagnostics import Diagnostic, SpecError, error
 
-MAX_DEPTH = 120
+MAX_DEPTH = 1000
+MAX_CHAIN = 20_000
 MAX_SYNTAX_ERRORS = 20
 DECL_KEYWORDS = ("env", "signal", "term", "param", "reward", "nominal", "family")
 _DECL_START = re.compile(r"^[ \t]*(%s)\b" % "|".join(DECL_KEYWORDS), re.M)
@@ -35,7 +42,8 @@ def _lark() -> Lark:
 
 def parse(text: str, path: str = "<string>") -> ast.Module:
     """Parse a whole `.rew` file; raises `SpecError` on syntax errors or too-deep nesting."""
-    tree = _parse_tree(text, path)
+    lexed = unify_newlines(text)
+    tree = _parse_tree(lexed, text, path)
     _check_depth(tree, path, text)
     builder = _Builder(path)
     module = builder.transform(tree)
@@ -44,22 +52,30 @@ def parse(text: str, path: str = "<string>") -> ast.Module:
     return module
 
 
-def _parse_tree(text: str, path: str) -> Tree:
+def unify_newlines(text: str) -> str:
+    """`text` with every lone CR as LF: the same offsets, and lark counts lines as we do."""
+    return _LONE_CR.sub("\n", text)
+
+
+_LONE_CR = re.compile(r"\r(?!\n)")
+
+
+def _parse_tree(lexed: str, text: str, path: str) -> Tree:
     """The lark tree, or a SpecError with every syntax error found.
 
     After an error, parsing resumes at the next line that starts a declaration (the text before it
     blanked, so positions stay true), up to `MAX_SYNTAX_ERRORS` errors.
     """
-    found, source, resume = [], text, 0
+    found, source, resume = [], lexed, 0
     while True:
         try:
             tree = _lark().parse(source)
         except UnexpectedInput as exc:
-            found.append(_syntax_diagnostic(exc, text, path))
-            resume = _next_declaration(text, max(found[-1].span.start, resume + 1))
+            found.append(_syntax_diagnostic(exc, lexed, path))
+            resume = _next_declaration(lexed, max(found[-1].span.start, resume + 1))
             if resume is None or len(found) == MAX_SYNTAX_ERRORS:
                 raise SpecError(found, text) from None
-            source = re.sub(r"[^\n]", " ", text[:resume]) + text[resume:]
+            source = re.sub(r"[^\n]", " ", lexed[:resume]) + lexed[resume:]
             continue
         if found:
             raise SpecError(found, text)
@@ -93,8 +109,9 @@ def _span(path: str, item) -> Span:
     )
 
 
-def _point(path: str, text: str, pos: int) -> Span:
+def point(path: str, text: str, pos: int) -> Span:
     """A one-character span at offset `pos` (clamped to the text)."""
+    text = unify_newlines(text)
     pos = max(0, min(pos, len(text)))
     line = text.count("\n", 0, pos) + 1
     col = pos - (text.rfind("\n", 0, pos) + 1) + 1
@@ -104,23 +121,27 @@ def _point(path: str, text: str, pos: int) -> Span:
 # --- depth guard -----------------------------------------------------------------------------
 
 
+_CHAINS = {"add": "arith", "sub": "arith", "mul": "product", "div": "product"}
+
+
 def _check_depth(tree: Tree, path: str, text: str) -> None:
-    stack = [(tree, 1)]
+    """E004 past `MAX_DEPTH` levels of nesting or `MAX_CHAIN` links of one chain (iterative)."""
+    stack = [(tree, 1, 1)]
     while stack:
-        node, depth = stack.pop()
-        if depth > MAX_DEPTH:
-            raise SpecError(
-                [
-                    error(
-                        "E004",
-                        f"expression nested more than {MAX_DEPTH} levels deep",
-                        _span(path, node.meta),
-                        "split it into several terms",
-                    )
-                ],
-                text,
-            )
-        stack.extend((c, depth + 1) for c in node.children if isinstance(c, Tree))
+        node, depth, links = stack.pop()
+        if depth > MAX_DEPTH or links > MAX_CHAIN:
+            what = (f"expression nested more than {MAX_DEPTH} levels deep" if depth > MAX_DEPTH
+                    else f"a chain of more than {MAX_CHAIN} operators")
+            raise SpecError([error("E004", what, _span(path, node.meta), "split it into several terms")],
+                            text)
+        chain = _CHAINS.get(node.data)
+        for i, child in enumerate(node.children):
+            if not isinstance(child, Tree):
+                continue
+            if i == 0 and chain is not None and _CHAINS.get(child.data) == chain:
+                stack.append((child, depth, links + 1))
+            else:
+                stack.append((child, depth + 1, 1))
 
 
 # --- syntax errors ---------------------------------------------------------------------------
@@ -168,7 +189,7 @@ def _describe_expected(names: set[str]) -> str:
 def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic:
     if isinstance(exc, UnexpectedCharacters):
         ch = text[exc.pos_in_stream] if exc.pos_in_stream < len(text) else ""
-        span = _point(path, text, exc.pos_in_stream)
+        span = point(path, text, exc.pos_in_stream)
         hint = None
         if ch in "\"'":
             hint = "strings must close on the same line"
@@ -189,7 +210,7 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
     return error(
         "E003",
         "unexpected end of input",
-        _point(path, text, max(0, end - 1)),
+        point(path, text, max(0, end - 1)),
         f"expected {expected}" if expected else None,
     )
 
@@ -223,7 +244,7 @@ _BINOPS = {"add": "+", "sub": "-", "mul": "*", "div": "/", "pow": "^"}
 
 
 @v_args(meta=True)
-class _Builder(Transformer):
+class _Builder(Transformer_NonRecursive):
     """Builds AST nodes bottom-up; number overflows are collected as diagnostics."""
 
     def __init__(self, path: str):

@@ -178,16 +178,21 @@ def test_number_too_large_for_a_float():
     "expr",
     [
         "-" * 5000 + "x",
-        "+".join(["x"] * 5000),
         "^".join(["x"] * 5000),
         "sum(" * 3000 + "x" + ")" * 3000,
         "[" * 3000 + "x" + "]" * 3000,
     ],
-    ids=["unary", "left-deep", "right-deep", "calls", "vectors"],
+    ids=["unary", "right-deep", "calls", "vectors"],
 )
 def test_deep_nesting_is_a_diagnostic_not_a_crash(expr):
     d = syntax_error(f"term a = {expr}")
     assert d.code == "E004" and str(MAX_DEPTH) in d.message
+
+
+@pytest.mark.parametrize("op", ["+", "-", "*", "/"])
+def test_a_long_chain_of_one_operator_is_not_deep_nesting(op):
+    tree = expr_of(op.join(["x"] * 5000))
+    assert isinstance(tree, ast.BinOp) and tree.right == ast.Name("x")
 
 
 def test_redundant_parentheses_do_not_count_as_depth():
