@@ -69,6 +69,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 from __future__ import annotations
 
 import difflib
+import re
 
 from dataclasses import dataclass
 from typing import Iterable
@@ -76,6 +77,11 @@ from typing import Iterable
 from rewardlang.ast import Span
 
 ERROR, WARNING = "error", "warning"
+
+# Lines end where the parser counts them (\n, \r\n, lone \r), not where `str.splitlines` would
+# (it also splits at form feed, vertical tab, U+0085, U+2028, ...); those are shown as spaces.
+LINE_BREAK = re.compile(r"\r\n|\r|\n")
+_INVISIBLE = re.compile("[\x0b\x0c\x1c-\x1f\x85\u2028\u2029]")
 
 
 @dataclass(frozen=True)
@@ -152,10 +158,10 @@ def _source_line(span: Span, source: str | None) -> str | None:
         source = _read(span.file)
     if source is None:
         return None
-    all_lines = source.splitlines()
+    all_lines = LINE_BREAK.split(source)
     if not 1 <= span.line <= len(all_lines):
         return None
-    return all_lines[span.line - 1].expandtabs(1)
+    return _INVISIBLE.sub(" ", all_lines[span.line - 1].expandtabs(1))
 
 
 def _display_col(text: str, col: int) -> int:

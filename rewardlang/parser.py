@@ -197,6 +197,8 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
             hint = (
                 "there are no logical operators: multiply conditions for 'and', use where(c, a, b) to choose"
             )
+        elif ch in "\x0b\x85\u2028\u2029":
+            hint = "not a line break in a spec: lines end with a newline (\\n, \\r\\n or \\r)"
         elif not ch.isascii():
             hint = "names and operators are ASCII; non-ASCII text can only appear in comments and strings"
         return error("E001", f"unexpected character {ch!r}", span, hint)

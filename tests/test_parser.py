@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+import rewardlang
 from rewardlang import ast
 from rewardlang.diagnostics import SpecError, render
 from rewardlang.parser import MAX_DEPTH, _lark, parse
@@ -208,3 +209,55 @@ def test_render_shows_location_source_line_caret_and_hint():
     assert lines[1].endswith("| term b = y ** 2")
     assert lines[2].index("^") == lines[1].index("|") + 2 + 12
     assert lines[3] == "  hint: use ^ for powers"
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"], ids=["LF", "CRLF", "CR"])
+def test_the_line_shown_under_an_error_is_the_reported_line_for_every_newline(newline):
+    text = newline.join(["term a = 1", "term b = 2", "term c = 3 ** 2", ""])
+    with pytest.raises(SpecError) as info:
+        parse(text, "spec.rew")
+    d = info.value.diagnostics[0]
+    lines = render(d, text).splitlines()
+    assert lines[0].startswith("spec.rew:3:13:")
+    assert lines[1] == "   3 | term c = 3 ** 2"
+    assert lines[2].index("^") == lines[1].index("|") + 2 + 12
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"], ids=["LF", "CRLF", "CR"])
+def test_a_checker_error_in_a_file_with_any_newline_points_at_its_line(newline):
+    text = newline.join(["term a = 1", "term b = a", "reward r = b + zz", ""])
+    with pytest.raises(SpecError) as info:
+        rewardlang.loads(text, "spec.rew")
+    d = next(d for d in info.value.diagnostics if d.code == "E201")
+    assert (d.span.line, d.span.col) == (3, 16)
+    assert render(d, text).splitlines()[1] == "   3 | reward r = b + zz"
+
+
+@pytest.mark.parametrize("char", ["\f", "\v", "\x85", "\u2028", "\u2029", "\x1c"],
+                         ids=["form-feed", "vertical-tab", "NEL", "LS", "PS", "FS"])
+def test_other_line_separators_do_not_shift_line_numbers(char):
+    text = f"# page{char}one\nterm a = 1  # a{char}b\nterm c = 3 ** 2\n"
+    with pytest.raises(SpecError) as info:
+        parse(text, "spec.rew")
+    d = info.value.diagnostics[0]
+    lines = render(d, text).splitlines()
+    assert (d.code, d.span.line, d.span.col) == ("E002", 3, 13)
+    assert lines[1] == "   3 | term c = 3 ** 2"
+
+
+def test_form_feed_is_whitespace_and_a_unicode_line_separator_is_an_error_on_its_line():
+    assert expr_of("1\f+\f2") == ast.BinOp("+", ast.Number(1.0), ast.Number(2.0))
+    text = "term a = 1\nterm b = 2\nterm c = 3\u2028+ 1\n"
+    d = syntax_error(text)
+    assert (d.code, d.span.line, d.span.col) == ("E001", 3, 11)
+    assert "line break" in d.hint
+    assert render(d, text).splitlines()[1] == "   3 | term c = 3 + 1"
+
+
+def test_invalid_utf8_in_a_cr_only_file_points_at_its_line(tmp_path):
+    path = tmp_path / "bad.rew"
+    path.write_bytes(b"term a = 1\rterm b = 2\rterm c = \xff\r")
+    with pytest.raises(SpecError) as info:
+        rewardlang.load(path)
+    d = info.value.diagnostics[0]
+    assert (d.code, d.span.line, d.span.col) == ("E001", 3, 10)
