@@ -556,23 +556,6 @@ def run_train(spec_path: Path, *, preset: str, config_file: Path | None, options
     return _train_in(out, setup, None)
 
 
-def target_instance(source: str, path: str, reward: str):
-    """Parse and check `reward` (e.g. "stand_at(h=0.5)") as the nominal of the run's spec.
-
-    The spec's own checker does it, so a bad reward gets the usual diagnostics (exit 1)."""
-    import re
-
-    import rewardlang
-
-    lines = source.splitlines()
-    at = [i for i, line in enumerate(lines) if re.match(r"\s*nominal\b", line)]
-    if not at:
-        lines.append("")
-        at = [len(lines) - 1]
-    lines[at[0]] = f"nominal {reward}"
-    return rewardlang.loads("\n".join(lines) + "\n", path).nominal
-
-
 def run_finetune(run_dir: Path, *, reward: str, steps: int, out: Path | None, seed: int | None,
                  force: bool, error) -> int:
     """`rewardlang finetune`: the paper's transfer protocol.
@@ -591,7 +574,8 @@ def run_finetune(run_dir: Path, *, reward: str, steps: int, out: Path | None, se
         compiled = compile_run_spec(source, info)
     except ValueError as err:
         raise error(str(err)) from None
-    psi = compiled.psi_of(target_instance(source, info["spec"], reward))
+    target = compiled.with_nominal(reward, "--reward")
+    psi = target.nominal_psi
     source_setup = make_setup(compiled, cfg0)
     cond = 0
     if source_setup.cond.kind == "vector":
@@ -602,7 +586,7 @@ def run_finetune(run_dir: Path, *, reward: str, steps: int, out: Path | None, se
         cond = int(rows[0]) + 1 if len(rows) else 0
     cfg = cfg0.model_copy(update={"steps": steps, "seed": cfg0.seed if seed is None else seed,
                                   "agent": cfg0.agent.model_copy(update={"lr_decay_steps": None})})
-    setup = make_setup(compiled, cfg, (psi, cond))
+    setup = make_setup(target, cfg, (psi, cond))
     slug = "".join(c if c.isalnum() or c in "._-" else "_" for c in reward).strip("_")
     out = out or run_dir.parent / f"{run_dir.name}-ft-{slug}"
     _prepare_dir(out, force, error)

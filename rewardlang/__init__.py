@@ -5,8 +5,9 @@
 """
 
 from rewardlang.loader import load, loads
+from rewardlang.parser import parse_reward_instance
 
-__all__ = ["load", "loads", "compile"]
+__all__ = ["load", "loads", "compile", "parse_reward_instance"]
 
 
 def __getattr__(name: str):

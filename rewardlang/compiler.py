@@ -12,6 +12,7 @@ inline into deep trees).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections import Counter
 from dataclasses import dataclass, field
@@ -119,6 +120,31 @@ class CompiledSpec:
         """The psi (p,) float32 of a reward instance, e.g. for finetuning or evaluation."""
         return self.analysis.psi_of(instance).astype(np.float32)
 
+    def with_nominal(self, reward: str, path: str = "<reward>") -> "CompiledSpec":
+        """This compiled spec with `reward` (e.g. "stand_at(h=0.5)") as its nominal, for
+        finetuning on a target reward: parsed as one reward instance (diagnostics point into
+        `reward`, named `path`), checked against the spec, expressible in this psi layout (E701
+        otherwise). The psi and stored layouts and the reward functions are unchanged; the nominal
+        psi, the families' nominal rows, the term values and the per-term contributions are the
+        target's. The IR and hash are those of the spec with the new nominal."""
+        from rewardlang.loader import reward_instance
+
+        try:
+            return deep.run(self._with_nominal, reward_instance(self.spec, reward, path))
+        except SpecError as err:  # E701 points into `reward` too
+            raise SpecError(err.diagnostics, err.source or reward) from None
+
+    def _with_nominal(self, inst: S.RewardInstance) -> "CompiledSpec":
+        spec = dataclasses.replace(self.spec, nominal=inst)
+        nominal = self.analysis.psi_of(inst)
+        shape_of = _shape_of(spec)
+        ir = IR.encode_spec(spec, self.seed)
+        return dataclasses.replace(
+            self, spec=spec, ir=ir, hash=IR.content_hash(ir), nominal_psi=nominal.astype(np.float32),
+            _terms=_terms(spec, shape_of), _contributions=_contributions(spec, shape_of),
+            _families={name: build_family(fam, self.analysis, nominal, self.seed)
+                       for name, fam in spec.families.items()})
+
 
 def _with_spread(kind: S.PerturbFamily, spread: float) -> S.PerturbFamily:
     return S.PerturbFamily(kind.reward, "loguniform", 1.0 / spread, float(spread), kind.sigma,
@@ -140,13 +166,11 @@ def _compile(spec: S.Spec, seed: int) -> CompiledSpec:
 
 def _build(spec: S.Spec, seed: int) -> CompiledSpec:
     an = analyze(spec)
-    shape_of = lambda s: tuple(spec.signals[s].shape or ())  # noqa: E731
+    shape_of = _shape_of(spec)
     nodes = [slot.node for slot in an.stored.slots]
     slots = [(slot.offset, slot.shape) for slot in an.stored.slots]
     nominal = an.psi_of(spec.nominal)
     families = {name: build_family(fam, an, nominal, seed) for name, fam in spec.families.items()}
-    nominal_terms = nominal_lowerer(spec, None, dict(spec.nominal.args))
-    term_nodes = [nominal_terms.term(t) for t in spec.terms]
     ir = IR.encode_spec(spec, seed)
     return CompiledSpec(
         spec=spec, ir=ir, hash=IR.content_hash(ir), seed=seed,
@@ -157,10 +181,21 @@ def _build(spec: S.Spec, seed: int) -> CompiledSpec:
         _reward=jax_codegen.reward_function(list(enumerate(an.branches)), 0, slots, shape_of),
         _reward_np=np_codegen.reward_function(list(enumerate(an.branches)), 0, slots, shape_of),
         _store=np_codegen.store_function(nodes, shape_of),
-        _terms=np_codegen.values_function(term_nodes, shape_of) if term_nodes else None,
+        _terms=_terms(spec, shape_of),
         _contributions=_contributions(spec, shape_of),
         _families=families,
     )
+
+
+def _shape_of(spec: S.Spec) -> Callable[[str], tuple]:
+    return lambda s: tuple(spec.signals[s].shape or ())
+
+
+def _terms(spec: S.Spec, shape_of):
+    """Every term's values with params as the nominal instance binds them (None: no terms)."""
+    lowerer = nominal_lowerer(spec, None, dict(spec.nominal.args))
+    nodes = [lowerer.term(t) for t in spec.terms]
+    return np_codegen.values_function(nodes, shape_of) if nodes else None
 
 
 def _contributions(spec: S.Spec, shape_of):

@@ -11,9 +11,11 @@ from pathlib import Path
 from rewardlang import deep
 from rewardlang.ast import Span
 from rewardlang.check import check
+from rewardlang.check.declarations import instance
+from rewardlang.check.scope import collect
 from rewardlang.diagnostics import SpecError, error
-from rewardlang.parser import parse, point
-from rewardlang.spec import Spec
+from rewardlang.parser import parse, parse_reward_instance, point
+from rewardlang.spec import RewardInstance, Spec
 
 
 def loads(text: str, path: str = "<string>") -> Spec:
@@ -40,3 +42,15 @@ def load(path: str | Path) -> Spec:
         span = point(str(path), before, len(before))
         raise SpecError([error("E001", "the file is not valid UTF-8", span)]) from None
     return loads(text, str(path))
+
+
+def reward_instance(spec: Spec, text: str, path: str = "<reward>") -> RewardInstance:
+    """`text` (e.g. "stand_at(h=0.5)") as a reward instance of `spec`, checked as its `nominal`
+    would be: a known reward (else "did you mean"), its parameters bound and in range."""
+    expr = parse_reward_instance(text, path)
+    scope, _ = collect(parse(spec.source, spec.path))
+    out: list = []
+    found = instance(expr, scope, spec.rewards, spec.params, out)
+    if found is None:
+        raise SpecError(out, text)
+    return found

@@ -37,7 +37,8 @@ _DECL_START = re.compile(r"^[ \t]*(%s)\b" % "|".join(DECL_KEYWORDS), re.M)
 @lru_cache(maxsize=1)
 def _lark() -> Lark:
     grammar = (Path(__file__).parent / "grammar.lark").read_text()
-    return Lark(grammar, parser="lalr", strict=True, propagate_positions=True, maybe_placeholders=True)
+    return Lark(grammar, parser="lalr", strict=True, propagate_positions=True, maybe_placeholders=True,
+                start=["start", "instance"])
 
 
 def parse(text: str, path: str = "<string>") -> ast.Module:
@@ -50,6 +51,32 @@ def parse(text: str, path: str = "<string>") -> ast.Module:
     if builder.diagnostics:
         raise SpecError(builder.diagnostics, text)
     return module
+
+
+def parse_reward_instance(text: str, path: str = "<reward>") -> ast.Expr:
+    """Parse exactly one reward instance, `R` or `R(p=v, ...)` (as after `nominal`), e.g. a
+    command-line argument;
+    `path` names it in diagnostics (e.g. "--reward"). Whether R exists and its values fit is for
+    `rewardlang.loader.reward_instance` to check against a spec."""
+    lexed = unify_newlines(text)
+    try:
+        tree = _lark().parse(lexed, start="instance")
+    except UnexpectedInput as exc:
+        found = _syntax_diagnostic(exc, lexed, path)
+        if found.code == "E002" and "end of input" in (found.hint or ""):
+            found = error("E104", "expected one reward instance and nothing after it", found.span,
+                          "e.g. `stand_at(h=0.5)`; declarations belong in the spec")
+        raise SpecError([found], text) from None
+    _check_depth(tree, path, text)
+    builder = _Builder(path)
+    expr = builder.transform(tree)
+    if builder.diagnostics:
+        raise SpecError(builder.diagnostics, text)
+    head = expr.func if isinstance(expr, ast.Call) else expr
+    if not isinstance(head, ast.Name):
+        raise SpecError([error("E104", "expected a reward instance: a reward name, optionally with "
+                               "arguments", expr.span, "e.g. `hop` or `stand_at(h=0.5)`")], text)
+    return expr
 
 
 def unify_newlines(text: str) -> str:
@@ -69,7 +96,7 @@ def _parse_tree(lexed: str, text: str, path: str) -> Tree:
     found, source, resume = [], lexed, 0
     while True:
         try:
-            tree = _lark().parse(source)
+            tree = _lark().parse(source, start="start")
         except UnexpectedInput as exc:
             found.append(_syntax_diagnostic(exc, lexed, path))
             resume = _next_declaration(lexed, max(found[-1].span.start, resume + 1))
@@ -260,6 +287,9 @@ class _Builder(Transformer_NonRecursive):
     # declarations
     def start(self, meta, decls):
         return ast.Module(tuple(decls), self._s(meta))
+
+    def instance(self, meta, c):
+        return c[0]
 
     def env_decl(self, meta, c):
         return ast.EnvDecl(c[0], self._s(meta))
