@@ -29,6 +29,7 @@ from rewardlang.diagnostics import Diagnostic, SpecError, error
 
 MAX_DEPTH = 1000
 MAX_CHAIN = 20_000
+MAX_BRACKETS = 10 * MAX_DEPTH  # redundant parentheses add no depth, but cost parse time
 MAX_SYNTAX_ERRORS = 20
 DECL_KEYWORDS = ("env", "signal", "term", "param", "reward", "nominal", "family")
 _DECL_START = re.compile(r"^[ \t]*(%s)\b" % "|".join(DECL_KEYWORDS), re.M)
@@ -44,6 +45,7 @@ def _lark() -> Lark:
 def parse(text: str, path: str = "<string>") -> ast.Module:
     """Parse a whole `.rew` file; raises `SpecError` on syntax errors or too-deep nesting."""
     lexed = unify_newlines(text)
+    _check_brackets(lexed, text, path)
     tree = _parse_tree(lexed, text, path)
     _check_depth(tree, path, text)
     builder = _Builder(path)
@@ -59,6 +61,7 @@ def parse_reward_instance(text: str, path: str = "<reward>") -> ast.Expr:
     `path` names it in diagnostics (e.g. "--reward"). Whether R exists and its values fit is for
     `rewardlang.loader.reward_instance` to check against a spec."""
     lexed = unify_newlines(text)
+    _check_brackets(lexed, text, path)
     try:
         tree = _lark().parse(lexed, start="instance")
     except UnexpectedInput as exc:
@@ -146,6 +149,24 @@ def point(path: str, text: str, pos: int) -> Span:
 
 
 # --- depth guard -----------------------------------------------------------------------------
+
+
+_BRACKET = re.compile(r"\"([^\"\\\n]|\\.)*\"|'([^'\\\n]|\\.)*'|#[^\n]*|[(\[]|[)\]]")
+
+
+def _check_brackets(lexed: str, text: str, path: str) -> None:
+    """E004 for brackets nested more than `MAX_BRACKETS` deep, found before lark builds the tree."""
+    depth = 0
+    for match in _BRACKET.finditer(lexed):
+        token = match.group()
+        if token in "([":
+            depth += 1
+            if depth > MAX_BRACKETS:
+                span = point(path, lexed, match.start())
+                raise SpecError([error("E004", f"brackets nested more than {MAX_BRACKETS} deep", span,
+                                       "split it into several terms")], text)
+        elif token in ")]":
+            depth = max(0, depth - 1)
 
 
 _CHAINS = {"add": "arith", "sub": "arith", "mul": "product", "div": "product"}

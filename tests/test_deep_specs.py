@@ -72,8 +72,10 @@ def test_honest_nesting_of_a_few_hundred_levels_compiles():
     assert rewards_at(calls, -2.0) == pytest.approx([2.0] * 2)
 
 
-def test_hostile_nesting_is_a_clean_depth_diagnostic():
-    expr = "-(" * 100_000 + "speed" + ")" * 100_000
+@pytest.mark.parametrize("expr", ["-(" * 100_000 + "speed" + ")" * 100_000,
+                                  "(" * 100_000 + "speed" + ")" * 100_000,
+                                  "-" * 3000 + "speed"])
+def test_hostile_nesting_is_a_clean_depth_diagnostic(expr):
     with pytest.raises(SpecError) as info:
         rewardlang.loads(HEAD + f"term a = {expr}\nreward r = a\n")
     (d,) = info.value.diagnostics
