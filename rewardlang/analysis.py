@@ -143,6 +143,9 @@ class Analysis:
         q = next(q for q in other.params if q.name == slot.name)
         if slot.reward == reward and slot.name in args:
             return args[slot.name]
+        bound = family_bindings(self.spec, slot.reward)
+        if slot.reward == reward and slot.name in bound:
+            return bound[slot.name]
         if q.default is not None:
             return q.default
         if slot.reward != reward or fill_missing:
@@ -171,7 +174,7 @@ def _uses(spec: S.Spec):
     for fam in spec.families.values():
         k = fam.kind
         if isinstance(k, S.PerturbFamily):
-            uses.append((k.reward, {}))
+            uses.append((k.reward, family_bindings(spec, k.reward)))
             perturbed.append(k.reward)
         elif isinstance(k, S.GridFamily):
             for name, values in k.axes:
@@ -181,6 +184,12 @@ def _uses(spec: S.Spec):
         else:
             uses.append((k.reward, {name: VARIES for name, _ in k.axes}))
     return uses, perturbed
+
+
+def family_bindings(spec: S.Spec, reward: str) -> dict:
+    """The parameter values a family over `reward` leaves unbound take: the nominal's, when the
+    nominal is that reward (as the checker binds them), else none (defaults apply)."""
+    return dict(spec.nominal.args) if spec.nominal.reward == reward else {}
 
 
 def _param_values(spec: S.Spec, uses) -> dict[tuple[str | None, str], list]:

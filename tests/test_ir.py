@@ -114,3 +114,31 @@ def test_a_reward_outside_the_psi_layout_is_a_spec_error():
     with pytest.raises(SpecError) as err:
         c.psi_of(RewardInstance("still"))
     assert [d.code for d in err.value.diagnostics] == ["E701"]
+
+
+PARAMETERIZED_NOMINAL = """
+env dmc("hopper", "hop")
+signal height = physics.height()
+signal speed  = physics.speed()
+term hopping  = tolerance(speed, bounds=(2.0, inf), margin=1.0, value_at_margin=0.5, sigmoid="linear")
+reward hop = prod(hopping ^ 1.0)
+reward stand_at(h: real in [0.3, 0.7]) = sum(1.0 * tolerance(height, bounds=(h, 2)), 0.5 * hopping)
+nominal stand_at(h=0.5)
+family prc = perturb(stand_at, loguniform(0.5, 2), size=4)
+"""
+
+
+@pytest.mark.parametrize("other", ["family tasks = set(hop, stand_at(h=0.4))",
+                                   "family heights = grid(stand_at, h = 0.3 .. 0.7 step 0.1)",
+                                   "family heights = sample(stand_at, h ~ uniform(0.3, 0.7))"])
+def test_a_perturbed_parameterized_nominal_compiles_beside_families_that_vary_it(other):
+    compiled = rewardlang.compile(loads(PARAMETERIZED_NOMINAL + other + "\n"))
+    h = next(s.index for s in compiled.psi_slots if s.label == "stand_at.h")
+    members = compiled.family("prc").members
+    np.testing.assert_array_equal(members[:, h], 0.5)  # perturbed around the nominal's h
+    # at height 0.45 the reward reads h: below h = 0.5 standing is 0, the hopping term (speed 2.5) 1
+    stored = compiled.store({"height": np.float64(0.45), "speed": np.float64(2.5)})
+    rewards = compiled.reward_np(members, np.broadcast_to(stored, (len(members), len(stored))))
+    weights = members[:, [s.index for s in compiled.psi_slots if s.kind == "coefficient"]]
+    np.testing.assert_allclose(rewards, weights[:, 1], rtol=1e-6)
+    assert len(set(weights[:, 1])) == len(members)
