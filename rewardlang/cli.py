@@ -6,6 +6,8 @@ Exit codes: 0 ok, 1 spec error (diagnostics printed with carets), 2 usage error.
 
 from __future__ import annotations
 
+import json as json_module
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -25,15 +27,23 @@ app = typer.Typer(
 )
 
 
+MAX_STEPS = 10_000_000
+MAX_SEED = 2**32 - 1  # what NumPy, gymnasium and dm_control accept as a seed
+
+
 def _run(fn, *args, **kwargs) -> None:
     """Call a command body; map spec errors and usage errors to their exit codes."""
     try:
         code = fn(*args, **kwargs)
     except SpecError as err:
-        print_diagnostics(err.diagnostics)
+        print_diagnostics(err.diagnostics, err.source)
         raise typer.Exit(EXIT_SPEC_ERROR)
     except UsageError as err:
         typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(EXIT_USAGE)
+    except OSError as err:  # a file the command reads or writes: the path is the caller's
+        where = f"{err.filename}: " if err.filename else ""
+        typer.echo(f"error: {where}{err.strerror or err}", err=True)
         raise typer.Exit(EXIT_USAGE)
     raise typer.Exit(code or EXIT_OK)
 
@@ -48,6 +58,52 @@ def _existing(path: Path) -> Path:
     return path
 
 
+def _spec_file(path: Path) -> Path:
+    """A spec argument: an existing file (not a directory)."""
+    if str(path) == ".":
+        raise UsageError("no spec file given (the path is empty or '.')")
+    if _existing(path).is_dir():
+        raise UsageError(f"{path} is a directory; expected a .rew file")
+    return path
+
+
+def _output_file(path: Path, option: str) -> Path:
+    """A file the command will write: not a directory, below a directory it can create."""
+    if path.is_dir():
+        raise UsageError(f"{option} {path} is a directory; expected a file name")
+    _creatable(path.parent, option, path)
+    return path
+
+
+def _output_dir(path: Path, option: str) -> Path:
+    """A directory the command will create or fill."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path} is a file; expected a directory")
+    _creatable(path, option, path)
+    return path
+
+
+def _creatable(path: Path, option: str, given: Path) -> None:
+    """The nearest existing ancestor of `path` is a writable directory."""
+    existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
+    if not existing.is_dir():
+        raise UsageError(f"{option} {given}: {existing} is a file, not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {given}: {existing} is not writable")
+
+
+def _json_usage(fn):
+    """`fn` with usage errors reported as JSON on stdout (`check --json` always prints JSON)."""
+    def run():
+        try:
+            return fn()
+        except (UsageError, OSError) as err:
+            message = str(err) if isinstance(err, UsageError) else f"{err.filename}: {err.strerror}"
+            typer.echo(json_module.dumps({"ok": False, "error": message, "diagnostics": []}, indent=2))
+            return EXIT_USAGE
+    return run
+
+
 @app.command()
 def check(
     spec: Path = typer.Argument(..., help="A .rew file."),
@@ -57,7 +113,8 @@ def check(
     """Parse and statically check a spec; print diagnostics with carets."""
     from rewardlang.commands.check import run_check
 
-    _run(lambda: run_check(_existing(spec), as_json=json, show_ranges=ranges))
+    body = lambda: run_check(_spec_file(spec), as_json=json, show_ranges=ranges)  # noqa: E731
+    _run(_json_usage(body) if json else body)
 
 
 @app.command("compile")
@@ -65,26 +122,29 @@ def compile_(
     spec: Path = typer.Argument(..., help="A .rew file."),
     out: Optional[Path] = typer.Option(None, "-o", "--out", help="Directory for the artifact."),
     json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    seed: int = typer.Option(0, "--seed", help="Seed for finite families drawn once (size=N)."),
+    seed: int = typer.Option(0, "--seed", min=0, max=MAX_SEED,
+                             help="Seed for finite families drawn once (size=N)."),
 ) -> None:
     """Compile a spec: canonical IR + hash + a summary of signals, stored layout, psi and families."""
     from rewardlang.commands.compile import run_compile
 
-    _run(lambda: run_compile(_existing(spec), out=out, as_json=json, seed=seed))
+    _run(lambda: run_compile(_spec_file(spec), out=out and _output_dir(out, "--out"), as_json=json,
+                             seed=seed))
 
 
 @app.command()
 def validate(
     spec: Path = typer.Argument(..., help="A .rew file."),
-    steps: int = typer.Option(2000, "--steps", min=1, help="Env steps to roll."),
-    seed: int = typer.Option(0, "--seed"),
+    steps: int = typer.Option(2000, "--steps", min=1, max=MAX_STEPS, help="Env steps to roll."),
+    seed: int = typer.Option(0, "--seed", min=0, max=MAX_SEED),
     json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write a member-correlation heatmap PNG."),
 ) -> None:
     """Roll the env with random actions and check the spec against the env's own reward."""
     from rewardlang.commands.validate import run_validate
 
-    _run(lambda: run_validate(_existing(spec), steps=steps, seed=seed, as_json=json, plot=plot))
+    _run(lambda: run_validate(_spec_file(spec), steps=steps, seed=seed, as_json=json,
+                              plot=plot and _output_file(plot, "--plot")))
 
 
 # train / eval / finetune live in the backend; they are registered here, the only module above both.

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from rewardlang.commands import errors_as_json, unreadable
+from rewardlang.commands import EXIT_USAGE, errors_as_json, unreadable
 from rewardlang.diagnostics import SpecError, print_diagnostics
 from rewardlang.loader import load
 from rewardlang.spec import Spec
@@ -18,6 +18,10 @@ def run_check(path: Path, as_json: bool = False, show_ranges: bool = False) -> i
     try:
         spec = load(path)
     except OSError as exc:
+        if as_json:
+            print(json.dumps({"ok": False, "error": f"cannot read {path}: {exc.strerror or exc}",
+                              "diagnostics": []}, indent=2))
+            return EXIT_USAGE
         return unreadable(path, exc)
     except SpecError as err:
         if not as_json:
