@@ -127,14 +127,15 @@ class CompiledSpec:
         otherwise). The psi and stored layouts and the reward functions are unchanged; the nominal
         psi, the families' nominal rows, the term values and the per-term contributions are the
         target's. The IR and hash are those of the spec with the new nominal."""
-        from rewardlang.loader import reward_instance
-
         try:
-            return deep.run(self._with_nominal, reward_instance(self.spec, reward, path))
+            return deep.run(self._with_nominal, reward, path)
         except SpecError as err:  # E701 points into `reward` too
             raise SpecError(err.diagnostics, err.source or reward) from None
 
-    def _with_nominal(self, inst: S.RewardInstance) -> "CompiledSpec":
+    def _with_nominal(self, reward: str, path: str) -> "CompiledSpec":
+        from rewardlang.loader import reward_instance
+
+        inst = reward_instance(self.spec, reward, path)
         spec = dataclasses.replace(self.spec, nominal=inst)
         nominal = self.analysis.psi_of(inst)
         shape_of = _shape_of(spec)

@@ -9,12 +9,12 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E001 | error | syntax: unexpected character |
 | E002 | error | syntax: unexpected token |
 | E003 | error | syntax: unexpected end of input |
-| E004 | error | expression nested too deeply |
+| E004 | error | expression nested too deeply (1000 levels; a chain of one operator: 20000 links) |
 | E005 | error | number literal too large for a float |
 | E101 | error | malformed `env` declaration, or more than one |
 | E102 | error | no reward declared, or no `nominal` where several rewards exist |
 | E103 | error | more than one `nominal` declaration |
-| E104 | error | not a reward instance (`R` or `R(p=v, ...)`) where one is required |
+| E104 | error | not a reward instance (`R` or `R(p=v, ...)`) where one is required, or text after one |
 | E105 | error | unknown parameter type (only `real`) |
 | E106 | error | a range must be `[lo, hi]` |
 | E107 | error | a constant number is required here |
