@@ -42,35 +42,41 @@ def run(fn: Callable[..., T], *args, **kwargs) -> T:
         except BaseException as exc:  # handed to the caller's thread below
             outcome["error"] = exc
 
-    _raise_limit()
+    worker = threading.Thread(target=work, name="rewardlang-deep", daemon=True)
+    with _lock:  # the stack size applies to threads started while it is set
+        previous = threading.stack_size(STACK_BYTES)
+        try:
+            _raise_limit()
+            worker.start()
+        except RuntimeError:  # no room for such a stack: run on the caller's, as it is
+            _restore_limit()
+            worker = None
+        finally:
+            threading.stack_size(previous)
+    if worker is None:
+        return fn(*args, **kwargs)
     try:
-        with _lock:  # the stack size applies to threads started while it is set
-            previous = threading.stack_size(STACK_BYTES)
-            try:
-                worker = threading.Thread(target=work, name="rewardlang-deep", daemon=True)
-                worker.start()
-            finally:
-                threading.stack_size(previous)
         worker.join()
     finally:
-        _restore_limit()
+        with _lock:
+            _restore_limit()
     if "error" in outcome:
         raise outcome.pop("error")
     return outcome["value"]
 
 
 def _raise_limit() -> None:
+    """Called with `_lock` held."""
     global _active, _saved_limit
-    with _lock:
-        if _active == 0:
-            _saved_limit = sys.getrecursionlimit()
-            sys.setrecursionlimit(max(_saved_limit, RECURSION_LIMIT))
-        _active += 1
+    if _active == 0:
+        _saved_limit = sys.getrecursionlimit()
+        sys.setrecursionlimit(max(_saved_limit, RECURSION_LIMIT))
+    _active += 1
 
 
 def _restore_limit() -> None:
+    """Called with `_lock` held."""
     global _active
-    with _lock:
-        _active -= 1
-        if _active == 0:
-            sys.setrecursionlimit(_saved_limit)
+    _active -= 1
+    if _active == 0:
+        sys.setrecursionlimit(_saved_limit)

@@ -104,3 +104,13 @@ def test_check_and_compile_cli_accept_a_ten_thousand_line_file(tmp_path):
     compiled = runner.invoke(app, ["compile", str(path), "--json", "-o", str(tmp_path / "out")])
     assert compiled.exit_code == 0, compiled.output
     assert load_artifact(tmp_path / "out").stored.size == 1
+
+
+def test_specs_load_and_compile_from_several_threads_at_once():
+    from concurrent.futures import ThreadPoolExecutor
+
+    before = sys.getrecursionlimit()
+    text = HEAD + "reward r = " + " + ".join(["speed"] * 1500) + "\n"
+    with ThreadPoolExecutor(3) as pool:
+        hashes = set(pool.map(lambda _: rewardlang.compile(rewardlang.loads(text)).hash, range(3)))
+    assert len(hashes) == 1 and sys.getrecursionlimit() == before
