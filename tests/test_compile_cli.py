@@ -1,6 +1,7 @@
 """`rewardlang compile`: artifact files, JSON summary, exit codes."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -84,3 +85,15 @@ def test_mutated_shipped_specs_compile_or_fail_with_diagnostics():
         c.reward_np(c.nominal_psi, np.zeros(c.stored.size, np.float32))
         compiled += 1
     assert compiled > 10
+
+
+def test_identical_set_members_warn_in_check_and_once_in_compile(tmp_path):
+    path = tmp_path / "dup.rew"
+    path.write_text(Path(HOPPER).read_text() + "\nfamily twice = set(hop, stand,\n    hop)\n")
+    checked = runner.invoke(app, ["check", str(path)])
+    assert checked.exit_code == 0, checked.output
+    assert f"{path}:" in checked.output and "warning[W701]" in checked.output
+    (line,) = [ln for ln in checked.output.splitlines() if "W701" in ln]
+    assert line.startswith(f"{path}:{len(Path(HOPPER).read_text().splitlines()) + 3}:5:")
+    compiled = runner.invoke(app, ["compile", str(path)])
+    assert compiled.exit_code == 0 and compiled.output.count("W701") == 1

@@ -123,7 +123,8 @@ def run_compile(path: Path, out: Path | None = None, as_json: bool = False, seed
         if not as_json:
             raise
         return errors_as_json(err)
-    notes = list(spec.warnings) + list(compiled.warnings)
+    seen = {(d.code, d.message) for d in spec.warnings}  # check found these already
+    notes = list(spec.warnings) + [d for d in compiled.warnings if (d.code, d.message) not in seen]
     if notes:
         print_diagnostics(notes, spec.source)
     if out is not None:
