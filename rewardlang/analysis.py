@@ -10,6 +10,7 @@ maximal sub-expressions over signals with no psi slot in them, deduplicated acro
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -109,6 +110,10 @@ class Analysis:
     def psi_size(self) -> int:
         return len(self.psi_slots)
 
+    @functools.cached_property
+    def _coefficient_values(self) -> dict[int, float]:
+        return {i: v for coefs in self.coefficients.values() for i, v in coefs}
+
     def reads(self, reward: str) -> tuple[int, ...]:
         """The psi slots the reward's branch reads, selector included."""
         read = psi_read(self.branches[self.rewards.index(reward)])
@@ -138,7 +143,7 @@ class Analysis:
         if slot.kind == "param":
             return args.get(slot.name, self.spec.params[slot.name].nominal)
         if slot.kind == "coefficient":
-            return dict(self.coefficients[slot.reward])[slot.index]
+            return self._coefficient_values[slot.index]
         other = self.spec.rewards[slot.reward]
         q = next(q for q in other.params if q.name == slot.name)
         if slot.reward == reward and slot.name in args:
@@ -355,7 +360,9 @@ def _perturbable(tree, start, reward, lowerer, slots):
         kind = "w" if combiner == "sum" else "e"
         slots[start + i] = PsiSlot(start + i, f"{reward}.{kind}[{label}]", "coefficient", reward,
                                    label)
-        if is_constant(coef):
+        if coef[0] == "num":
+            value, scaled = coef[1], slot
+        elif is_constant(coef):
             value, scaled = float(evaluate_constant(coef)), slot
         else:
             value, scaled = 1.0, ("bin", "*", slot, coef)
