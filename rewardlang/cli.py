@@ -106,14 +106,14 @@ def _json_usage(fn):
 
 @app.command()
 def check(
-    spec: Path = typer.Argument(..., help="A .rew file."),
+    spec: Optional[Path] = typer.Argument(None, help="A .rew file.", show_default=False),
     json: bool = typer.Option(False, "--json", help="Machine-readable diagnostics on stdout."),
     ranges: bool = typer.Option(False, "--ranges", help="Print each term's and reward's proven range."),
 ) -> None:
     """Parse and statically check a spec; print diagnostics with carets."""
     from rewardlang.commands.check import run_check
 
-    body = lambda: run_check(_spec_file(spec), as_json=json, show_ranges=ranges)  # noqa: E731
+    body = lambda: run_check(_spec_file(spec or Path("")), as_json=json, show_ranges=ranges)  # noqa: E731
     _run(_json_usage(body) if json else body)
 
 

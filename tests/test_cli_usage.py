@@ -63,13 +63,13 @@ def test_out_of_range_or_malformed_numbers_are_usage_errors(args):
     assert "Invalid value" in usage_error(*args)
 
 
-@pytest.mark.parametrize("make", ["missing", "directory", "empty", "binary"])
+@pytest.mark.parametrize("make", ["missing", "directory", "empty", "binary", "none"])
 def test_check_json_always_prints_json(make, tmp_path):
     path = {"missing": tmp_path / "nope.rew", "directory": tmp_path, "empty": "",
-            "binary": tmp_path / "bad.rew"}[make]
+            "binary": tmp_path / "bad.rew", "none": None}[make]
     if make == "binary":
         path.write_bytes(b"term a = \xff\n")
-    result = invoke("check", "--json", path)
+    result = invoke("check", "--json", *([] if path is None else [path]))
     doc = json.loads(result.stdout)
     assert doc["ok"] is False and result.exit_code == (1 if make == "binary" else 2)
     assert doc["diagnostics"] or doc["error"]
