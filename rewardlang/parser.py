@@ -56,10 +56,9 @@ def parse(text: str, path: str = "<string>") -> ast.Module:
 
 
 def parse_reward_instance(text: str, path: str = "<reward>") -> ast.Expr:
-    """Parse exactly one reward instance, `R` or `R(p=v, ...)` (as after `nominal`), e.g. a
-    command-line argument;
-    `path` names it in diagnostics (e.g. "--reward"). Whether R exists and its values fit is for
-    `rewardlang.loader.reward_instance` to check against a spec."""
+    """Parse exactly one reward instance, `R` or `R(p=v, ...)` as after `nominal`, e.g. a
+    command-line argument; `path` names it in diagnostics (e.g. "--reward"). Whether R exists and
+    its values fit is for `rewardlang.loader.reward_instance` to check against a spec."""
     lexed = unify_newlines(text)
     _check_brackets(lexed, text, path)
     try:

@@ -1,5 +1,6 @@
 """Long chains and wide calls: parse, check, compile, evaluate and round-trip without recursion errors."""
 
+import json
 import sys
 
 import jax.numpy as jnp
@@ -101,9 +102,10 @@ def test_check_and_compile_cli_accept_a_ten_thousand_line_file(tmp_path):
     runner = CliRunner()
     checked = runner.invoke(app, ["check", str(path)])
     assert checked.exit_code == 0, checked.output
-    compiled = runner.invoke(app, ["compile", str(path), "--json", "-o", str(tmp_path / "out")])
+    compiled = runner.invoke(app, ["compile", str(path), "--json"])
     assert compiled.exit_code == 0, compiled.output
-    assert load_artifact(tmp_path / "out").stored.size == 1
+    summary = json.loads(compiled.stdout[compiled.stdout.index("{"):])
+    assert summary["stored"]["size"] == 1 and len(summary["terms"]) == 10_000
 
 
 def test_specs_load_and_compile_from_several_threads_at_once():
