@@ -9,12 +9,12 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E001 | error | syntax: unexpected character |
 | E002 | error | syntax: unexpected token |
 | E003 | error | syntax: unexpected end of input |
-| E004 | error | expression nested too deeply |
+| E004 | error | expression nested too deeply (1000 levels; a chain of one operator: 20000 links) |
 | E005 | error | number literal too large for a float |
 | E101 | error | malformed `env` declaration, or more than one; none where a command needs an env (`validate`, `train`) |
 | E102 | error | no reward declared, or no `nominal` where several rewards exist |
 | E103 | error | more than one `nominal` declaration |
-| E104 | error | not a reward instance (`R` or `R(p=v, ...)`) where one is required |
+| E104 | error | not a reward instance (`R` or `R(p=v, ...)`) where one is required, or text after one |
 | E105 | error | unknown parameter type (only `real`) |
 | E106 | error | a range must be `[lo, hi]` |
 | E107 | error | a constant number is required here |
@@ -74,6 +74,7 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 from __future__ import annotations
 
 import difflib
+import re
 
 from dataclasses import dataclass
 from typing import Iterable
@@ -81,6 +82,11 @@ from typing import Iterable
 from rewardlang.ast import Span
 
 ERROR, WARNING = "error", "warning"
+
+# Lines end where the parser counts them (\n, \r\n, lone \r), not where `str.splitlines` would
+# (it also splits at form feed, vertical tab, U+0085, U+2028, ...); those are shown as spaces.
+LINE_BREAK = re.compile(r"\r\n|\r|\n")
+_INVISIBLE = re.compile("[\x0b\x0c\x1c-\x1f\x85\u2028\u2029]")
 
 
 @dataclass(frozen=True)
@@ -157,10 +163,10 @@ def _source_line(span: Span, source: str | None) -> str | None:
         source = _read(span.file)
     if source is None:
         return None
-    all_lines = source.splitlines()
+    all_lines = LINE_BREAK.split(source)
     if not 1 <= span.line <= len(all_lines):
         return None
-    return all_lines[span.line - 1].expandtabs(1)
+    return _INVISIBLE.sub(" ", all_lines[span.line - 1].expandtabs(1))
 
 
 def _display_col(text: str, col: int) -> int:
