@@ -111,6 +111,12 @@ class RewardInstance:
     args: tuple[tuple[str, float], ...] = ()
     span: Span = field(default_factory=Span.unknown, compare=False)
 
+    @property
+    def label(self) -> str:
+        """`stand_at(h=0.5)`: how members are named in diagnostics and summaries."""
+        args = ", ".join(f"{k}={v:.4g}" for k, v in self.args)
+        return f"{self.reward}({args})" if args else self.reward
+
 
 @dataclass(frozen=True)
 class PerturbFamily:
