@@ -31,46 +31,23 @@ VARIANTS = {"baseline": {"family": None}, "rcrl-prc": {"family": "prc"}}
 
 
 def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
-    """Train (or reuse) one run; its eval records."""
-    from rcrl_backend import checkpoint
-    from rcrl_backend.config import build
-    from rcrl_backend.metrics import MetricsWriter, read_jsonl
-    from rcrl_backend.train import (Trainer, compile_run_spec, load_compiled, make_setup, read_run_files,
-                                    write_run_files)
+    """Train (or reuse, or resume) one run through the Python API; its eval records."""
+    import rcrl_backend
 
-    run_dir = args.out / f"{task}-{variant}-s{seed}"
-    last = checkpoint.latest(run_dir / "checkpoints")
-    if last is not None and json.loads((last / "meta.json").read_text())["env_steps"] >= args.steps:
-        return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
-    if last is not None:  # interrupted: continue it
-        cfg, source, info = read_run_files(run_dir)
-        trainer = Trainer(make_setup(compile_run_spec(source, info), cfg), run_dir, progress=False)
-        trainer.restore(last)
-        writer = MetricsWriter(run_dir, resume_step=trainer.env_steps)
-        return _finish(trainer, writer, run_dir)
-    overrides = {"seed": seed, "steps": args.steps, "eval_every": args.eval_every,
-                 "eval_episodes": args.eval_episodes, "checkpoint_every": args.eval_every,
-                 "log_every": args.eval_every, **VARIANTS[variant]}
+    out = args.out / f"{task}-{variant}-s{seed}"
+    run = rcrl_backend.Run(out)
+    if run.dir.latest() is not None:
+        if run.state["env_steps"] < args.steps:  # interrupted: continue it
+            run.resume(progress=False)
+        return run.metrics("eval")
+    overrides = {"eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+                 "checkpoint_every": args.eval_every, "log_every": args.eval_every,
+                 "eval_at_start": True}  # step 0: the untrained policy, the curve's first point
     if args.warmup is not None:
-        overrides["agent"] = {"warmup_steps": args.warmup}
-    cfg = build(args.preset, overrides)
-    compiled = load_compiled(Path(TASKS[task][0]), seed)
-    setup = make_setup(compiled, cfg)
-    write_run_files(run_dir, setup.cfg, compiled.spec.source, compiled.spec.path, compiled.seed, compiled.hash)
-    trainer = Trainer(setup, run_dir, progress=False)
-    writer = MetricsWriter(run_dir)
-    trainer.evaluate(writer)  # step 0: the untrained policy, the curve's first point
-    return _finish(trainer, writer, run_dir)
-
-
-def _finish(trainer, writer, run_dir: Path) -> list[dict]:
-    from rcrl_backend.metrics import read_jsonl
-
-    code = trainer.run(writer)
-    writer.close()
-    if code != 0:
-        raise SystemExit(f"{run_dir} stopped with exit code {code}")
-    return [r for r in read_jsonl(run_dir / "metrics.jsonl") if r["kind"] == "eval"]
+        overrides["warmup_steps"] = args.warmup
+    run = rcrl_backend.train(TASKS[task][0], preset=args.preset, seed=seed, steps=args.steps, out=out,
+                             force=True, progress=False, **VARIANTS[variant], **overrides)
+    return run.metrics("eval")
 
 
 def stratified_bootstrap(scores: np.ndarray, stat, reps: int, seed: int = 0) -> tuple[float, float, float]:
@@ -103,7 +80,7 @@ def main() -> None:
 
     from rliable import metrics as rly_metrics
 
-    from rcrl_backend.train import use_compilation_cache
+    from rcrl_backend.cli import use_compilation_cache
 
     use_compilation_cache()
     tasks = args.tasks.split(",")

@@ -19,16 +19,16 @@ import time
 from pathlib import Path
 
 
-
-def make_trainer(compiled, family: str | None, preset: str, seed: int, tmp: Path):
+def make_trainer(compiled, family: str | None, agent: str, preset: str | None, seed: int, tmp: Path):
     """A trainer with a full warm-up buffer and everything compiled."""
     from rcrl_backend.config import build
+    from rcrl_backend.loop import Trainer
     from rcrl_backend.metrics import MetricsWriter
-    from rcrl_backend.train import Trainer, make_setup
+    from rcrl_backend.run import RunDir, make_setup
 
-    cfg = build(preset, {"family": family, "seed": seed, "steps": 10**7, "eval_every": 10**9,
-                         "log_every": 10**9, "checkpoint_every": 10**9, "buffer_capacity": 100_000})
-    trainer = Trainer(make_setup(compiled, cfg), tmp, progress=False)
+    cfg = build(agent, preset, {"family": family, "seed": seed, "steps": 10**7, "eval_every": 10**9,
+                                "log_every": 10**9, "checkpoint_every": 10**9, "buffer_capacity": 100_000})
+    trainer = Trainer(make_setup(compiled, cfg), RunDir(tmp), progress=False)
     writer = MetricsWriter(tmp, tensorboard=False)
     while trainer.replay.size < cfg.agent.warmup_steps + 3:
         trainer.collect(writer)
@@ -74,6 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spec", default="specs/dmc/cheetah_run.rew")
     ap.add_argument("--family", default="prc")
+    ap.add_argument("--agent", default="simbav2")
     ap.add_argument("--preset", default="cpu-small")
     ap.add_argument("--window", type=int, default=500, help="timed agent steps per variant")
     ap.add_argument("--rounds", type=int, default=5, help="alternations between the variants")
@@ -84,13 +85,13 @@ def main() -> None:
     import jax
 
     import rewardlang
-    from rcrl_backend.train import use_compilation_cache
+    from rcrl_backend.cli import use_compilation_cache
 
     use_compilation_cache()
     compiled = rewardlang.compile(rewardlang.load(args.spec), seed=args.seed)
     families = (None, args.family)
     with tempfile.TemporaryDirectory() as tmp:
-        runs = [make_trainer(compiled, fam, args.preset, args.seed, Path(tmp) / str(fam)) for fam in families]
+        runs = [make_trainer(compiled, fam, args.agent, args.preset, args.seed, Path(tmp) / str(fam)) for fam in families]
         totals = [{}, {}]
         chunk = max(args.window // args.rounds, 1)
         for _ in range(args.rounds):

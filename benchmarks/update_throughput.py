@@ -23,9 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rewardlang
-from rcrl_backend import rcrl
-from rcrl_backend.agents.config import preset
-from rcrl_backend.agents.simbav2 import init_agent, make_update
+from rcrl_backend import agents, rcrl
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,16 +31,16 @@ ROOT = Path(__file__).resolve().parent.parent
 class Ours:
     """One configuration of our update with its state, batch and FLOP count."""
 
-    def __init__(self, compiled, family, cfg, obs_dim, action_dim, seed=0):
+    def __init__(self, backbone, compiled, family, cfg, obs_dim, action_dim, seed=0):
         rng = np.random.default_rng(seed)
         size, arr = cfg.update_batch_size, lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)
         self.batch = {"obs": arr(size, obs_dim), "next_obs": arr(size, obs_dim),
                       "action": jnp.tanh(arr(size, action_dim)), "terminated": jnp.zeros(size),
                       "stored": arr(size, 2, compiled.stored.size)}
         self.scale = jnp.ones((family.size + 1,) if family is not None else (1,))
-        self.state = init_agent(jax.random.key(seed), obs_dim, action_dim,
-                                rcrl.conditioning(family, cfg), cfg)
-        self.update = make_update(compiled, family, cfg)
+        self.state = backbone.init(jax.random.key(seed), agents.Spaces((obs_dim,), action_dim),
+                                   rcrl.conditioning(family, cfg), cfg)
+        self.update = backbone.make_update(compiled, family, cfg)
         key = jax.random.key(0)
         cost = self.update.lower(self.state, self.batch, self.scale, key).compile().cost_analysis()
         self.flops = float(cost["flops"])
@@ -88,6 +86,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", default=str(ROOT / "specs/dmc/cheetah_run.rew"))
     parser.add_argument("--family", default="prc")
+    parser.add_argument("--agent", default="simbav2")
     parser.add_argument("--preset", default="simbav2")
     parser.add_argument("--seconds", type=float, default=8.0)
     parser.add_argument("--rounds", type=int, default=3)
@@ -100,17 +99,19 @@ def main():
     compiled = rewardlang.compile(rewardlang.load(args.spec))
     family = compiled.family(args.family)
     obs_dim, action_dim = 17, 6  # dmc cheetah-run
-    base = preset(args.preset, batch_size=256).resolve(  # the names below say the batch
+    backbone = agents.get(args.agent)
+    preset = backbone.presets[args.preset].get("agent", {})
+    base = backbone.config(**{**preset, "batch_size": 256}).resolve(  # the names below say the batch
         episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=500_000)
     split = base.model_copy(update={"nominal_batch": 256, "conditioned_batch": 256})
     wide = base.model_copy(update={"batch_size": 512})
     double = base.model_copy(update={"num_critics": 2})
     settings = {
-        "baseline-256": lambda: Ours(compiled, None, base, obs_dim, action_dim),
-        "rcrl-256": lambda: Ours(compiled, family, base, obs_dim, action_dim),
-        "baseline-512": lambda: Ours(compiled, None, wide, obs_dim, action_dim),
-        "rcrl-256+256": lambda: Ours(compiled, family, split, obs_dim, action_dim),
-        "baseline-256-2q": lambda: Ours(compiled, None, double, obs_dim, action_dim),
+        "baseline-256": lambda: Ours(backbone, compiled, None, base, obs_dim, action_dim),
+        "rcrl-256": lambda: Ours(backbone, compiled, family, base, obs_dim, action_dim),
+        "baseline-512": lambda: Ours(backbone, compiled, None, wide, obs_dim, action_dim),
+        "rcrl-256+256": lambda: Ours(backbone, compiled, family, split, obs_dim, action_dim),
+        "baseline-256-2q": lambda: Ours(backbone, compiled, None, double, obs_dim, action_dim),
     }
     if args.reference_python:
         for critics, suffix in [(1, ""), (2, "-2q")]:

@@ -3,15 +3,18 @@
 Layout of `RUN/checkpoints/`:
 
     step_000010000/          one complete checkpoint (never modified once it exists)
-        agent.npz            the agent-state pytree's leaves, in `jax.tree.leaves` order
+        agent.npz            the agent-state pytree, one array per leaf named by its key path
+                             (`actor/Trunk_0/.../hyper_kernel`, `critic_opt/0/mu/...`)
         state.npz            every other array: replay (filled part), normalizers, RNG keys
-        meta.json            step counters, NumPy RNG state, the agent tree's structure
+        meta.json            step counters, NumPy RNG state
     latest                   name of the newest complete checkpoint
 
 A checkpoint is written into a temporary directory and renamed into place, and `latest` is replaced
 atomically afterwards, so a run killed at any instant (SIGKILL included) leaves the previous
-checkpoint intact; the newest `keep` checkpoints are kept. Restoring needs a template agent state of
-the same structure (a fresh `init_agent` from the same config): leaves are checked against it.
+checkpoint intact; the newest `keep` checkpoints are kept. Restoring needs a template agent state
+(a fresh `init` from the same config): each of its leaves is read by name and checked against it.
+A leaf the checkpoint lacks (a field added to the agent's state since it was written) keeps the
+template's initial value; an array the template has no place for is an error.
 """
 
 from __future__ import annotations
@@ -28,10 +31,19 @@ import numpy as np
 PREFIX = "step_"
 
 
+def _is_key(leaf) -> bool:
+    return isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
+
+
 def _to_numpy(leaf) -> np.ndarray:
-    if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
-        return np.asarray(jax.random.key_data(leaf))
-    return np.asarray(leaf)
+    return np.asarray(jax.random.key_data(leaf)) if _is_key(leaf) else np.asarray(leaf)
+
+
+def _named_leaves(tree) -> tuple[list[str], list, object]:
+    """(names, leaves, treedef): names are the leaves' key paths, '/'-separated."""
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    names = [jax.tree_util.keystr(path, simple=True, separator="/") for path, _ in with_path]
+    return names, [leaf for _, leaf in with_path], treedef
 
 
 def save(root: Path, step: int, agent_state, arrays: dict[str, np.ndarray], meta: dict,
@@ -42,10 +54,10 @@ def save(root: Path, step: int, agent_state, arrays: dict[str, np.ndarray], meta
     final = root / f"{PREFIX}{step:012d}"
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=root))
     try:
-        leaves, treedef = jax.tree.flatten(agent_state)
-        np.savez(tmp / "agent.npz", **{f"leaf_{i:05d}": _to_numpy(x) for i, x in enumerate(leaves)})
+        names, leaves, _ = _named_leaves(agent_state)
+        np.savez(tmp / "agent.npz", **{name: _to_numpy(x) for name, x in zip(names, leaves)})
         np.savez(tmp / "state.npz", **arrays)
-        (tmp / "meta.json").write_text(json.dumps({**meta, "step": step, "agent_tree": str(treedef)}))
+        (tmp / "meta.json").write_text(json.dumps({**meta, "step": step}))
         if final.exists():  # a re-save of the same step (e.g. on Ctrl-C right after a periodic save)
             shutil.rmtree(final)
         os.rename(tmp, final)
@@ -75,30 +87,34 @@ def latest(root: Path) -> Path | None:
     return found[-1] if found else None
 
 
+def _restore_leaf(path: Path, name: str, value: np.ndarray, like):
+    like_np = _to_numpy(like)
+    if value.shape != like_np.shape or value.dtype != like_np.dtype:
+        raise ValueError(f"checkpoint {path}: agent array {name} is {value.dtype}{value.shape}, "
+                         f"this configuration needs {like_np.dtype}{like_np.shape}")
+    if _is_key(like):
+        return jax.random.wrap_key_data(value, impl=jax.random.key_impl(like))
+    if isinstance(like, jax.Array):
+        return jax.numpy.asarray(value)
+    if isinstance(like, (bool, int, float)):
+        return type(like)(value)
+    return value
+
+
 def load(path: Path, agent_template):
-    """-> (agent_state, arrays, meta). Raises ValueError if the agent tree does not match."""
+    """-> (agent_state, arrays, meta); `meta["initialized"]` lists the agent leaves the checkpoint
+    lacked, which keep the template's values. Raises ValueError if an array does not fit."""
     path = Path(path)
     meta = json.loads((path / "meta.json").read_text())
-    leaves, treedef = jax.tree.flatten(agent_template)
+    names, leaves, treedef = _named_leaves(agent_template)
     with np.load(path / "agent.npz") as saved:
-        if len(saved.files) != len(leaves):
-            raise ValueError(f"checkpoint {path} holds {len(saved.files)} agent arrays, "
-                             f"this configuration needs {len(leaves)}")
-        restored = []
-        for i, like in enumerate(leaves):
-            value = saved[f"leaf_{i:05d}"]
-            like_np = _to_numpy(like)
-            if value.shape != like_np.shape or value.dtype != like_np.dtype:
-                raise ValueError(f"checkpoint {path}: agent array {i} is {value.dtype}{value.shape}, "
-                                 f"this configuration needs {like_np.dtype}{like_np.shape}")
-            if isinstance(like, jax.Array) and jax.dtypes.issubdtype(like.dtype, jax.dtypes.prng_key):
-                restored.append(jax.random.wrap_key_data(value, impl=jax.random.key_impl(like)))
-            elif isinstance(like, jax.Array):
-                restored.append(jax.numpy.asarray(value))
-            elif isinstance(like, (bool, int, float)):
-                restored.append(type(like)(value))
-            else:
-                restored.append(value)
+        unknown = sorted(set(saved.files) - set(names))
+        if unknown:
+            raise ValueError(f"checkpoint {path} holds agent arrays this configuration has no place "
+                             f"for: {', '.join(unknown[:5])}{' ...' if len(unknown) > 5 else ''}")
+        restored = [_restore_leaf(path, name, saved[name], like) if name in saved.files else like
+                    for name, like in zip(names, leaves)]
+        meta["initialized"] = [name for name in names if name not in saved.files]
     with np.load(path / "state.npz") as saved:
         arrays = {name: saved[name] for name in saved.files}
     return jax.tree.unflatten(treedef, restored), arrays, meta

@@ -1,9 +1,11 @@
-"""The training run's configuration: the loop's own settings around the agent's `AgentConfig`.
+"""The training run's configuration: the loop's own settings around the backbone's config.
 
-Presets name both parts at once (`simbav2`: the paper's values; `cpu-small`: minutes on 2 CPU
-cores). `--config FILE` (JSON or YAML) overrides fields of the preset; nested `agent:` keys override
-agent fields. Command-line options override both. Step counts are env steps unless a name says
-otherwise (`agent.warmup_steps` is SimbaV2's: transitions collected before the first update).
+`agent.name` names the backbone (`simbav2`, ...); the rest of `agent` is that backbone's config,
+validated by its own model from the registry. Presets belong to a backbone and set both parts at
+once (SimbaV2's `simbav2`: the paper's values; `cpu-small`: minutes on 2 CPU cores). `--config FILE`
+(JSON or YAML) overrides fields of the preset; nested `agent:` keys override agent fields.
+Command-line options override both. Step counts are env steps unless a name says otherwise
+(`agent.warmup_steps`: transitions collected before the first update).
 """
 
 from __future__ import annotations
@@ -11,16 +13,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny, field_validator
 
-from rcrl_backend.agents.config import PRESETS as AGENT_PRESETS
-from rcrl_backend.agents.config import AgentConfig
+from rcrl_backend import agents
+
+DEFAULT_AGENT = "simbav2"
 
 
 class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    agent: AgentConfig = Field(default_factory=AgentConfig)
+    agent: SerializeAsAny[agents.AgentConfig] = Field(
+        default_factory=lambda: agents.get(DEFAULT_AGENT).config())
     family: str | None = Field(None, description="conditioning family; None = baseline (alpha forced to 1)")
     explore_family: bool = Field(False, description="act under a family member sampled per episode")
     steps: int = Field(1_000_000, gt=0, description="total env steps")
@@ -33,27 +37,36 @@ class TrainConfig(BaseModel):
     normalize_reward: bool = True
     eval_every: int = Field(50_000, gt=0)
     eval_episodes: int = Field(10, gt=0)
+    eval_at_start: bool = Field(False, description="also evaluate the untrained policy (a curve's first point)")
     log_every: int = Field(5_000, gt=0)
     checkpoint_every: int = Field(50_000, gt=0)
     keep_checkpoints: int = Field(2, gt=0)
 
+    @field_validator("agent", mode="before")
+    @classmethod
+    def _backbone_config(cls, value):
+        """A mapping is validated by the config model of the backbone it names."""
+        if isinstance(value, agents.AgentConfig):
+            return value
+        if not isinstance(value, dict):
+            raise ValueError("agent: expected a mapping of agent fields")
+        name = value.get("name", DEFAULT_AGENT)
+        try:
+            backbone = agents.get(name)
+        except KeyError as err:
+            raise ValueError(err.args[0]) from None
+        return backbone.config(**{**value, "name": name})
 
-PRESETS: dict[str, dict] = {
-    "simbav2": {"agent": AGENT_PRESETS["simbav2"]},
-    "cpu-small": {
-        "agent": AGENT_PRESETS["cpu-small"],
-        "eval_every": 10_000,
-        "log_every": 1_000,
-        "checkpoint_every": 10_000,
-        "buffer_capacity": 200_000,
-    },
-}
+    @property
+    def backbone(self) -> agents.Agent:
+        return agents.get(self.agent.name)
 
 
-def _merge(base: dict, over: dict) -> dict:
+def merge(base: dict, over: dict) -> dict:
+    """Nested override: mappings merge key by key, anything else replaces."""
     out = dict(base)
     for key, value in over.items():
-        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        out[key] = merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
     return out
 
 
@@ -77,6 +90,14 @@ def read_file(path: Path) -> dict:
     return data
 
 
-def build(preset: str, overrides: dict | None = None) -> TrainConfig:
-    """Preset + overrides -> a validated config (KeyError: unknown preset; pydantic ValidationError)."""
-    return TrainConfig(**_merge(PRESETS[preset], overrides or {}))
+def presets(agent: str) -> dict[str, dict]:
+    """The backbone's presets, its default first (KeyError: unknown agent)."""
+    return agents.get(agent).presets
+
+
+def build(agent: str = DEFAULT_AGENT, preset: str | None = None, overrides: dict | None = None) -> TrainConfig:
+    """Backbone + preset + overrides -> a validated config (KeyError: unknown agent or preset;
+    pydantic ValidationError: a bad value). `preset=None` is the backbone's default."""
+    table = presets(agent)
+    base = table[preset if preset is not None else next(iter(table))]
+    return TrainConfig(**merge(merge(base, {"agent": {"name": agent}}), overrides or {}))

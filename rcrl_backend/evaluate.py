@@ -3,14 +3,21 @@
 The return of an episode under a reward psi is recomputed from the stored values of every env step
 (masked sum, see `rcrl_backend.replay`), so one rollout can be judged under the nominal reward or
 any family member; the env's own return and the per-term sums come along for the nominal check.
+`sweep` is the zero-shot steering evaluation of a finished run over a finite family.
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import jax
 import numpy as np
 
-from rcrl_backend.agents.simbav2 import act
+from rcrl_backend.envs import VecEnv
+from rcrl_backend.errors import UsageError
+from rcrl_backend.normalize import ObsNormalizer
+from rcrl_backend.run import EVAL_SEED, RunDir
 
 
 def masked_reward_np(compiled, psi: np.ndarray, stored: np.ndarray, n_valid: np.ndarray) -> np.ndarray:
@@ -20,8 +27,9 @@ def masked_reward_np(compiled, psi: np.ndarray, stored: np.ndarray, n_valid: np.
     return np.where(mask, rows, 0.0).sum(-1)
 
 
-def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) -> dict:
-    """Run one episode in every env of `env` (E envs); cond (E,) or (E, d); psi (E, p).
+def rollout(backbone, agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) -> dict:
+    """Run one episode in every env of `env` (E envs) with the deterministic policy of
+    `agent_state` (a state of `backbone`); cond (E,) or (E, d); psi (E, p).
 
     Returns per-episode arrays: `return` (under each env's psi), `env_return` (the env's own),
     `length` (env steps), and `terms` / `contributions` / `signals`: lists of per-episode sums.
@@ -35,7 +43,7 @@ def rollout(agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) 
            "terms": [{} for _ in range(n)], "contributions": [{} for _ in range(n)],
            "signals": [{} for _ in range(n)]}
     while not done.all():
-        action = np.asarray(act(agent_state, obs_norm(obs), cond, key, True))
+        action = np.asarray(backbone.act(agent_state, obs_norm(obs), cond, key, True))
         step = env.step(action)
         ret += np.where(done, 0.0, masked_reward_np(compiled, psi, step.stored, step.n_valid))
         for ep in step.episodes:
@@ -59,55 +67,34 @@ def summary(result: dict) -> dict:
     return rec
 
 
-def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_members: int = 33) -> int:
-    """`rewardlang eval`: zero-shot steering sweep over a finite family's members.
+def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = None,
+          max_members: int = 33) -> dict:
+    """Zero-shot steering sweep over a finite family's members; returns the table it writes.
 
     With the family the run was conditioned on, each member is evaluated under its own conditioning
     (steering by the reward alone); with any other finite family, or an unconditioned run, the agent
     acts under the nominal conditioning and each member only judges the same behaviour.
     Families with more than `max_members` rows are swept at that many evenly spaced rows (row 0,
-    the nominal, always included). Writes RUN/eval/sweep-<family>.{json,csv,png}, prints the table.
+    the nominal, always included). Writes RUN/eval/sweep-<family>.{json,csv,png} (or into `out`).
     """
-    import json
-    from pathlib import Path
-
-    from rich.console import Console
-    from rich.table import Table
-
-    from rcrl_backend import checkpoint
-    from rcrl_backend.envs import VecEnv
-    from rcrl_backend.normalize import ObsNormalizer
-    from rcrl_backend.train import EVAL_SEED, compile_run_spec, make_setup, read_run_files, use_compilation_cache
-
-    use_compilation_cache()
-    last = checkpoint.latest(Path(run_dir) / "checkpoints")
-    if last is None or not (Path(run_dir) / "config.json").exists():
-        raise error(f"{run_dir} is not a run directory with a checkpoint")
-    cfg, source, info = read_run_files(Path(run_dir))
-    try:
-        compiled = compile_run_spec(source, info)
-    except ValueError as err:
-        raise error(str(err)) from None
+    last = run.require_checkpoint()
+    cfg = run.config
+    setup = run.setup(cfg)  # a finetuned run: its nominal is the finetuning target
+    compiled = setup.compiled
     name = family or cfg.family
     finite = [f for f in compiled.families if compiled.family(f).members is not None]
     if name is None:
-        raise error(f"the run has no family; pass --family (finite families: {', '.join(finite) or 'none'})")
+        raise UsageError(f"the run has no family; pass --family (finite families: {', '.join(finite) or 'none'})")
     if name not in compiled.families:
-        raise error(f"the spec has no family '{name}' (families: {', '.join(compiled.families) or 'none'})")
+        raise UsageError(f"the spec has no family '{name}' (families: {', '.join(compiled.families) or 'none'})")
     fam = compiled.family(name)
     if fam.members is None:
-        raise error(f"family '{name}' is continuous; eval sweeps finite families ({', '.join(finite) or 'none'})")
-    retarget = info.get("retarget")  # a finetuned run: its nominal is the finetuning target
-    setup = make_setup(compiled, cfg, retarget and (np.asarray(retarget["psi"], np.float32), retarget["cond"]))
+        raise UsageError(f"family '{name}' is continuous; eval sweeps finite families "
+                         f"({', '.join(finite) or 'none'})")
     steered = name == cfg.family and setup.cond.kind == "embedding"
-    from rcrl_backend.agents.simbav2 import init_agent
-
-    obs_dim = int(np.prod(setup.binding.obs_shape))
-    action_dim = int(np.prod(setup.binding.action_shape))
-    template = init_agent(jax.random.key(0), obs_dim, action_dim, setup.cond, setup.cfg.agent)
-    agent, arrays, meta = checkpoint.load(last, template)
-    obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
-    obs_norm.load_state_dict({k[len("obs_norm/"):]: v for k, v in arrays.items() if k.startswith("obs_norm/")})
+    agent, parts, meta = run.load(setup, last)
+    obs_norm = ObsNormalizer(setup.spaces.obs_dim, cfg.normalize_obs)
+    obs_norm.load_state_dict(parts["obs_norm"])
 
     picked = np.unique(np.linspace(0, len(fam.members) - 1, min(max_members, len(fam.members))).round().astype(int))
     m = len(picked)
@@ -116,7 +103,7 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_memb
         np.asarray(setup.nominal_cond), (len(rows),) + np.shape(setup.nominal_cond)).copy()
     env = VecEnv(setup.binding, compiled, len(rows), cfg.seed + EVAL_SEED, setup.repeat, cfg.max_episode_steps)
     seeds = cfg.seed * 7919 + EVAL_SEED + np.tile(np.arange(episodes), m)
-    result = rollout(agent, env, compiled, obs_norm, cond, fam.members[rows], seeds)
+    result = rollout(setup.backbone, agent, env, compiled, obs_norm, cond, fam.members[rows], seeds)
 
     table = []
     for r in picked:
@@ -130,27 +117,18 @@ def run_eval(run_dir, *, family: str | None, episodes: int, out, error, max_memb
                 entry[f"{field[:-1]}_mean/{key}"] = float(np.mean(per_step))
         table.append(entry)
 
-    out = Path(out) if out else Path(run_dir) / "eval"
+    out = Path(out) if out else run.path / "eval"
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"sweep-{name}"
-    doc = {"run": str(run_dir), "checkpoint": last.name, "env_steps": meta["env_steps"], "family": name,
-           "conditioning": "member" if steered else "nominal", "episodes": episodes, "members": table}
+    doc = {"run": str(run.path), "checkpoint": last.name, "env_steps": meta["env_steps"], "family": name,
+           "conditioning": "member" if steered else "nominal", "episodes": episodes, "members": table,
+           "files": [str(stem.with_suffix(s)) for s in (".json", ".csv", ".png")]}
     stem.with_suffix(".json").write_text(json.dumps(doc, indent=2))
     keys = list(table[0])
     stem.with_suffix(".csv").write_text(
         "\n".join([",".join(keys)] + [",".join(json.dumps(e[k]) for k in keys) for e in table]) + "\n")
     _plot(table, stem.with_suffix(".png"), name, steered)
-
-    view = Table(title=f"{run_dir}: family '{name}', conditioning on "
-                       f"{'each member' if steered else 'the nominal'}, {episodes} episodes each")
-    for col in ("#", "member", "return", "std", "length"):
-        view.add_column(col, justify="right" if col != "member" else "left")
-    for e in table:
-        view.add_row(str(e["member"]), e["label"], f"{e['return']:.1f}", f"{e['return_std']:.1f}", f"{e['length']:.0f}")
-    console = Console()
-    console.print(view)
-    console.print(f"wrote {stem}.json, .csv, .png", markup=False, highlight=False)
-    return 0
+    return doc
 
 
 def _plot(table: list[dict], path, family: str, steered: bool) -> None:

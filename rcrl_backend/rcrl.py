@@ -13,6 +13,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -99,3 +100,16 @@ def make_relabel(compiled, family, cfg):
         return reward_of(psi, stored, mask) / scale, cond, is_nominal
 
     return relabel
+
+
+def member_rewards(compiled, members: np.ndarray):
+    """Jitted (stored (N, R, k), mask (N, R)) -> (M, N) agent-step rewards of every member, what
+    the per-member reward statistics are updated with at collection time."""
+    psi = jnp.asarray(members)[:, None, None, :]
+
+    @jax.jit
+    def rewards(stored, mask):
+        rows = compiled.reward(psi, stored[None])
+        return jnp.where(mask[None] > 0, rows, 0.0).sum(-1)
+
+    return rewards

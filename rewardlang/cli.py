@@ -90,7 +90,7 @@ def validate(
 # train / eval / finetune live in the backend; they are registered here, the only module above both.
 from rcrl_backend.cli import register as _register_backend_commands  # noqa: E402
 
-_register_backend_commands(app, _run, _existing, UsageError)
+_register_backend_commands(app, _run, _existing)
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import pytest
 
 import rewardlang
 from rcrl_backend import rcrl
-from rcrl_backend.agents.config import AgentConfig, heuristic_discount, preset
+from rcrl_backend.agents.simbav2 import SimbaV2Config, heuristic_discount, preset
 from rcrl_backend.agents.simbav2 import act, init_agent, is_finite, make_update
 from rcrl_backend.networks import SPHERE_KERNEL
 
@@ -105,7 +105,7 @@ def test_simbav2_preset_is_the_published_configuration():
     assert (cfg.lr_init, cfg.lr_end, cfg.batch_size, cfg.utd, cfg.alpha) == (1e-4, 5e-5, 256, None, 0.5)
     assert preset("simbav2-rcrl-split").update_batch_size == 512
     with pytest.raises(ValueError):
-        AgentConfig(nominal_batch=256)
+        SimbaV2Config(nominal_batch=256)
 
 
 def test_init_target_equals_critic_and_kernels_are_unit_norm(finite):

@@ -1,5 +1,6 @@
 """Checkpoints: exact round trip of a pytree with typed keys, atomic replacement, keep-last-k."""
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,3 +49,40 @@ def test_a_mismatched_template_is_refused(tmp_path):
     path = checkpoint.save(tmp_path, 1, _state(1.0), {}, {})
     with pytest.raises(ValueError, match="agent array"):
         checkpoint.load(path, {**_state(0.0), "w": jnp.zeros((4, 2))})
+
+
+@flax.struct.dataclass
+class _StateV1:
+    params: dict
+    opt: tuple
+    step: jax.Array
+
+
+@flax.struct.dataclass
+class _StateV2:  # the same state after a release that added a field
+    params: dict
+    opt: tuple
+    step: jax.Array
+    ema: dict
+
+
+def test_a_checkpoint_loads_after_a_field_is_added_to_the_agent_state(tmp_path):
+    """Leaves are stored by name, so the old ones are found again and the new field keeps the
+    initial value of the template it is loaded into."""
+    old = _StateV1({"w": jnp.arange(6.0).reshape(3, 2)}, (jnp.ones(4), jnp.asarray(3, jnp.int32)),
+                   jnp.asarray(42, jnp.int32))
+    path = checkpoint.save(tmp_path, 5, old, {}, {})
+    template = _StateV2({"w": jnp.zeros((3, 2))}, (jnp.zeros(4), jnp.asarray(0, jnp.int32)),
+                        jnp.asarray(0, jnp.int32), {"w": jnp.full((3, 2), 0.5)})
+    restored, _, meta = checkpoint.load(path, template)
+    np.testing.assert_array_equal(restored.params["w"], old.params["w"])
+    np.testing.assert_array_equal(restored.opt[0], old.opt[0])
+    assert int(restored.step) == 42 and int(restored.opt[1]) == 3
+    np.testing.assert_array_equal(restored.ema["w"], template.ema["w"])
+    assert meta["initialized"] == ["ema/w"]
+
+
+def test_an_array_the_agent_has_no_place_for_is_refused(tmp_path):
+    path = checkpoint.save(tmp_path, 1, {**_state(1.0), "extra": jnp.zeros(2)}, {}, {})
+    with pytest.raises(ValueError, match="no place for: extra"):
+        checkpoint.load(path, _state(0.0))

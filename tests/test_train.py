@@ -248,13 +248,13 @@ def test_update_rewards_skip_the_padding_rows_of_a_cut_repeat():
     import jax.numpy as jnp
 
     from rcrl_backend import rcrl
-    from rcrl_backend.agents.config import AgentConfig
+    from rcrl_backend.agents.simbav2 import SimbaV2Config
     from rcrl_backend.replay import row_mask
 
     compiled = rewardlang.compile(rewardlang.load(HOPPER), seed=0)
     stored = np.random.default_rng(0).uniform(0.5, 1.5, (4, 2, compiled.stored.size)).astype(np.float32)
     n_valid = np.array([2, 1, 2, 1], np.uint8)
-    relabel = rcrl.make_relabel(compiled, None, AgentConfig())
+    relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
     reward, _, _ = relabel(jax.random.key(0), jnp.asarray(stored), jnp.ones(1), jnp.asarray(row_mask(n_valid, 2)))
     expected = masked_reward_np(compiled, compiled.nominal_psi, stored, n_valid)
     np.testing.assert_allclose(reward, expected, rtol=1e-5)

@@ -1,1 +1,6 @@
-"""Agents: SimbaV2 with reward conditioning (`simbav2`) and its configuration presets (`config`)."""
+"""Backbones behind one protocol (`protocol`), each registered once by its own module."""
+
+from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, get, names, register
+from rcrl_backend.agents import simbav2  # noqa: F401  (registers "simbav2")
+
+__all__ = ["Agent", "AgentConfig", "Spaces", "get", "names", "register"]

@@ -5,22 +5,103 @@ state, metrics = update(state, batch, reward_scale, key). One update does, in Si
 actor step against the current critic, a temperature step, a critic step whose target uses the new
 actor and temperature, then Polyak averaging of the target critic. Both networks' hyperspherical
 kernels are projected back onto the unit sphere after every optimizer step.
+
+`SimbaV2Config` is SimbaV2's published configuration (its repository's `configs/agent/simbaV2.yaml`,
+`configs/online_rl.yaml` and `configs/buffer/numpy_uniform.yaml`) plus the RCRL values of the paper's
+"SimbaV2+RCRL" table. Three values depend on the run and are filled by `resolve`: clipped double-Q
+(only for episodic envs), the discount (the episode-length heuristic) and the learning-rate decay
+horizon (the run's total number of updates).
 """
 
 from functools import partial
+from typing import Literal
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from pydantic import Field
 
 from rcrl_backend import distributional as dist
 from rcrl_backend import rcrl
-from rcrl_backend.agents.config import AgentConfig
+from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
 from rcrl_backend.networks import Actor, Critic, project_to_sphere
 
 LOG_2 = float(np.log(2.0))
+
+
+def heuristic_discount(effective_episode_length: float) -> float:
+    """SimbaV2's discount heuristic (from TD-MPC2); length = max episode steps / action repeat."""
+    horizon = effective_episode_length / 5.0
+    return max(min((horizon - 1.0) / horizon, 0.995), 0.95)
+
+
+class SimbaV2Config(AgentConfig):
+    """Everything the agent needs; frozen so it can be a static argument of jitted functions."""
+
+    name: Literal["simbav2"] = "simbav2"
+    actor_width: int = 128
+    actor_blocks: int = 1
+    critic_width: int = 512
+    critic_blocks: int = 2
+    c_shift: float = 3.0
+    num_atoms: int = 101
+    v_min: float = -5.0
+    v_max: float = 5.0
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+
+    lr_init: float = 1e-4
+    lr_end: float = 5e-5
+    lr_decay_steps: int | None = Field(None, description="total updates of the run (resolve)")
+    tau: float = 0.005
+    temp_init: float = 0.01
+    target_entropy_coef: float = -0.5
+    num_critics: Literal[1, 2] | None = Field(None, description="2 = clipped double-Q (resolve)")
+    discount: float | None = Field(None, description="None = heuristic (resolve)")
+    utd: int | None = Field(None, ge=1, description="updates per agent step; None = the action "
+                            "repeat, as SimbaV2 does (2 on dmc, 1 on gym) (resolve)")
+
+    @property
+    def resolved(self) -> bool:
+        return None not in (self.lr_decay_steps, self.num_critics, self.discount, self.utd)
+
+    def resolve(self, *, episodic: bool, action_repeat: int, max_episode_steps: int,
+                agent_steps: int) -> "SimbaV2Config":
+        """Fill the run-dependent values the user left unset; `agent_steps` counts the agent steps
+        that run updates (the learning rate decays over all their updates)."""
+        fill = lambda value, default: default if value is None else value  # noqa: E731
+        utd = fill(self.utd, action_repeat)
+        return self.model_copy(
+            update={
+                "utd": utd,
+                "num_critics": fill(self.num_critics, 2 if episodic else 1),
+                "discount": fill(self.discount, heuristic_discount(max_episode_steps / action_repeat)),
+                "lr_decay_steps": fill(self.lr_decay_steps, max(int(agent_steps * utd), 1)),
+            }
+        )
+
+    def rescheduled(self) -> "SimbaV2Config":
+        return self.model_copy(update={"lr_decay_steps": None})
+
+
+AGENT_PRESETS: dict[str, dict] = {
+    "simbav2": {},
+    "cpu-small": {"critic_width": 256, "critic_blocks": 1, "batch_size": 128, "warmup_steps": 1000},
+    "simbav2-rcrl-split": {"nominal_batch": 256, "conditioned_batch": 256},
+}
+PRESETS: dict[str, dict] = {  # whole-run presets: `simbav2` the paper's, `cpu-small` minutes on 2 cores
+    "simbav2": {"agent": AGENT_PRESETS["simbav2"]},
+    "cpu-small": {"agent": AGENT_PRESETS["cpu-small"], "eval_every": 10_000, "log_every": 1_000,
+                  "checkpoint_every": 10_000, "buffer_capacity": 200_000},
+    "simbav2-rcrl-split": {"agent": AGENT_PRESETS["simbav2-rcrl-split"]},
+}
+
+
+def preset(name: str, **overrides) -> SimbaV2Config:
+    """A named agent preset with optional field overrides; unknown names raise KeyError."""
+    return SimbaV2Config(**{**AGENT_PRESETS[name], **overrides})
 
 
 @flax.struct.dataclass
@@ -35,21 +116,21 @@ class AgentState:
     critic_opt: optax.OptState
     temp_opt: optax.OptState
     step: jax.Array
-    cfg: AgentConfig = flax.struct.field(pytree_node=False)
+    cfg: SimbaV2Config = flax.struct.field(pytree_node=False)
     cond: rcrl.Conditioning = flax.struct.field(pytree_node=False)
     action_dim: int = flax.struct.field(pytree_node=False)
 
 
-def _actor_net(cfg: AgentConfig, action_dim: int) -> Actor:
+def _actor_net(cfg: SimbaV2Config, action_dim: int) -> Actor:
     return Actor(cfg.actor_width, cfg.actor_blocks, action_dim, cfg.c_shift,
                  cfg.log_std_min, cfg.log_std_max)
 
 
-def _critic_net(cfg: AgentConfig) -> Critic:
+def _critic_net(cfg: SimbaV2Config) -> Critic:
     return Critic(cfg.critic_width, cfg.critic_blocks, cfg.num_atoms, cfg.c_shift)
 
 
-def _optimizer(cfg: AgentConfig) -> optax.GradientTransformation:
+def _optimizer(cfg: SimbaV2Config) -> optax.GradientTransformation:
     """Adam with SimbaV2's linear learning-rate decay over the whole run."""
     return optax.adam(optax.linear_schedule(cfg.lr_init, cfg.lr_end, cfg.lr_decay_steps))
 
@@ -65,11 +146,11 @@ def _init_params(net, key, input_dim: int):
 
 
 def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
-               cfg: AgentConfig) -> AgentState:
+               cfg: SimbaV2Config) -> AgentState:
     """Initial state. Critic members are initialized one at a time (a jitted init of a vmapped
     orthogonal ensemble hangs XLA on CPU); the target critic starts as an exact copy."""
     if not cfg.resolved:
-        raise ValueError("AgentConfig.resolve(...) must fill utd, num_critics, discount, lr_decay_steps")
+        raise ValueError("SimbaV2Config.resolve(...) must fill utd, num_critics, discount, lr_decay_steps")
     k_actor, k_critic, k_embed = jax.random.split(key, 3)
     actor = _init_params(_actor_net(cfg, action_dim), k_actor, obs_dim + cond.dim)
     members = [_init_params(_critic_net(cfg), k, obs_dim + action_dim + cond.dim)
@@ -191,7 +272,7 @@ def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond
     return new_state, metrics
 
 
-def make_update(compiled, family, cfg: AgentConfig, *, donate: bool = True):
+def make_update(compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
 
     batch: mapping with obs, next_obs (B, obs_dim) normalized float32, action (B, A) in [-1, 1],
@@ -213,3 +294,26 @@ def make_update(compiled, family, cfg: AgentConfig, *, donate: bool = True):
         return state, {**metrics, "nominal_fraction": jnp.mean(is_nominal)}
 
     return jax.jit(update, donate_argnums=(0,) if donate else ())
+
+
+@register("simbav2")
+class SimbaV2:
+    """The registered backbone: SimbaV2 with one reward statistic per family member."""
+
+    config = SimbaV2Config
+    presets = PRESETS
+    reward_statistics = "per_member"
+
+    def init(self, key, spaces: Spaces, cond: rcrl.Conditioning, cfg: SimbaV2Config) -> AgentState:
+        return init_agent(key, spaces.obs_dim, spaces.action_dim, cond, cfg)
+
+    def act(self, state: AgentState, obs, cond, key, deterministic: bool = False):
+        return act(state, obs, cond, key, deterministic)
+
+    def make_update(self, compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
+        return make_update(compiled, family, cfg, donate=donate)
+
+    def transfer(self, fresh: AgentState, trained: AgentState) -> AgentState:
+        """Actor, critic and target critic carry over; optimizers and temperature start fresh."""
+        return fresh.replace(actor=trained.actor, critic=trained.critic,
+                             target_critic=trained.target_critic)

@@ -1,0 +1,147 @@
+"""What a backbone provides, and the registry the rest of the backend reads.
+
+A backbone is one module under `agents/` that registers one object once (`@register("simbav2")`,
+like dm_control's `@SUITE.add`). Everything else (collection with stored values, replay,
+relabelling, reward normalization, the loop, checkpoints, evaluation) is shared and reads only this
+protocol, so nothing outside `agents/` names a specific backbone.
+
+The agent state is a pytree (a `flax.struct.dataclass`): checkpoints save it leaf by leaf under
+its key paths, `update` is jitted and pure. The shared loop reads the fields of `AgentConfig`;
+a backbone's config subclasses it with its own hyperparameters and a `name` literal, which is how
+a saved `config.json` finds its backbone again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Literal, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+@dataclass(frozen=True)
+class Spaces:
+    """The env's observation and action spaces as the agent sees them (actions in [-1, 1])."""
+
+    obs_shape: tuple[int, ...]
+    action_dim: int
+
+    @property
+    def obs_dim(self) -> int:
+        size = 1
+        for n in self.obs_shape:
+            size *= n
+        return size
+
+
+class AgentConfig(BaseModel):
+    """The hyperparameters the shared loop reads; frozen so it can be a static jit argument.
+
+    Batch layout: with `nominal_batch`/`conditioned_batch` an update batch is a fixed nominal part
+    followed by a conditioned part, otherwise `batch_size` transitions each nominal with
+    probability `alpha`.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    batch_size: int = 256
+    utd: int | None = Field(None, ge=1, description="updates per agent step; None = the action "
+                            "repeat (resolve)")
+    warmup_steps: int = Field(5000, description="transitions collected before the first update")
+    discount: float | None = Field(None, description="None = the backbone's default (resolve)")
+    g_max: float = Field(5.0, description="bound on normalized returns kept by reward normalization")
+
+    alpha: float = Field(0.5, ge=0.0, le=1.0, description="nominal probability per transition")
+    nominal_batch: int | None = None
+    conditioned_batch: int | None = None
+    embed_dim: int = Field(32, description="embedding width of a finite family's rows")
+    no_condition: bool = False
+
+    @model_validator(mode="after")
+    def _split_is_complete(self):
+        if (self.nominal_batch is None) != (self.conditioned_batch is None):
+            raise ValueError("nominal_batch and conditioned_batch are set together")
+        return self
+
+    @property
+    def split_batch(self) -> bool:
+        """True when the update batch is a fixed nominal part followed by a conditioned part."""
+        return self.nominal_batch is not None
+
+    @property
+    def update_batch_size(self) -> int:
+        """How many transitions the loop samples per update."""
+        if self.split_batch:
+            return self.nominal_batch + self.conditioned_batch
+        return self.batch_size
+
+    @property
+    def resolved(self) -> bool:
+        return None not in (self.utd, self.discount)
+
+    def resolve(self, *, episodic: bool, action_repeat: int, max_episode_steps: int,
+                agent_steps: int) -> "AgentConfig":
+        """Fill the run-dependent values the user left unset (here one update per agent step and
+        discount 0.99; backbones refine it); `agent_steps` counts the agent steps that update."""
+        fill = lambda value, default: default if value is None else value  # noqa: E731
+        return self.model_copy(update={"utd": fill(self.utd, 1), "discount": fill(self.discount, 0.99)})
+
+    def rescheduled(self) -> "AgentConfig":
+        """The config for a new run of another length (finetuning): schedules that were resolved
+        from the old run's length are cleared, so `resolve` fills them again."""
+        return self
+
+
+class Agent(Protocol):
+    """One backbone. `presets` map a name to overrides of the whole `TrainConfig` (agent fields
+    under "agent"); the first is the backbone's default. `reward_statistics` says which reward
+    scales the loop keeps: one per member of a finite family ("per_member"), the nominal's only
+    ("nominal"), or none (rewards used as they are)."""
+
+    name: ClassVar[str]
+    config: ClassVar[type[AgentConfig]]
+    presets: ClassVar[dict[str, dict]]
+    reward_statistics: ClassVar[Literal["per_member", "nominal", "none"]]
+
+    def init(self, key, spaces: Spaces, cond, cfg: AgentConfig) -> Any:
+        """The initial state pytree; `cond` is the `rcrl.Conditioning` of the run."""
+
+    def act(self, state, obs, cond, key, deterministic: bool = False):
+        """Actions in [-1, 1] for normalized observations (..., obs_dim); `cond` broadcasts."""
+
+    def make_update(self, compiled, family, cfg: AgentConfig, *, donate: bool = True) -> Callable:
+        """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: batch holds
+        obs, next_obs (B, obs_dim) normalized, action (B, A), terminated (B,), stored (B, R, k),
+        mask (B, R); reward_scale (M,) divisors indexed like the members."""
+
+    def transfer(self, fresh, trained) -> Any:
+        """Finetuning: `fresh` with the learned weights of `trained` (optimizers stay fresh)."""
+
+
+_REGISTRY: dict[str, Agent] = {}
+
+
+def register(name: str) -> Callable[[type], type]:
+    """Class decorator: register one instance of the class as backbone `name`."""
+
+    def add(cls: type) -> type:
+        if name in _REGISTRY:
+            raise ValueError(f"backbone '{name}' is registered twice")
+        cls.name = name
+        _REGISTRY[name] = cls()
+        return cls
+
+    return add
+
+
+def get(name: str) -> Agent:
+    """The registered backbone `name` (KeyError names the known ones)."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise KeyError(f"unknown agent '{name}' (agents: {', '.join(_REGISTRY)})") from None
+
+
+def names() -> list[str]:
+    return list(_REGISTRY)

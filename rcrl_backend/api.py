@@ -1,0 +1,203 @@
+"""The Python API: train a run, then evaluate, finetune or resume it, from a script or a notebook.
+
+    import rcrl_backend
+    run = rcrl_backend.train("specs/dmc/cheetah_run.rew", family="prc", preset="cpu-small",
+                             steps=5000, out="runs/quickstart", warmup_steps=1000)
+    run.evaluate(family="target_speed", episodes=2)
+    ft = run.finetune(reward="run_at(v=3)", steps=2000)
+
+These are the bodies of `rewardlang train / eval / finetune`. They raise typed errors
+(`rcrl_backend.errors`, `rewardlang.SpecError`) and touch no process-wide state: no signal handler,
+no JAX configuration. Pass a `threading.Event` as `stop` to end a run cleanly (with a checkpoint)
+from elsewhere; the command line sets one from its Ctrl-C handler.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+from pydantic import ValidationError
+
+from rcrl_backend import config as config_mod
+from rcrl_backend.config import TrainConfig
+from rcrl_backend.errors import UsageError
+from rcrl_backend.evaluate import sweep
+from rcrl_backend.loop import Trainer
+from rcrl_backend.metrics import MetricsWriter, read_jsonl
+from rcrl_backend.run import RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
+
+
+class Run:
+    """A run directory written by `train` or `finetune`, with what can be done to it."""
+
+    def __init__(self, path: Path | str):
+        self.dir = RunDir(Path(path))
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r})"
+
+    @property
+    def path(self) -> Path:
+        return self.dir.path
+
+    @property
+    def config(self) -> TrainConfig:
+        return self.dir.config
+
+    @property
+    def state(self) -> dict:
+        """The counters of the newest checkpoint: env_steps, agent_steps, updates, episodes, last_eval."""
+        import json
+
+        meta = json.loads((self.dir.require_checkpoint() / "meta.json").read_text())
+        return {k: meta[k] for k in ("env_steps", "agent_steps", "updates", "episodes", "last_eval")}
+
+    def metrics(self, kind: str | None = None) -> list[dict]:
+        """The records of `metrics.jsonl` (of one kind: "train", "episode" or "eval")."""
+        records = read_jsonl(self.path / "metrics.jsonl")
+        return [r for r in records if kind is None or r["kind"] == kind]
+
+    def evaluate(self, family: str | None = None, *, episodes: int = 10, members: int = 33,
+                 out: Path | str | None = None) -> dict:
+        """Zero-shot steering sweep over a finite family (default: the run's); see `evaluate.sweep`."""
+        return sweep(self.dir, family=family, episodes=episodes, out=out and Path(out), max_members=members)
+
+    def resume(self, steps: int | None = None, *, progress: bool = True,
+               stop: threading.Event | None = None) -> "Run":
+        """Continue from the newest checkpoint (to `steps` env steps in all, default the run's)."""
+        last = self.dir.latest()
+        if last is None or not (self.path / "config.json").exists():
+            raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")
+        cfg = self.config
+        if steps is not None:
+            cfg = cfg.model_copy(update={"steps": steps})
+        setup = self.dir.setup(cfg)
+        self.dir.write_config(setup.cfg)
+        _train_in(self.dir, setup, last, policy_warmup=self.dir.target_cond() is not None,
+                  progress=progress, stop=stop)
+        return self
+
+    def finetune(self, reward: str, steps: int, *, out: Path | str | None = None, seed: int | None = None,
+                 force: bool = False, progress: bool = True, stop: threading.Event | None = None) -> "Run":
+        """The paper's transfer protocol, into a new run directory (default RUN-ft-<reward>).
+
+        Actor and critic come from the run's newest checkpoint, the optimizer and the temperature
+        start fresh, the conditioning switches to the target reward (its row of the run's finite
+        family, when the family holds it), the target becomes the nominal reward, exploration
+        starts from the transferred policy, and the observation normalizer carries over.
+        """
+        last = self.dir.require_checkpoint()
+        cfg0 = self.config
+        compiled = self.dir.compiled()
+        target = switch_nominal(compiled, reward)
+        psi = target.nominal_psi
+        source_setup = make_setup(compiled, cfg0, self.dir.target_cond())
+        cond = 0
+        if source_setup.cond.kind == "vector":
+            raise UsageError("finetune switches the conditioning to a trained member: it needs a run trained "
+                             "on a finite family (or without conditioning)")
+        if source_setup.cond.kind == "embedding":
+            rows = np.flatnonzero(np.all(np.isclose(source_setup.family.members[1:], psi, atol=1e-6), axis=1))
+            cond = int(rows[0]) + 1 if len(rows) else 0
+        cfg = cfg0.model_copy(update={"steps": steps, "seed": cfg0.seed if seed is None else seed,
+                                      "agent": cfg0.agent.rescheduled()})
+        setup = make_setup(target, cfg, cond)
+        slug = "".join(c if c.isalnum() or c in "._-" else "_" for c in reward).strip("_")
+        run = RunDir(Path(out) if out else self.path.parent / f"{self.path.name}-ft-{slug}")
+        run.prepare(force)
+        run.write(setup.cfg, compiled, {"finetune_of": str(self.path), "reward": reward,
+                                        "retarget": {"psi": [float(x) for x in psi], "cond": cond}})
+
+        def transfer(trainer: Trainer) -> None:
+            trained, parts, _ = self.dir.load(source_setup, last)
+            trainer.agent = setup.backbone.transfer(trainer.agent, trained)
+            trainer.obs_norm.load_state_dict(parts["obs_norm"])
+
+        if progress:
+            where = f"row {cond} of family '{cfg0.family}'" if cond else "the nominal row"
+            _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
+                             highlight=False, soft_wrap=True)
+        _train_in(run, setup, None, init=transfer, policy_warmup=True, progress=progress, stop=stop)
+        return Run(run.path)
+
+
+def train(spec: Path | str, *, family: str | None = None, agent: str | None = None,
+          preset: str | None = None, steps: int | None = None, seed: int | None = None,
+          out: Path | str | None = None, config: Path | str | dict | None = None, resume: bool = False,
+          force: bool = False, progress: bool = True, stop: threading.Event | None = None,
+          **overrides) -> Run:
+    """Train on a spec's env and nominal reward, conditioned on `family` (None: the baseline).
+
+    `agent` names the backbone (default simbav2), `preset` one of its presets (default its
+    first); `config` is a JSON/YAML file or a mapping of overrides; `overrides` set `TrainConfig`
+    fields (`eval_every=1000`) or, for any other name, fields of the agent's config
+    (`warmup_steps=200`). The run directory `out` (default runs/<spec>-<family>-s<seed>) must be
+    new or empty unless `force` (start over) or `resume` (continue its newest checkpoint).
+    """
+    spec = Path(spec)
+    if resume:
+        out = Path(out) if out else default_run_dir(spec, family, seed or 0)
+        return Run(out).resume(steps, progress=progress, stop=stop)
+    cfg = _config(agent, preset, config, {"family": family, "steps": steps, "seed": seed, **overrides})
+    compiled = load_compiled(spec, cfg.seed)
+    setup = make_setup(compiled, cfg)
+    run = RunDir(Path(out) if out else default_run_dir(spec, cfg.family, cfg.seed))
+    run.prepare(force)
+    run.write(setup.cfg, compiled)
+    _train_in(run, setup, None, progress=progress, stop=stop)
+    return Run(run.path)
+
+
+def _config(agent: str | None, preset: str | None, config, options: dict) -> TrainConfig:
+    """Preset < config file < options; every failure is a UsageError naming what to change."""
+    try:
+        file = config if isinstance(config, dict) else config_mod.read_file(Path(config)) if config else {}
+    except (OSError, ValueError) as err:
+        raise UsageError(f"bad configuration: {err}") from None
+    named = file.get("agent", {}).get("name") if isinstance(file.get("agent"), dict) else None
+    if agent is not None and named is not None and agent != named:
+        raise UsageError(f"the agent is '{agent}' but the configuration names '{named}'")
+    agent = agent or named or config_mod.DEFAULT_AGENT
+    try:
+        table = config_mod.presets(agent)
+    except KeyError as err:
+        raise UsageError(err.args[0]) from None
+    if preset is not None and preset not in table:
+        raise UsageError(f"unknown preset '{preset}' for agent '{agent}' (presets: {', '.join(table)})")
+    fields = set(TrainConfig.model_fields)
+    top = {k: v for k, v in options.items() if k in fields and v is not None}
+    agent_fields = {k: v for k, v in options.items() if k not in fields and v is not None}
+    over = config_mod.merge(file, top)
+    if agent_fields:
+        over = config_mod.merge(over, {"agent": agent_fields})
+    try:
+        return config_mod.build(agent, preset, over)
+    except (ValueError, ValidationError) as err:  # ValidationError is a ValueError; both read well
+        raise UsageError(f"bad configuration: {err}") from None
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def _train_in(run: RunDir, setup: Setup, resume_from: Path | None, init=None, policy_warmup: bool = False,
+              progress: bool = True, stop: threading.Event | None = None) -> Trainer:
+    """Build the trainer (restoring or initializing it), train, close the metrics files."""
+    trainer = Trainer(setup, run, progress=progress, policy_warmup=policy_warmup)
+    if resume_from is not None:
+        trainer.restore(resume_from)
+    elif init is not None:
+        init(trainer)
+    if trainer.env_steps >= setup.cfg.steps:
+        raise UsageError(f"the run is already at {trainer.env_steps} env steps (--steps {setup.cfg.steps}); "
+                         f"pass a larger --steps to continue it")
+    writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume_from else None)
+    try:
+        trainer.run(writer, _console() if progress else None, stop)
+    finally:
+        writer.close()
+    return trainer

@@ -1,0 +1,288 @@
+"""The RCRL training loop (paper Algorithm 1) with evaluation, metrics and checkpoints.
+
+Per agent step: act on the normalized observation under the nominal reward (or, with
+`explore_family`, under a family member drawn per episode), step N envs with action repeat, store
+the transition with its stored values (R, k), update every member's reward-normalization statistics
+with that member's reward, and, once `agent.warmup_steps` transitions are in the buffer, run `utd`
+updates on uniform batches. Everything a run mutates lives in one `Trainer` and goes into every
+checkpoint, so a resumed run continues from the exact agent, optimizer, normalizer, replay and RNG
+state (the episodes in flight when it stopped are restarted).
+
+`Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
+parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was
+set: a checkpoint is saved first). It installs no signal handler: whoever wants Ctrl-C to stop a run
+cleanly sets the event from one (the command line does).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rcrl_backend import checkpoint, rcrl
+from rcrl_backend.envs import VecEnv
+from rcrl_backend.errors import Diverged, Interrupted
+from rcrl_backend.evaluate import rollout, summary
+from rcrl_backend.metrics import MetricsWriter
+from rcrl_backend.normalize import ObsNormalizer, RewardNormalizer
+from rcrl_backend.replay import ReplayBuffer, row_mask
+from rcrl_backend.run import EVAL_SEED, RunDir, Setup, sections
+
+
+def all_finite(tree) -> bool:
+    """Every floating-point leaf finite; checked on the host (no compile, ~ms for millions)."""
+    for leaf in jax.tree.leaves(tree):
+        if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            continue
+        value = np.asarray(leaf)
+        if value.dtype.kind == "f" and not np.isfinite(value).all():
+            return False
+    return True
+
+
+class Trainer:
+    """All mutable state of one run, with the loop that advances it."""
+
+    def __init__(self, setup: Setup, run_dir: RunDir, progress: bool = True, policy_warmup: bool = False):
+        s, cfg = setup, setup.cfg
+        self.setup, self.cfg, self.run_dir, self.show_progress = s, cfg, run_dir, progress
+        self.policy_warmup = policy_warmup  # finetuning explores with the transferred policy
+        self.backbone = s.backbone
+        obs_dim = s.spaces.obs_dim
+        self.action_dim = s.spaces.action_dim
+        self.env = VecEnv(s.binding, s.compiled, cfg.num_envs, cfg.seed, s.repeat, cfg.max_episode_steps)
+        self.eval_env = VecEnv(s.binding, s.compiled, cfg.eval_episodes, cfg.seed + EVAL_SEED, s.repeat,
+                               cfg.max_episode_steps)
+        self.replay = ReplayBuffer(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat, s.compiled.stored.size)
+        self.obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
+        self.reward_norm = RewardNormalizer(len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max,
+                                            cfg.normalize_reward)
+        self.rng = np.random.default_rng(cfg.seed)
+        key = jax.random.key(cfg.seed)
+        key, init_key = jax.random.split(key)
+        self.key = key
+        self.agent = s.init_agent(init_key)
+        self.update = self.backbone.make_update(s.compiled, s.family, cfg.agent)
+        self.member_rewards = rcrl.member_rewards(s.compiled, s.members)
+        self.act_cond = self._nominal_conds(cfg.num_envs)
+        self.env_steps = self.agent_steps = self.updates = self.episodes = 0
+        self.last_eval = float("nan")
+        self.obs = self.env.reset()
+        self._since_log: list[dict] = []
+        self._logged_at = -1
+        self._timers = dict.fromkeys(("env", "act", "replay", "normalize", "update", "eval", "checkpoint"), 0.0)
+
+    # -- state -----------------------------------------------------------------------------
+
+    def _nominal_conds(self, n: int) -> np.ndarray:
+        c = np.asarray(self.setup.nominal_cond)
+        return np.broadcast_to(c, (n,) + c.shape).copy()
+
+    def _next_key(self):
+        self.key, sub = jax.random.split(self.key)
+        return sub
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        arrays = {f"replay/{k}": v for k, v in self.replay.state_dict().items()}
+        arrays |= {f"obs_norm/{k}": v for k, v in self.obs_norm.state_dict().items()}
+        arrays |= {f"reward_norm/{k}": v for k, v in self.reward_norm.state_dict().items()}
+        arrays["key"] = np.asarray(jax.random.key_data(self.key))
+        arrays["act_cond"] = self.act_cond
+        return arrays
+
+    def meta(self) -> dict:
+        return {"env_steps": self.env_steps, "agent_steps": self.agent_steps, "updates": self.updates,
+                "episodes": self.episodes, "last_eval": self.last_eval,
+                "rng": self.rng.bit_generator.state}
+
+    def save(self) -> Path:
+        t = time.perf_counter()
+        if not all_finite(self.agent):
+            raise Diverged("non-finite parameters")
+        path = checkpoint.save(self.run_dir.checkpoints, self.env_steps, self.agent, self.state_arrays(),
+                               self.meta(), keep=self.cfg.keep_checkpoints)
+        self._timers["checkpoint"] += time.perf_counter() - t
+        return path
+
+    def restore(self, path: Path) -> None:
+        self.agent, arrays, meta = checkpoint.load(path, self.agent)
+        parts = sections(arrays)
+        self.replay.load_state_dict(parts["replay"])
+        self.obs_norm.load_state_dict(parts["obs_norm"])
+        self.reward_norm.load_state_dict(parts["reward_norm"])
+        self.reward_norm.ret[:] = 0.0  # the episodes in flight are restarted below
+        self.key = jax.random.wrap_key_data(parts[""]["key"])
+        self.act_cond = parts[""]["act_cond"]
+        self.env_steps, self.agent_steps = meta["env_steps"], meta["agent_steps"]
+        self.updates, self.episodes, self.last_eval = meta["updates"], meta["episodes"], meta["last_eval"]
+        self.rng.bit_generator.state = meta["rng"]
+        self.obs = self.env.reset(self.rng.integers(0, 2**31 - 1, size=self.cfg.num_envs))
+        if self.cfg.explore_family:
+            self._explore_conds(np.arange(self.cfg.num_envs))
+
+    # -- one agent step ----------------------------------------------------------------------
+
+    def _explore_conds(self, envs: np.ndarray) -> None:
+        _, cond = self.setup.family.sample(self._next_key(), len(envs))
+        self.act_cond[envs] = np.asarray(cond)
+
+    def collect(self, writer: MetricsWriter) -> None:
+        t0 = time.perf_counter()
+        self.obs_norm.update(self.obs)
+        if self.replay.size < self.cfg.agent.warmup_steps and not self.policy_warmup:
+            action = self.rng.uniform(-1.0, 1.0, (self.cfg.num_envs, self.action_dim))
+        else:
+            action = np.asarray(self.backbone.act(self.agent, self.obs_norm(self.obs), self.act_cond,
+                                                  self._next_key(), False))
+        t1 = time.perf_counter()
+        step = self.env.step(action)
+        t2 = time.perf_counter()
+        self.replay.add(self.obs, action, step.next_obs, step.terminated, step.stored, step.n_valid)
+        t3 = time.perf_counter()
+        rewards = np.asarray(self.member_rewards(step.stored, row_mask(step.n_valid, self.setup.repeat)),
+                             np.float64)
+        if not np.isfinite(rewards).all():
+            member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
+            raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
+        self.reward_norm.update(rewards, step.terminated | step.truncated)
+        t4 = time.perf_counter()
+        self.obs = step.obs
+        self.agent_steps += 1
+        self.env_steps += self.cfg.num_envs * self.setup.repeat
+        for ep in step.episodes:
+            self.episodes += 1
+            writer.write("episode", self.env_steps, {
+                "return": ep.reward, "length": ep.length, "env_index": ep.env_index,
+                **{f"term/{k}": v for k, v in ep.terms.items()},
+                **{f"contrib/{k}": v for k, v in ep.contributions.items()},
+                **{f"signal/{k}": v for k, v in ep.signals.items()}})
+        if self.cfg.explore_family and step.episodes:
+            self._explore_conds(np.array([ep.env_index for ep in step.episodes]))
+        for name, dt in (("act", t1 - t0), ("env", t2 - t1), ("replay", t3 - t2), ("normalize", t4 - t3)):
+            self._timers[name] += dt
+
+    def train_updates(self) -> None:
+        if self.replay.size < self.cfg.agent.warmup_steps:
+            return
+        t = time.perf_counter()
+        scale = jnp.asarray(self.reward_norm.scale())
+        for _ in range(self.cfg.agent.utd):
+            batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
+            batch["obs"] = self.obs_norm(batch["obs"])
+            batch["next_obs"] = self.obs_norm(batch["next_obs"])
+            self.agent, metrics = self.update(self.agent, batch, scale, self._next_key())
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
+            if bad:
+                raise Diverged(f"non-finite {', '.join(bad)}")
+            self._since_log.append(metrics)
+            self.updates += 1
+        self._timers["update"] += time.perf_counter() - t
+
+    def evaluate(self, writer: MetricsWriter) -> dict:
+        t = time.perf_counter()
+        n = self.cfg.eval_episodes
+        psi = np.broadcast_to(self.setup.members[0], (n, self.setup.members.shape[1]))
+        seeds = self.cfg.seed * 7919 + EVAL_SEED + np.arange(n)
+        result = rollout(self.backbone, self.agent, self.eval_env, self.setup.compiled, self.obs_norm,
+                         self._nominal_conds(n), psi, seeds)
+        record = summary(result)
+        self.last_eval = record["return"]
+        writer.write("eval", self.env_steps, record)
+        self._timers["eval"] += time.perf_counter() - t
+        return record
+
+    def log(self, writer: MetricsWriter) -> None:
+        """One `train` record: update statistics averaged since the last one, counters, rates."""
+        now, steps0, updates0 = time.perf_counter(), *self._log_mark[1:]
+        elapsed = max(now - self._log_mark[0], 1e-9)
+        self._log_mark = (now, self.env_steps, self.updates)
+        values = {}
+        if self._since_log:
+            values = {k: float(np.mean([m[k] for m in self._since_log])) for k in self._since_log[0]}
+        scale = self.reward_norm.scale()
+        values |= {"updates": self.updates, "episodes": self.episodes, "buffer_size": self.replay.size,
+                   "reward_scale/nominal": float(scale[0]), "reward_scale/mean": float(scale.mean())}
+        timers = dict(self._timers)
+        timers["env_other"] = timers.pop("env") - sum(self.env.timers.values())  # loop and bookkeeping
+        timers |= {"env_step": self.env.timers["env"], "store": self.env.timers["store"],
+                   "term_sums": self.env.timers["terms"]}
+        values |= {"perf/env_steps_per_s": (self.env_steps - steps0) / elapsed,
+                   "perf/updates_per_s": (self.updates - updates0) / elapsed,
+                   **{f"perf/frac_{k}": v / elapsed for k, v in timers.items()}}
+        writer.write("train", self.env_steps, values)
+        self._since_log = []
+        self._logged_at = self.env_steps
+        self._timers = dict.fromkeys(self._timers, 0.0)
+        self.env.timers = dict.fromkeys(self.env.timers, 0.0)
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def run(self, writer: MetricsWriter, console=None, stop: threading.Event | None = None) -> None:
+        """Train until `cfg.steps` env steps (see the module docstring for what it raises)."""
+        cfg = self.cfg
+        stop = stop or threading.Event()
+        start, steps0, updates0 = time.perf_counter(), self.env_steps, self.updates
+        self._log_mark = (start, steps0, updates0)
+        progress = _progress(console) if self.show_progress else None
+        task = progress.add_task("train", total=cfg.steps, completed=self.env_steps,
+                                 sps=0.0, ups=0.0, ev=_fmt(self.last_eval)) if progress else None
+        try:
+            if progress:
+                progress.start()
+            if cfg.eval_at_start and self.env_steps == 0:
+                self.evaluate(writer)
+            while self.env_steps < cfg.steps and not stop.is_set():
+                before = self.env_steps
+                self.collect(writer)
+                self.train_updates()
+                crossed = lambda every: self.env_steps // every > before // every  # noqa: E731
+                if crossed(cfg.eval_every):
+                    self.evaluate(writer)
+                if crossed(cfg.log_every):
+                    self.log(writer)
+                if crossed(cfg.checkpoint_every):
+                    self.save()
+                if progress:
+                    elapsed = max(time.perf_counter() - start, 1e-9)
+                    progress.update(task, completed=self.env_steps, sps=(self.env_steps - steps0) / elapsed,
+                                    ups=(self.updates - updates0) / elapsed, ev=_fmt(self.last_eval))
+            if stop.is_set():
+                path = self.save()
+                raise Interrupted(f"interrupted at env step {self.env_steps}; saved {path}; "
+                                  f"continue with --resume", path)
+            if self.env_steps % cfg.eval_every:
+                self.evaluate(writer)
+                if progress:
+                    progress.update(task, ev=_fmt(self.last_eval))
+            if self._logged_at != self.env_steps:
+                self.log(writer)
+            self.save()
+        except Diverged as err:
+            last = self.run_dir.latest()
+            kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+            raise Diverged(f"training diverged at env step {self.env_steps} ({err}); {kept}") from None
+        finally:
+            if progress:
+                progress.stop()
+
+
+def _progress(console):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(
+        TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("{task.fields[sps]:,.0f} env steps/s"), TextColumn("{task.fields[ups]:.1f} updates/s"),
+        TextColumn("last eval {task.fields[ev]}"), TimeRemainingColumn(),
+        console=console, transient=False, refresh_per_second=4,
+    )
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.1f}" if math.isfinite(value) else "-"

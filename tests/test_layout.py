@@ -1,0 +1,112 @@
+"""The package layout: no import cycle in either package, backbones only behind the registry, and
+the core `rewardlang` language never depends on the trainer (only the command line sits above both)."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("rewardlang", "rcrl_backend")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for pkg in PACKAGES:
+        for path in (ROOT / pkg).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def _imports(name: str, path: Path, known) -> set[str]:
+    """Every module of the two packages that `name` imports anywhere (function bodies included)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else []))
+            found |= {f"{base}.{alias.name}" if f"{base}.{alias.name}" in known else base for alias in node.names}
+    return {m for m in found if m in known and m != name}
+
+
+def _graph():
+    known = _modules()
+    return {name: _imports(name, path, known) for name, path in known.items()}
+
+
+def test_no_module_of_either_package_is_part_of_an_import_cycle():
+    graph = _graph()
+    cycles, state = [], {}
+
+    def visit(node, stack):
+        state[node] = "open"
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == "open":
+                cycles.append(stack[stack.index(nxt):] + [nxt])
+            elif nxt not in state:
+                visit(nxt, stack)
+        stack.pop()
+        state[node] = "done"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [])
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_only_the_agents_package_names_a_backbone():
+    from rcrl_backend import agents
+
+    backbones = {f"rcrl_backend.agents.{n}" for n in agents.names()}
+    users = {name: deps & backbones for name, deps in _graph().items()
+             if not name.startswith("rcrl_backend.agents")}
+    for script in ("learning.py", "train_throughput.py", "reward_throughput.py"):
+        tree = ast.parse((ROOT / "benchmarks" / script).read_text())
+        users[script] = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names} | {
+            n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        users[script] &= backbones
+    assert not {k: v for k, v in users.items() if v}
+
+
+def test_the_language_core_never_imports_the_trainer():
+    graph = _graph()
+    core = [n for n in graph if n.startswith("rewardlang") and n != "rewardlang.cli"]
+    assert not {n: d for n in core if (d := {m for m in graph[n] if m.startswith("rcrl_backend")})}
+    # and at run time: compiling a spec loads no module of the backend
+    code = ("import sys, rewardlang; rewardlang.compile(rewardlang.load('specs/dmc/cheetah_run.rew')); "
+            "print(sorted(m for m in sys.modules if m.startswith('rcrl_backend')))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_importing_the_backend_or_its_command_line_loads_no_jax():
+    code = "import sys, rcrl_backend, rcrl_backend.cli; print('jax' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_the_declared_dependencies_are_exactly_what_the_packages_import():
+    import importlib.metadata
+    import re
+    import tomllib
+
+    declared = {re.split(r"[\[<>=~! ]", d)[0].lower().replace("_", "-")
+                for d in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]}
+    imported = set()
+    for path in _modules().values():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                imported.add(node.module.split(".")[0])
+    third_party = imported - set(sys.stdlib_module_names) - set(PACKAGES)
+    dists = importlib.metadata.packages_distributions()
+    provides = {m: {d.lower().replace("_", "-") for d in dists[m]} for m in third_party}
+    assert not {m for m, ds in provides.items() if not ds & declared}, "imported but not declared"
+    assert not {d for d in declared if not any(d in ds for ds in provides.values())}, "declared, never imported"
