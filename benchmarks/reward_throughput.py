@@ -12,7 +12,9 @@ are random in each term's range. Transitions are processed in chunks so memory s
 Python loop is timed on a subsample and extrapolated per evaluation. Figures are ns per reward
 evaluation (one transition under one member) and ratios against the compiled JAX reward.
 `compiled.reward` evaluates every reward the spec compiles (hopper_hop has three, selected per
-psi); `compiled.reward_for(family.rewards)` only those the family's rows select.
+psi); the trainer's path, `rcrl_backend.rcrl.member_rewards` (what the loop calls at every step for
+the per-member statistics, built on `compiled.reward_for` of the rewards the run can select), only
+those the family's rows select, with the loop's (N, R, k) layout and row mask (R = 1 here).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import numpy as np
 import rewardlang
 
 ROOT = Path(__file__).resolve().parent.parent
-FAMILY = "compiled JAX reward_for(family.rewards)"
+FAMILY = "trainer path: rcrl.member_rewards (reward_for)"
 
 
 def stored_rows(compiled, n: int, rng) -> np.ndarray:
@@ -59,6 +61,23 @@ def jax_stats_fn(reward):
         for start in range(0, len(stored), chunk):
             a, b = stats(psi, jnp.asarray(stored[start:start + chunk]))
             s, ss = s + a, ss + b
+        return np.asarray(s), np.asarray(ss)
+
+    return run
+
+
+def trainer_stats_fn(compiled, family, members):
+    """The same statistics through the function the training loop calls at every step."""
+    from rcrl_backend import rcrl
+
+    rewards = rcrl.member_rewards(compiled, family, members)
+
+    def run(chunk_stored, chunk):
+        s = ss = 0.0
+        for start in range(0, len(chunk_stored), chunk):
+            rows = jnp.asarray(chunk_stored[start:start + chunk])[:, None, :]  # (n, R = 1, k)
+            r = rewards(rows, jnp.ones(rows.shape[:2], jnp.float32))  # (M, n)
+            s, ss = s + r.sum(1), ss + (r * r).sum(1)
         return np.asarray(s), np.asarray(ss)
 
     return run
@@ -133,12 +152,12 @@ def bench(spec_path, hand, loop, coef_slots, args, rng) -> dict:
     stored = stored_rows(compiled, args.transitions, rng)
     coefs = members[:, coef_slots].astype(np.float32)
     jax_stats = jax_stats_fn(compiled.reward)
-    jax_family = jax_stats_fn(compiled.reward_for(family.rewards))
+    trainer = trainer_stats_fn(compiled, family, members)
     tail = len(stored) % args.chunk
-    for fn in (jax_stats, jax_family):  # compile both chunk shapes outside the timing
-        fn(members, stored[: args.chunk], args.chunk)
-        if tail:
-            fn(members, stored[-tail:], args.chunk)
+    for part in (stored[: args.chunk], stored[-tail:] if tail else None):  # compile outside the timing
+        if part is not None:
+            jax_stats(members, part, args.chunk)
+            trainer(part, args.chunk)
 
     sub, sub_loop = stored[: args.twin_transitions], stored[: args.loop_transitions]
     evals = {"compiled JAX reward": len(stored), FAMILY: len(stored),
@@ -146,7 +165,7 @@ def bench(spec_path, hand, loop, coef_slots, args, rng) -> dict:
              "compiled NumPy twin (float64)": len(sub), "Python loop (reward wrapper)": len(sub_loop)}
     t, out = interleaved({
         "compiled JAX reward": lambda: jax_stats(members, stored, args.chunk),
-        FAMILY: lambda: jax_family(members, stored, args.chunk),
+        FAMILY: lambda: trainer(stored, args.chunk),
         "hand-vectorized NumPy": lambda: hand(coefs, stored, args.numpy_chunk),
         "compiled NumPy twin (float64)": lambda: numpy_twin_stats(compiled, members, sub,
                                                                   args.numpy_chunk),

@@ -9,6 +9,11 @@ An episode that ends inside a repeat leaves padding rows: copies of its last rea
 Autoreset happens in the same step: `next_obs` is the true final observation (what the buffer must
 keep), `obs` is already the first observation of the next episode (what the agent acts on next).
 Vectorized with a plain loop: MuJoCo steps take ~30 us, less than any inter-process copy.
+
+Episode e of env i starts from its own seed, a function of (seed, i, e) only, and the actions of
+the episode in flight are kept, so `state_dict` is a few counters and actions: `load_state_dict`
+resets each env with its episode's seed and replays those actions, which puts the simulator in
+exactly the state it was in (MuJoCo is deterministic). A resumed run continues bit for bit.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ class VecEnv:
                  max_episode_steps: int = 1000):
         signals = signal_exprs(compiled.spec)
         self.envs = [binding.make(signals, seed + i) for i in range(num_envs)]
+        self.seed = int(seed)
         self.compiled = compiled
         self.num_envs = num_envs
         self.repeat = int(action_repeat)
@@ -63,15 +69,41 @@ class VecEnv:
         self.high = np.asarray(binding.action_high, np.float64)
         self.obs = np.zeros((num_envs,) + tuple(binding.obs_shape), np.float32)
         self.elapsed = np.zeros(num_envs, np.int64)
+        self.episode = np.full(num_envs, -1, np.int64)  # index of the episode in flight per env
+        self.actions = np.zeros((num_envs, -(-self.max_episode_steps // self.repeat),
+                                 len(self.low)))  # of the episode in flight, as given to `step`
+        self.agent_steps = np.zeros(num_envs, np.int64)  # of the episode in flight
         self._sums: list[dict] = [{} for _ in range(num_envs)]
         self._rewards = np.zeros(num_envs)
         self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0}  # seconds: env step + extraction, store, term sums
 
+    def episode_seed(self, i: int, episode: int) -> int:
+        return int(np.random.SeedSequence([self.seed, i, episode]).generate_state(1)[0])
+
     def reset(self, seeds=None) -> np.ndarray:
-        """Start a new episode in every env; `seeds` (one per env) makes it reproducible."""
+        """Start a new episode in every env: from `seeds` (one per env), or else from the seed of
+        each env's next episode."""
         for i, env in enumerate(self.envs):
-            self.obs[i] = env.reset(None if seeds is None else int(seeds[i]))
+            if seeds is None:
+                self.episode[i] += 1
+            self.obs[i] = env.reset(self.episode_seed(i, self.episode[i]) if seeds is None else int(seeds[i]))
             self._start_episode(i)
+        return self.obs.copy()
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"episode": self.episode.copy(), "agent_steps": self.agent_steps.copy(),
+                "actions": self.actions.copy()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> np.ndarray:
+        """Put every env back into the episode in flight (see the module docstring); -> obs."""
+        if state["actions"].shape != self.actions.shape:
+            raise ValueError(f"env state holds actions {state['actions'].shape}, here {self.actions.shape}")
+        self.episode = np.asarray(state["episode"], np.int64).copy()
+        for i, env in enumerate(self.envs):
+            self.obs[i] = env.reset(self.episode_seed(i, self.episode[i]))
+            self._start_episode(i)
+            for action in state["actions"][i, : int(state["agent_steps"][i])]:
+                self._step_env(i, action, np.zeros((self.repeat, self.compiled.stored.size), np.float32))
         return self.obs.copy()
 
     def to_native(self, action: np.ndarray) -> np.ndarray:
@@ -81,7 +113,6 @@ class VecEnv:
 
     def step(self, action: np.ndarray) -> VecStep:
         n, R = self.num_envs, self.repeat
-        native = self.to_native(action)
         k = self.compiled.stored.size
         stored = np.zeros((n, R, k), np.float32)
         n_valid = np.zeros(n, np.uint8)
@@ -89,40 +120,50 @@ class VecEnv:
         terminated = np.zeros(n, bool)
         truncated = np.zeros(n, bool)
         next_obs = self.obs.copy()
-        for i, env in enumerate(self.envs):
-            for j in range(R):
-                t0 = time.perf_counter()
-                step = env.step(native[i])
-                t1 = time.perf_counter()
-                stored[i, j] = self.compiled.store(step.signals)
-                t2 = time.perf_counter()
-                self._accumulate(i, step.signals)
-                self.timers["env"] += t1 - t0
-                self.timers["store"] += t2 - t1
-                self.timers["terms"] += time.perf_counter() - t2
-                self.elapsed[i] += 1
-                reward[i] += step.reward
-                next_obs[i] = step.obs
-                n_valid[i] = j + 1
-                terminated[i] = bool(step.terminated)
-                truncated[i] = not terminated[i] and (
-                    bool(step.truncated) or self.elapsed[i] >= self.max_episode_steps
-                )
-                if terminated[i] or truncated[i]:
-                    stored[i, j + 1 :] = stored[i, j]
-                    break
-        self._rewards += reward
+        for i in range(n):
+            reward[i], n_valid[i], terminated[i], truncated[i] = self._step_env(i, action[i], stored[i])
+            next_obs[i] = self.obs[i]
         episodes = []
         obs = next_obs.copy()
         for i in np.flatnonzero(terminated | truncated):
             episodes.append(self._finish_episode(int(i)))
-            obs[i] = self.envs[i].reset(None)
+            self.episode[i] += 1
+            obs[i] = self.envs[i].reset(self.episode_seed(int(i), self.episode[i]))
             self._start_episode(int(i))
         self.obs = obs
         return VecStep(obs.copy(), next_obs, reward, terminated, truncated, stored, n_valid, episodes)
 
+    def _step_env(self, i: int, action: np.ndarray, stored: np.ndarray):
+        """One agent step of env i: up to R env steps, `stored` (R, k) filled in place; leaves the
+        true next observation in `self.obs[i]`. -> (reward, n_valid, terminated, truncated)."""
+        env, native = self.envs[i], self.to_native(action)
+        self.actions[i, self.agent_steps[i]] = action
+        self.agent_steps[i] += 1
+        reward, terminated, truncated = 0.0, False, False
+        for j in range(self.repeat):
+            t0 = time.perf_counter()
+            step = env.step(native)
+            t1 = time.perf_counter()
+            stored[j] = self.compiled.store(step.signals)
+            t2 = time.perf_counter()
+            self._accumulate(i, step.signals)
+            self.timers["env"] += t1 - t0
+            self.timers["store"] += t2 - t1
+            self.timers["terms"] += time.perf_counter() - t2
+            self.elapsed[i] += 1
+            reward += step.reward
+            self.obs[i] = step.obs
+            terminated = bool(step.terminated)
+            truncated = not terminated and (bool(step.truncated) or self.elapsed[i] >= self.max_episode_steps)
+            if terminated or truncated:
+                stored[j + 1 :] = stored[j]
+                break
+        self._rewards[i] += reward
+        return reward, j + 1, terminated, truncated
+
     def _start_episode(self, i: int) -> None:
         self.elapsed[i] = 0
+        self.agent_steps[i] = 0
         self._rewards[i] = 0.0
         self._sums[i] = {}
 

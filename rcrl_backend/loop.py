@@ -6,7 +6,8 @@ the transition with its stored values (R, k), update every member's reward-norma
 with that member's reward, and, once `agent.warmup_steps` transitions are in the buffer, run `utd`
 updates on uniform batches. Everything a run mutates lives in one `Trainer` and goes into every
 checkpoint, so a resumed run continues from the exact agent, optimizer, normalizer, replay and RNG
-state (the episodes in flight when it stopped are restarted).
+state, and its envs in the very state they were in (see `rcrl_backend.envs`): it continues bit
+for bit as if it had never stopped.
 
 `Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
 parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was
@@ -69,7 +70,7 @@ class Trainer:
         self.key = key
         self.agent = s.init_agent(init_key)
         self.update = self.backbone.make_update(s.compiled, s.family, cfg.agent)
-        self.member_rewards = rcrl.member_rewards(s.compiled, s.members)
+        self.member_rewards = rcrl.member_rewards(s.compiled, s.family, s.members)
         self.act_cond = self._nominal_conds(cfg.num_envs)
         self.env_steps = self.agent_steps = self.updates = self.episodes = 0
         self.last_eval = float("nan")
@@ -92,6 +93,7 @@ class Trainer:
         arrays = {f"replay/{k}": v for k, v in self.replay.state_dict().items()}
         arrays |= {f"obs_norm/{k}": v for k, v in self.obs_norm.state_dict().items()}
         arrays |= {f"reward_norm/{k}": v for k, v in self.reward_norm.state_dict().items()}
+        arrays |= {f"env/{k}": v for k, v in self.env.state_dict().items()}
         arrays["key"] = np.asarray(jax.random.key_data(self.key))
         arrays["act_cond"] = self.act_cond
         return arrays
@@ -99,7 +101,7 @@ class Trainer:
     def meta(self) -> dict:
         return {"env_steps": self.env_steps, "agent_steps": self.agent_steps, "updates": self.updates,
                 "episodes": self.episodes, "last_eval": self.last_eval,
-                "rng": self.rng.bit_generator.state}
+                "rng": self.rng.bit_generator.state, "since_log": self._since_log, "logged_at": self._logged_at}
 
     def save(self) -> Path:
         t = time.perf_counter()
@@ -116,15 +118,13 @@ class Trainer:
         self.replay.load_state_dict(parts["replay"])
         self.obs_norm.load_state_dict(parts["obs_norm"])
         self.reward_norm.load_state_dict(parts["reward_norm"])
-        self.reward_norm.ret[:] = 0.0  # the episodes in flight are restarted below
         self.key = jax.random.wrap_key_data(parts[""]["key"])
         self.act_cond = parts[""]["act_cond"]
         self.env_steps, self.agent_steps = meta["env_steps"], meta["agent_steps"]
         self.updates, self.episodes, self.last_eval = meta["updates"], meta["episodes"], meta["last_eval"]
         self.rng.bit_generator.state = meta["rng"]
-        self.obs = self.env.reset(self.rng.integers(0, 2**31 - 1, size=self.cfg.num_envs))
-        if self.cfg.explore_family:
-            self._explore_conds(np.arange(self.cfg.num_envs))
+        self._since_log, self._logged_at = meta["since_log"], meta["logged_at"]
+        self.obs = self.env.load_state_dict(parts["env"])
 
     # -- one agent step ----------------------------------------------------------------------
 

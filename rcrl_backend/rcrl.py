@@ -53,6 +53,19 @@ def features(cond: Conditioning, table, value, batch_shape) -> jax.Array | None:
     return jnp.broadcast_to(jnp.asarray(value, jnp.float32), tuple(batch_shape) + (cond.dim,))
 
 
+def selectable_rewards(compiled, family) -> tuple[str, ...]:
+    """The rewards a run's psi can select: its nominal's (switched by finetuning, maybe outside
+    the family) and those of the family's rows."""
+    nominal = compiled.analysis.rewards[int(compiled.nominal_psi[0])]  # slot 0: the reward selector
+    return tuple(dict.fromkeys((nominal, *(family.rewards if family is not None else ()))))
+
+
+def reward_function(compiled, family):
+    """`compiled.reward` evaluating only the `selectable_rewards`: equal on every psi the run uses,
+    and cheaper when the spec defines rewards the run never selects."""
+    return compiled.reward_for(selectable_rewards(compiled, family))
+
+
 def make_relabel(compiled, family, cfg):
     """Build `relabel(key, stored, reward_scale, mask=None) -> (reward, cond, is_nominal)`.
 
@@ -62,9 +75,10 @@ def make_relabel(compiled, family, cfg):
     step is the sum of the compiled reward over its real env steps, exact for any nonlinear reward.
     """
     nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
+    reward = reward_function(compiled, family)
 
     def reward_of(psi, stored, mask):
-        rows = compiled.reward(psi[..., None, :], stored)
+        rows = reward(psi[..., None, :], stored)
         return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)
 
     if not relabels(family, cfg):
@@ -102,14 +116,15 @@ def make_relabel(compiled, family, cfg):
     return relabel
 
 
-def member_rewards(compiled, members: np.ndarray):
+def member_rewards(compiled, family, members: np.ndarray):
     """Jitted (stored (N, R, k), mask (N, R)) -> (M, N) agent-step rewards of every member, what
     the per-member reward statistics are updated with at collection time."""
     psi = jnp.asarray(members)[:, None, None, :]
+    reward = reward_function(compiled, family)
 
     @jax.jit
     def rewards(stored, mask):
-        rows = compiled.reward(psi, stored[None])
+        rows = reward(psi, stored[None])
         return jnp.where(mask[None] > 0, rows, 0.0).sum(-1)
 
     return rewards

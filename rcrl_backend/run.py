@@ -24,7 +24,7 @@ from rcrl_backend.errors import UsageError
 
 EVAL_SEED = 1_000_003  # eval episodes start from fixed seeds: every evaluation sees the same starts
 RUN_FILES = ("metrics.jsonl", "train.csv", "episode.csv", "eval.csv", "config.json", "run.json", "spec.rew")
-RUN_DIRS = ("checkpoints", "tb")
+RUN_DIRS = ("checkpoints", "tb", "eval")
 
 
 @dataclass

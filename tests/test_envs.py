@@ -54,7 +54,7 @@ def _first_episode(compiled, seed):
     env = VecEnv(b, compiled, 1, seed=seed, action_repeat=3)
     reference = b.make({n: s.expr for n, s in compiled.spec.signals.items()}, seed)
     env.reset()
-    reference.reset()
+    reference.reset(env.episode_seed(0, 0))  # each episode starts from its own seed
     rng = np.random.default_rng(seed)
     while True:
         action = rng.uniform(-1, 1, (1, 3))
@@ -97,3 +97,28 @@ def test_episode_records_carry_per_term_sums(hopper):
     ep = episodes[0]
     assert set(ep.terms) == {"forward", "healthy", "control_cost"}
     assert abs(sum(ep.contributions.values()) - ep.reward) < 1e-4
+
+
+def test_an_env_restored_mid_episode_continues_exactly(hopper):
+    """What a checkpoint keeps of the envs (episode counters and the actions of the episodes in
+    flight) puts fresh envs into the same state: the same actions then give the same transitions,
+    across an episode end."""
+    b = bind(hopper.spec.env)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (40, 2, 3))
+    env = VecEnv(b, hopper, 2, seed=5, action_repeat=2)
+    env.reset()
+    for a in actions[:15]:
+        env.step(a)
+    state = {k: v.copy() for k, v in env.state_dict().items()}
+    assert state["episode"].max() >= 1 and state["agent_steps"].min() > 0  # ended once, mid-episode now
+    restored = VecEnv(b, hopper, 2, seed=5, action_repeat=2)
+    np.testing.assert_array_equal(restored.load_state_dict(state), env.obs)
+    ended = 0
+    for a in actions[15:]:
+        x, y = env.step(a), restored.step(a)
+        for field in ("obs", "next_obs", "stored", "n_valid", "terminated", "reward"):
+            np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
+        assert [e.reward for e in x.episodes] == [e.reward for e in y.episodes]
+        ended += len(x.episodes)
+    assert ended > 0

@@ -1,5 +1,5 @@
 """Real short training runs through the CLI: outputs, replayed rewards, per-member statistics,
-determinism, resume after SIGKILL, Ctrl-C, run-directory protection and bad input."""
+determinism, Ctrl-C, run-directory protection and bad input (resume after SIGKILL: test_run.py)."""
 
 import json
 import signal
@@ -194,26 +194,6 @@ def _wait_for_checkpoint(run: Path, proc, timeout=240.0):
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.2)
     raise AssertionError("no checkpoint appeared")
-
-
-def test_resume_after_sigkill_loses_at_most_one_interval(tmp_path):
-    cfg = _config(tmp_path, checkpoint_every=200, eval_every=10_000)
-    run = tmp_path / "run"
-    proc = subprocess.Popen(_cli("train", CHEETAH, "--family", "prc", "--preset", "cpu-small", "--config", cfg,
-                                 "--steps", 2000, "--out", run), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    _wait_for_checkpoint(run, proc)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    saved = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
-    steps_before = max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
-    assert steps_before - saved["env_steps"] <= 200 + 100  # one checkpoint interval (+ a log interval)
-    done = subprocess.run(_cli("train", CHEETAH, "--resume", "--out", run), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    records = read_jsonl(run / "metrics.jsonl")
-    train_steps = [r["step"] for r in records if r["kind"] == "train"]
-    assert train_steps == sorted(set(train_steps)) and train_steps[-1] == 2000
-    assert json.loads((run / "checkpoints" / "step_000000002000" / "meta.json").read_text())["env_steps"] == 2000
 
 
 def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
