@@ -102,7 +102,7 @@ def test_per_member_reward_statistics_match_a_replay_of_the_buffer(rcrl_run):
     np.testing.assert_allclose(norm.rms.var, state["reward_norm/rms_var"], rtol=1e-4)
     np.testing.assert_allclose(norm.ret_max, state["reward_norm/ret_max"], rtol=1e-5)
     scale = np.maximum(np.sqrt(norm.rms.var + 1e-8), norm.ret_max / cfg["agent"]["g_max"])
-    assert len(np.unique(np.round(scale, 6))) > 1000  # members really differ
+    assert len(np.unique(scale.astype(np.float32))) > 1000  # members really differ
 
 
 def test_same_seed_same_metrics(rcrl_run, tmp_path):
