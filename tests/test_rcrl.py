@@ -129,3 +129,22 @@ def test_padding_rows_of_a_cut_repeat_add_no_reward(compiled):
     relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
     reward, _, _ = relabel(jax.random.key(0), stored, jnp.array([1.0]), mask)
     np.testing.assert_allclose(reward, [3.4, 1.7, 1.7, 3.4], rtol=1e-6)
+
+
+def test_relabelling_evaluates_only_the_rewards_the_run_can_select():
+    """hopper_hop compiles three rewards; its prc rows select `hop` only, so the trainer's reward
+    function is `reward_for(("hop",))`, with the same values on those rows. A finetuning target
+    outside the family is selectable too."""
+    from rcrl_backend.run import switch_nominal
+
+    hop = rewardlang.compile(rewardlang.load("specs/dmc/hopper_hop.rew"), seed=0)
+    family = hop.family("prc")
+    assert rcrl.selectable_rewards(hop, family) == ("hop",)
+    assert rcrl.reward_function(hop, family) is hop.reward_for(("hop",))
+    assert rcrl.selectable_rewards(hop, hop.family("tasks")) == ("hop", "stand")
+    target = switch_nominal(hop, "stand_at(h=0.5)")
+    assert rcrl.selectable_rewards(target, family) == ("stand_at", "hop")
+    stored = np.abs(np.asarray(stored_batch(hop, 64, repeat=1)))
+    rows = family.members[np.arange(64) % len(family.members)][:, None, :]
+    np.testing.assert_allclose(rcrl.reward_function(hop, family)(jnp.asarray(rows), jnp.asarray(stored)),
+                               hop.reward_np(rows, stored), rtol=1e-5)

@@ -69,8 +69,22 @@ main()
 def trained(tmp_path_factory):
     """RCRL-PRC on cheetah-run, 300 env steps, trained in this process through the Python API."""
     out = tmp_path_factory.mktemp("ref") / "run"
-    return rcrl_backend.train(CHEETAH, family="prc", preset="cpu-small", steps=300, out=out, progress=False,
-                              **TINY)
+    before = _process_state()
+    run = rcrl_backend.train(CHEETAH, family="prc", preset="cpu-small", steps=300, out=out, progress=False,
+                             **TINY)
+    PROCESS_STATE.update(before=before, after=_process_state())
+    return run
+
+
+PROCESS_STATE = {}
+
+
+def _process_state():
+    return signal.getsignal(signal.SIGINT), jax.config.jax_compilation_cache_dir
+
+
+def test_training_from_python_leaves_signal_handlers_and_jax_settings_alone(trained):
+    assert PROCESS_STATE["after"] == PROCESS_STATE["before"]
 
 
 @pytest.fixture(scope="module")
