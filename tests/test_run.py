@@ -14,6 +14,9 @@ import numpy as np
 import pytest
 
 import rcrl_backend
+from rcrl_backend.cli import use_compilation_cache
+
+use_compilation_cache()  # as the command line does: the runs here reuse compiled updates
 
 CHEETAH = "specs/dmc/cheetah_run.rew"
 ROOT = Path(__file__).resolve().parent.parent
@@ -103,8 +106,9 @@ def test_a_killed_run_resumes_to_the_state_of_an_uninterrupted_one(uninterrupted
         while not (run / "checkpoints" / "latest").exists():
             assert proc.poll() is None
             time.sleep(0.05)
-        delay = np.random.default_rng().uniform(0.0, 1.0)
-        time.sleep(delay)
+        deadline = time.time() + np.random.default_rng().uniform(0.0, 2.0)
+        while time.time() < deadline and (run / "checkpoints" / "latest").read_text() < "step_000000000200":
+            time.sleep(0.01)  # a random moment, at the latest when the second checkpoint lands
         proc.send_signal(signal.SIGKILL)
     else:
         proc = subprocess.Popen([sys.executable, "-c", KILL_INSIDE_SAVE.replace("{n}", "2"), *map(str, args)],
