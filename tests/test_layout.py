@@ -110,3 +110,18 @@ def test_the_declared_dependencies_are_exactly_what_the_packages_import():
     provides = {m: {d.lower().replace("_", "-") for d in dists[m]} for m in third_party}
     assert not {m for m, ds in provides.items() if not ds & declared}, "imported but not declared"
     assert not {d for d in declared if not any(d in ds for ds in provides.values())}, "declared, never imported"
+
+
+def test_only_the_command_line_touches_process_wide_state():
+    """Signal handlers and JAX's global configuration are the command line's business: the library
+    (what `rcrl_backend.train` runs in a notebook) calls neither."""
+    offenders = []
+    for name, path in _modules().items():
+        if name in ("rcrl_backend.cli", "rewardlang.cli"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                target = ast.unparse(node.func)
+                if target in ("signal.signal", "jax.config.update") or target.endswith("config.update"):
+                    offenders.append(f"{name}: {target}")
+    assert not offenders

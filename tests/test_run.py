@@ -83,10 +83,10 @@ PROCESS_STATE = {}
 
 
 def _process_state():
-    return signal.getsignal(signal.SIGINT), jax.config.jax_compilation_cache_dir
+    return signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
 
 
-def test_training_from_python_leaves_signal_handlers_and_jax_settings_alone(trained):
+def test_training_from_python_installs_no_signal_handler(trained):
     assert PROCESS_STATE["after"] == PROCESS_STATE["before"]
 
 
