@@ -70,14 +70,15 @@ def trainer_stats_fn(compiled, family, members):
     """The same statistics through the function the training loop calls at every step."""
     from rcrl_backend import rcrl
 
-    rewards = rcrl.member_rewards(compiled, family, members)
+    rewards = rcrl.member_rewards(compiled, family, members)  # called as the loop calls it
+    reduce = jax.jit(lambda r: (r.sum(1), (r * r).sum(1)))  # the benchmark's own task, one pass
 
     def run(chunk_stored, chunk):
         s = ss = 0.0
         for start in range(0, len(chunk_stored), chunk):
             rows = jnp.asarray(chunk_stored[start:start + chunk])[:, None, :]  # (n, R = 1, k)
-            r = rewards(rows, jnp.ones(rows.shape[:2], jnp.float32))  # (M, n)
-            s, ss = s + r.sum(1), ss + (r * r).sum(1)
+            a, b = reduce(rewards(rows, jnp.ones(rows.shape[:2], jnp.float32)))  # (M, n) -> (M,)
+            s, ss = s + a, ss + b
         return np.asarray(s), np.asarray(ss)
 
     return run
