@@ -1,5 +1,5 @@
 """Real short training runs through the CLI: outputs, replayed rewards, per-member statistics,
-determinism, resume after SIGKILL, Ctrl-C, run-directory protection and bad input."""
+determinism, Ctrl-C, run-directory protection and bad input (resume after SIGKILL: test_run.py)."""
 
 import json
 import signal
@@ -102,7 +102,7 @@ def test_per_member_reward_statistics_match_a_replay_of_the_buffer(rcrl_run):
     np.testing.assert_allclose(norm.rms.var, state["reward_norm/rms_var"], rtol=1e-4)
     np.testing.assert_allclose(norm.ret_max, state["reward_norm/ret_max"], rtol=1e-5)
     scale = np.maximum(np.sqrt(norm.rms.var + 1e-8), norm.ret_max / cfg["agent"]["g_max"])
-    assert len(np.unique(np.round(scale, 6))) > 1000  # members really differ
+    assert len(np.unique(scale.astype(np.float32))) > 1000  # members really differ
 
 
 def test_same_seed_same_metrics(rcrl_run, tmp_path):
@@ -196,26 +196,6 @@ def _wait_for_checkpoint(run: Path, proc, timeout=240.0):
     raise AssertionError("no checkpoint appeared")
 
 
-def test_resume_after_sigkill_loses_at_most_one_interval(tmp_path):
-    cfg = _config(tmp_path, checkpoint_every=200, eval_every=10_000)
-    run = tmp_path / "run"
-    proc = subprocess.Popen(_cli("train", CHEETAH, "--family", "prc", "--preset", "cpu-small", "--config", cfg,
-                                 "--steps", 2000, "--out", run), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    _wait_for_checkpoint(run, proc)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    saved = json.loads((run / "checkpoints" / (run / "checkpoints" / "latest").read_text() / "meta.json").read_text())
-    steps_before = max(r["step"] for r in read_jsonl(run / "metrics.jsonl"))
-    assert steps_before - saved["env_steps"] <= 200 + 100  # one checkpoint interval (+ a log interval)
-    done = subprocess.run(_cli("train", CHEETAH, "--resume", "--out", run), capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    records = read_jsonl(run / "metrics.jsonl")
-    train_steps = [r["step"] for r in records if r["kind"] == "train"]
-    assert train_steps == sorted(set(train_steps)) and train_steps[-1] == 2000
-    assert json.loads((run / "checkpoints" / "step_000000002000" / "meta.json").read_text())["env_steps"] == 2000
-
-
 def test_ctrl_c_saves_and_exits_cleanly(tmp_path):
     cfg = _config(tmp_path, checkpoint_every=200)
     run = tmp_path / "run"
@@ -248,13 +228,13 @@ def test_update_rewards_skip_the_padding_rows_of_a_cut_repeat():
     import jax.numpy as jnp
 
     from rcrl_backend import rcrl
-    from rcrl_backend.agents.config import AgentConfig
+    from rcrl_backend.agents.simbav2 import SimbaV2Config
     from rcrl_backend.replay import row_mask
 
     compiled = rewardlang.compile(rewardlang.load(HOPPER), seed=0)
     stored = np.random.default_rng(0).uniform(0.5, 1.5, (4, 2, compiled.stored.size)).astype(np.float32)
     n_valid = np.array([2, 1, 2, 1], np.uint8)
-    relabel = rcrl.make_relabel(compiled, None, AgentConfig())
+    relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
     reward, _, _ = relabel(jax.random.key(0), jnp.asarray(stored), jnp.ones(1), jnp.asarray(row_mask(n_valid, 2)))
     expected = masked_reward_np(compiled, compiled.nominal_psi, stored, n_valid)
     np.testing.assert_allclose(reward, expected, rtol=1e-5)
