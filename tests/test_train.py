@@ -180,6 +180,9 @@ def test_eval_sweeps_a_family_and_finetune_retargets(rcrl_run, tmp_path):
     np.testing.assert_allclose(info["retarget"]["psi"], target)
     evals = [r for r in read_jsonl(tmp_path / "ft" / "metrics.jsonl") if r["kind"] == "eval"]
     assert evals and evals[-1]["return"] != evals[-1]["env_return"]  # judged under the target reward
+    contributions = lambda run: {k for r in read_jsonl(run / "metrics.jsonl") for k in r if k.startswith("contrib/")}  # noqa: E731
+    assert contributions(rcrl_run) == {"contrib/running"}  # prod(running ^ 1.0)
+    assert contributions(tmp_path / "ft") == set()  # run_at is a plain tolerance: no per-term split
 
 
 def _cli(*args) -> list[str]:
