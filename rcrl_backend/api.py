@@ -192,9 +192,11 @@ def _train_in(run: RunDir, setup: Setup, resume_from: Path | None, init=None, po
         trainer.restore(resume_from)
     elif init is not None:
         init(trainer)
-    if trainer.env_steps >= setup.cfg.steps:
-        raise UsageError(f"the run is already at {trainer.env_steps} env steps (--steps {setup.cfg.steps}); "
-                         f"pass a larger --steps to continue it")
+    if trainer.env_steps >= setup.cfg.steps:  # a finished run resumed: nothing to do, and that is fine
+        if progress:
+            _console().print(f"{run.path} is already at {trainer.env_steps} env steps (--steps "
+                             f"{setup.cfg.steps}); pass a larger --steps to continue it")
+        return trainer
     writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume_from else None)
     try:
         trainer.run(writer, _console() if progress else None, stop)

@@ -149,6 +149,9 @@ def test_existing_run_dir_is_protected_and_bad_input_is_a_usage_error(rcrl_run, 
     assert (rcrl_run / "metrics.jsonl").read_text() == before
     result = _train(CHEETAH, "--family", "nope", "--out", tmp_path / "x")
     assert result.exit_code == 2 and "prc" in result.output and not (tmp_path / "x").exists()
+    result = _train(CHEETAH, "--resume", "--out", rcrl_run)  # finished: nothing to do, not an error
+    assert result.exit_code == 0 and "already at 800 env steps" in result.output
+    assert (rcrl_run / "metrics.jsonl").read_text() == before
     result = _train(CHEETAH, "--resume", "--out", tmp_path / "missing")
     assert result.exit_code == 2 and "nothing to resume" in result.output
     result = _train(CHEETAH, "--preset", "huge", "--out", tmp_path / "y")
