@@ -21,6 +21,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -182,6 +183,16 @@ def test_a_perturbed_sum_of_a_thousand_slots_compiles():
                             "slots.rew")
     assert len(spec.rewards["r"].combination.slots) == 1000
     assert_compiles_and_runs(spec)
+
+
+def test_a_reward_that_reads_no_signal_has_one_value_per_transition():
+    spec = rewardlang.loads(HOPPER + "param k = 1 in [0.5, 2]\nreward r = sum(k * 2)\n"
+                            "family g = grid(r, k in [0.5, 2])\n", "constant.rew")
+    compiled = rewardlang.compile(spec)
+    stored = compiled.store({"h": np.zeros(5), "v": np.zeros(5)})
+    psi = compiled.family("g").members[:, None, :]  # (3, 1, p) against (5, k): (3, 5)
+    assert compiled.reward_np(psi, stored).shape == (3, 5)
+    assert compiled.reward(psi, stored).shape == (3, 5)
 
 
 # --- the CLI with bad paths and arguments -----------------------------------------------------

@@ -11,34 +11,41 @@ reward's proven interval; every row must be finite where that interval is.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
 ROLLOUT_STEPS = 64
 DRAWS = 16
-RTOL = 1e-5  # float32 against float64
+RTOL = 1e-5  # float32 against float64 rounded to float32 (beyond its range both are inf)
 
 
 def signal_values(spec, seed: int = 0) -> dict[str, np.ndarray]:
     """(T, ...) per signal: rollout values within what the env produces, declared ranges sampled."""
     rng = np.random.default_rng(seed)
-    if not spec.signals:
-        return {}
-    from rewardlang.bindings import bind
-    from rewardlang.bindings.rollout import random_rollout
-
-    binding = bind(spec.env)
-    env = binding.make({n: s.expr for n, s in spec.signals.items()}, seed=seed)
-    rollout = random_rollout(binding, env, ROLLOUT_STEPS, seed)
+    rolled = _rollout(spec.env.kind, spec.env.args, tuple((n, s.expr) for n, s in spec.signals.items()), seed)
     values = {}
     for name, sig in spec.signals.items():
-        rows = np.asarray(rollout.signals[name], dtype=np.float64)
+        rows = rolled[name]
         if sig.range is not None:
             lo, hi = (np.clip(b, -1e6, 1e6) for b in sig.range)
             rows = rng.uniform(lo, hi, size=rows.shape)
         values[name] = np.concatenate([rows, rng.permutation(rows)])
     return values
+
+
+@functools.lru_cache(maxsize=32)
+def _rollout(kind: str, args: tuple, signals: tuple, seed: int) -> dict[str, np.ndarray]:
+    """A random-action rollout of the env, once per env and set of signals (binding one is slow)."""
+    from rewardlang.bindings import bind
+    from rewardlang.bindings.rollout import random_rollout
+    from rewardlang.spec import EnvRef
+
+    binding = bind(EnvRef(kind, args, None))
+    env = binding.make(dict(signals), seed=seed)
+    rollout = random_rollout(binding, env, ROLLOUT_STEPS, seed)
+    return {name: np.asarray(rollout.signals[name], dtype=np.float64) for name, _ in signals}
 
 
 def psi_rows(compiled, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -66,12 +73,14 @@ def assert_runs(spec, compiled, seed: int = 0) -> None:
         return  # no env to read values from
     stored = compiled.store(signal_values(spec, seed)) if spec.signals else np.zeros((1, 0), np.float32)
     psi, perturbed = psi_rows(compiled, seed)
-    r_np = np.asarray(compiled.reward_np(psi[:, None, :], stored[None]), dtype=np.float64)
-    r_jax = np.asarray(compiled.reward(jnp.asarray(psi[:, None, :]), jnp.asarray(stored[None])),
-                       dtype=np.float64)
+    rows = np.broadcast_to(psi[:, None, :], (len(psi), len(stored), psi.shape[1]))  # one psi per transition
+    r_np = np.asarray(compiled.reward_np(rows, stored[None]), dtype=np.float64)
+    r_jax = np.asarray(compiled.reward(jnp.asarray(rows), jnp.asarray(stored[None])), dtype=np.float64)
     assert r_np.shape == r_jax.shape == (len(psi), len(stored)), (r_np.shape, r_jax.shape)
     scale = max(1.0, float(np.max(np.abs(r_np[np.isfinite(r_np)]), initial=0.0)))
-    np.testing.assert_allclose(r_jax, r_np, rtol=RTOL, atol=RTOL * scale, equal_nan=True,
+    with np.errstate(over="ignore"):
+        r_np32 = r_np.astype(np.float32)
+    np.testing.assert_allclose(r_jax, r_np32, rtol=RTOL, atol=RTOL * scale, equal_nan=True,
                                err_msg="the JAX reward differs from the NumPy twin")
     for row, scaled, values_np, values_jax in zip(psi, perturbed, r_np, r_jax):
         name = compiled.analysis.rewards[int(row[0])]
