@@ -158,6 +158,19 @@ def test_check_command_gives_the_documented_exit_code(path):
     assert report["ok"] is (result.exit_code == 0)
 
 
+RUNNABLE = [p for p in FILES if expectation(p).kind in ("ok", "warning")][::4]
+
+
+@pytest.mark.parametrize("path", RUNNABLE, ids=[f"{p.parent.name}/{p.stem}" for p in RUNNABLE])
+def test_validate_rolls_a_spec_that_checks(path):
+    """validate's exit code says whether the spec matches the env's reward (0 or 1), never a crash."""
+    result = CliRunner().invoke(app, ["validate", str(path), "--steps", "20", "--json"])
+    assert "Traceback" not in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
+    assert result.exit_code in (0, 1)
+    assert json.loads(result.stdout)["steps"] >= 20
+
+
 # --- generated specs too large to commit ------------------------------------------------------
 
 HOPPER = 'env dmc("hopper", "stand")\nsignal h = physics.height()\nsignal v = physics.speed()\n'
