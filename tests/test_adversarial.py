@@ -7,6 +7,7 @@ Every file under `tests/adversarial/<class>/` starts with a header the tests rea
     # expect: ok                                             checks without warnings (W201 aside) and runs
     # expect: checks                                         checks; compiling may only raise SpecError
     # expect: clean [line 3]                                 any outcome but a traceback (an error at line 3)
+    # expect: error line 2 unless Box2D is installed         ... and ok where that module can be imported
 
 "Runs" means: compiles, and its NumPy and JAX rewards agree, are finite where the proven interval
 is finite and stay inside it, on real env values and every family's psi (`adversarial/evaluate.py`).
@@ -16,6 +17,7 @@ diagnostic is the line it reports.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 from dataclasses import dataclass
@@ -34,7 +36,8 @@ CORPUS = Path(__file__).parent / "adversarial"
 FILES = sorted(CORPUS.glob("*/*.rew"))
 HEADER = re.compile(
     r'# expect: (?P<kind>ok|checks|clean|error|warning)(?: (?P<code>[EW]\d{3}))?(?: line (?P<line>\d+))?'
-    r'(?: col (?P<col>\d+))?(?: mentions "(?P<mentions>[^"]*)")?[ \t]*(?:\r\n|\r|\n)')
+    r'(?: col (?P<col>\d+))?(?: mentions "(?P<mentions>[^"]*)")?(?: unless (?P<unless>\w+) is installed)?'
+    r'[ \t]*(?:\r\n|\r|\n)')
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,8 @@ def expectation(path: Path) -> Expect:
     match = HEADER.match(path.read_bytes().decode("utf-8"))
     assert match, f"{path} has no '# expect: ...' header"
     g = match.groupdict()
+    if g["unless"] and importlib.util.find_spec(g["unless"]) is not None:
+        return Expect("ok", None, None, None, None)
     return Expect(g["kind"], g["code"], g["line"] and int(g["line"]), g["col"] and int(g["col"]), g["mentions"])
 
 
