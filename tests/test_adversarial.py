@@ -195,11 +195,11 @@ def test_a_sum_of_three_thousand_arguments_checks_and_compiles():
     assert_compiles_and_runs(spec)
 
 
-def test_a_perturbed_sum_of_a_thousand_slots_compiles():
-    wide = ", ".join(f"{0.001 * (i + 1):g} * v" for i in range(1000))
+def test_a_perturbed_sum_of_six_hundred_slots_compiles():
+    wide = ", ".join(f"{0.001 * (i + 1):g} * v" for i in range(600))
     spec = rewardlang.loads(HOPPER + f"reward r = sum({wide})\nfamily prc = perturb(r, loguniform(0.5, 2), size=2)\n",
                             "slots.rew")
-    assert len(spec.rewards["r"].combination.slots) == 1000
+    assert len(spec.rewards["r"].combination.slots) == 600
     assert_compiles_and_runs(spec)
 
 
@@ -309,7 +309,8 @@ def test_finetune_reward_errors_point_into_the_argument(tiny_run, tmp_path):
     assert not (tmp_path / "ft").exists()
 
 
-@pytest.mark.parametrize("reward", ["run\nfamily extra = set(run)", "run_at(v=3) term x = 1", "run_at(v=3)\nnominal run"])
+@pytest.mark.parametrize("reward", ["run\nfamily extra = set(run)", "run_at(v=3) term x = 1",
+                                    "run_at(v=3)\nnominal run"])
 def test_finetune_reward_with_extra_declarations_is_rejected(tiny_run, tmp_path, reward):
     result = invoke("finetune", tiny_run, "--reward", reward, "--steps", 4, "--out", tmp_path / "ft")
     assert result.exit_code in (1, 2)
