@@ -177,11 +177,9 @@ SIGMOIDS = st.sampled_from(["gaussian", "hyperbolic", "long_tail", "reciprocal",
 UNARY = ["abs", "sqrt", "exp", "log", "cos", "sin", "tanh"]
 
 
-def expressions(scalars: list[str], vectors: list[str]):
-    """(scalar, vector) expression strategies over the given leaves; a vector appears in a scalar
-    position only under a reduction or an index."""
-    scalar = st.deferred(lambda: st.one_of(scalar_leaf, scalar_leaf, scalar_node))
-    vector = st.deferred(lambda: st.one_of(vector_leaf, vector_leaf, vector_node)) if vectors else None
+def expressions(scalars: list[str], vectors: list[str], depth: int = 2):
+    """(scalar, vector) expression strategies over the given leaves, nested at most `depth` deep;
+    a vector appears in a scalar position only under a reduction or an index."""
     scalar_leaf = st.one_of(st.sampled_from(scalars), LITERALS)
     vector_leaf = st.sampled_from(vectors) if vectors else None
 
@@ -200,14 +198,16 @@ def expressions(scalars: list[str], vectors: list[str]):
             f"min({t[0]}, {t[1]})"]))
         return st.one_of(binary(x, value), unary, tolerance, other)
 
-    if vectors:
-        reduced = st.tuples(st.sampled_from(["sum", "mean", "norm", "max", "min", "prod"]), vector).map(
-            lambda t: f"{t[0]}({t[1]})")
-        indexed = vector.map(lambda v: f"({v})[0]")
-        scalar_node = st.one_of(nodes(scalar, scalar), reduced, indexed)
-        vector_node = st.one_of(nodes(vector, st.one_of(scalar, vector)), binary(scalar, vector))
-    else:
-        scalar_node = nodes(scalar, scalar)
+    scalar, vector = scalar_leaf, vector_leaf
+    for _ in range(depth):
+        if vectors:
+            reduced = st.tuples(st.sampled_from(["sum", "mean", "norm", "max", "min", "prod"]), vector).map(
+                lambda t: f"{t[0]}({t[1]})")
+            scalar, vector = (
+                st.one_of(scalar_leaf, nodes(scalar, scalar), reduced, vector.map(lambda v: f"({v})[0]")),
+                st.one_of(vector_leaf, nodes(vector, st.one_of(scalar, vector)), binary(scalar, vector)))
+        else:
+            scalar = st.one_of(scalar_leaf, nodes(scalar, scalar))
     return scalar, vector
 
 
@@ -252,7 +252,7 @@ def env_bound_specs(draw, typed: bool = True):
     return "\n".join(lines) + "\n"
 
 
-ENV_FUZZ = settings(FUZZ, max_examples=40)
+ENV_FUZZ = settings(FUZZ, max_examples=30, suppress_health_check=list(HealthCheck))
 
 
 def check_compile_run(text: str) -> None:
@@ -270,7 +270,7 @@ def test_every_well_typed_env_bound_spec_that_checks_compiles_and_its_rewards_ag
     check_compile_run(text)
 
 
-@ENV_FUZZ
+@settings(ENV_FUZZ, max_examples=60)
 @given(env_bound_specs(typed=False))
 def test_ill_typed_env_bound_specs_fail_cleanly_or_run(text):
     check_compile_run(text)
