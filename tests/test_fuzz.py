@@ -256,10 +256,11 @@ ENV_FUZZ = settings(FUZZ, max_examples=30, suppress_health_check=list(HealthChec
 
 
 def check_compile_run(text: str) -> None:
+    """A SpecError whose diagnostics render, or a spec that compiles and runs."""
     try:
         spec = loads(text, "fuzz.rew")
-    except SpecError as err:
-        assert err.diagnostics and all(render(d, text) for d in err.diagnostics)
+    except SpecError:
+        assert_clean(text)
         return
     assert_runs(spec, rewardlang.compile(spec))
 
