@@ -3,7 +3,8 @@ and to the checker's proven intervals.
 
 Signals come from a short random-action rollout of the spec's real env (each signal's rows shuffled
 on their own, so combinations the interval analysis allows but one trajectory would not show up
-too); a signal with a declared range is drawn uniformly from that range instead. psi comes from
+too); a signal with a declared range is drawn uniformly from what the analysis assumed of it
+instead (the declaration narrowed by what the env guarantees). psi comes from
 every family: all members of a finite one, draws from a continuous one, and the nominal. A
 perturbed member scales the reward's coefficients, so only the other rows must stay inside the
 reward's proven interval; every row must be finite where that interval is.
@@ -29,7 +30,7 @@ def signal_values(spec, seed: int = 0) -> dict[str, np.ndarray]:
     for name, sig in spec.signals.items():
         rows = rolled[name]
         if sig.range is not None:
-            lo, hi = (np.clip(b, -1e6, 1e6) for b in sig.range)
+            lo, hi = (np.clip(b, -1e6, 1e6) for b in sig.interval)
             rows = rng.uniform(lo, hi, size=rows.shape)
         values[name] = np.concatenate([rows, rng.permutation(rows)])
     return values
