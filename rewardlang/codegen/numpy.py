@@ -61,14 +61,27 @@ def _signal_function(name: str, nodes: list[tuple], signal_shape, epilogue_for,
     values = [body.value(n) for n in nodes]
     epilogue = epilogue_for(values, [shapes(n) for n in nodes], loaded)
     source = function(name, "signals", prologue, body, epilogue)
-    return _quiet(build(source, name, np, sx=SCALARS if single else None))
+    batch = functools.partial(_batch, signal_shape)
+    return _quiet(build(source, name, np, {"_batch": batch}, sx=SCALARS if single else None))
 
 
 def _batch_line(loaded: dict[str, str], signal_shape) -> str:
     if not loaded:
-        return "batch = ()"
+        return "batch = _batch(signals)"
     sig, var = next(iter(loaded.items()))
     return f"batch = {var}.shape[:{var}.ndim - {len(signal_shape(sig))}]"
+
+
+def _batch(signal_shape, signals) -> tuple:
+    """The leading dims of the signals given, for a function that reads none of them (a reward
+    of constants and params still has one value per transition)."""
+    for name, value in signals.items():
+        try:
+            own = signal_shape(name)
+        except KeyError:
+            continue  # not a signal of the spec
+        return np.shape(value)[:np.ndim(value) - len(own)]
+    return ()
 
 
 def store_function(nodes: list[tuple], signal_shape) -> callable:
