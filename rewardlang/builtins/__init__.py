@@ -44,6 +44,9 @@ class Builtin:
     unknown); a string or tuple argument has interval None.
     static(*floats) -> float: the value on NumPy float64 scalars, None where not meaningful.
     emit(site) -> str: the expression text (see `codegen.emit.Site`).
+    slope(intervals, slopes) -> interval: encloses the derivative with respect to one parameter,
+    given the arguments' intervals and their derivatives' enclosures; None where the built-in is
+    not continuous (the checker then cannot use monotonicity through it).
     """
 
     name: str
@@ -60,6 +63,7 @@ class Builtin:
     shaped_by: tuple[str, ...] | None = None
     ordered: tuple[str, str] | None = None  # static arguments that must satisfy lo <= hi
     chooses: bool = False  # the first argument picks between the next two (`where`)
+    slope: Callable | None = None
 
     @property
     def arity(self) -> int:
@@ -100,9 +104,27 @@ def _reduce_or_combine(shapes, broadcast):
     return () if len(shapes) == 1 else broadcast(shapes)
 
 
-def _elementwise(name: str, interval: Callable, static: Callable, doc: str, **kw) -> Builtin:
+def _elementwise(name: str, interval: Callable, static: Callable, doc: str,
+                 derivative: Callable, **kw) -> Builtin:
+    """`derivative(a)` encloses f'(x) for x in a (chain rule: times the argument's slope)."""
     return Builtin(name, ("x",), doc, _same, lambda ivs, sizes: interval(ivs[0]),
-                   lambda c: f"{c.lib}.{name}({c.val(0)})", static, **kw)
+                   lambda c: f"{c.lib}.{name}({c.val(0)})", static,
+                   slope=lambda ivs, ds: iv.mul(derivative(ivs[0]), ds[0]), **kw)
+
+
+def _sign(a: iv.Interval) -> iv.Interval:
+    """Encloses d|x|/dx for x in a (|x| is continuous, so a kink at 0 is harmless)."""
+    return (1.0, 1.0) if a[0] >= 0 else (-1.0, -1.0) if a[1] <= 0 else (-1.0, 1.0)
+
+
+def _hull_slope(ivs, ds):
+    """min, max, clip: continuous and piecewise one of their arguments."""
+    return iv.hull(*ds)
+
+
+def _product_slope(ivs, ds):
+    terms = [iv.product([d] + [a for j, a in enumerate(ivs) if j != i]) for i, d in enumerate(ds)]
+    return iv.sum_of(terms)
 
 
 def _reduction(name: str):
@@ -118,7 +140,8 @@ def _axes(shape: tuple) -> str:
 
 
 def _variadic(name: str, several: Callable[[list], iv.Interval], one: Callable, join: Callable,
-              static: Callable, doc: str, combine: Callable | None = None) -> Builtin:
+              static: Callable, doc: str, slope: Callable,
+              combine: Callable | None = None) -> Builtin:
     def interval(ivs, sizes):
         return one(ivs[0], sizes[0]) if len(ivs) == 1 else several(ivs)
 
@@ -128,7 +151,8 @@ def _variadic(name: str, several: Callable[[list], iv.Interval], one: Callable, 
         return combine(c) if combine else c.fold(c.vals, join(c))
 
     return Builtin(name, ("x",), doc, _reduce_or_combine, interval, emit,
-                   lambda *xs: functools.reduce(static, xs), variadic=True)
+                   lambda *xs: functools.reduce(static, xs), variadic=True,
+                   slope=lambda ivs, ds: ds[0] if len(ds) == 1 else slope(ivs, ds))
 
 
 def _infix(op: str):
@@ -195,42 +219,51 @@ _ENTRIES = (
         defaults={"bounds": (0.0, 0.0), "margin": 0.0, "sigmoid": DEFAULT_SIGMOID,
                   "value_at_margin": DEFAULT_VALUE_AT_MARGIN},
         shaped_by=("x",)),
-    _elementwise("abs", iv.magnitude, np.abs, "absolute value, elementwise"),
+    _elementwise("abs", iv.magnitude, np.abs, "absolute value, elementwise", _sign),
     _elementwise("sqrt", lambda a: iv.monotone(math.sqrt, (max(a[0], 0.0), max(a[1], 0.0))),
                  np.sqrt, "square root, elementwise; its argument must be >= 0",
+                 lambda a: iv.div((0.5, 0.5), iv.monotone(math.sqrt, (max(a[0], 0.0), max(a[1], 0.0)))),
                  domain=Domain("E501", lambda a: a[0] >= 0,
                                "sqrt of a value that can be negative (argument in {})",
                                "take abs(...) or clip(..., 0, inf) first")),
-    _elementwise("exp", lambda a: iv.monotone(math.exp, a), np.exp, "exponential, elementwise"),
+    _elementwise("exp", lambda a: iv.monotone(math.exp, a), np.exp, "exponential, elementwise",
+                 lambda a: iv.monotone(math.exp, a)),
     _elementwise("log", lambda a: iv.monotone(_log, a), np.log,
                  "natural logarithm, elementwise; its argument must be > 0",
+                 lambda a: iv.div((1.0, 1.0), a),
                  domain=Domain("E502", lambda a: a[0] > 0,
                                "log of a value that can be zero or negative (argument in {})",
                                "add a positive offset or clip it, e.g. log(clip(x, 1e-6, inf))")),
-    _elementwise("cos", lambda a: (-1.0, 1.0), np.cos, "cosine (radians), elementwise"),
-    _elementwise("sin", lambda a: (-1.0, 1.0), np.sin, "sine (radians), elementwise"),
+    _elementwise("cos", lambda a: (-1.0, 1.0), np.cos, "cosine (radians), elementwise",
+                 lambda a: (-1.0, 1.0)),
+    _elementwise("sin", lambda a: (-1.0, 1.0), np.sin, "sine (radians), elementwise",
+                 lambda a: (-1.0, 1.0)),
     _elementwise("tanh", lambda a: iv.monotone(math.tanh, a), np.tanh,
-                 "hyperbolic tangent, elementwise"),
+                 "hyperbolic tangent, elementwise", lambda a: (0.0, 1.0)),
     Builtin("mean", ("x",), "the mean of a vector's elements (a single value is its own mean)",
-            _scalar, lambda ivs, sizes: ivs[0], _reduction("mean"), lambda x: x),
+            _scalar, lambda ivs, sizes: ivs[0], _reduction("mean"), lambda x: x,
+            slope=lambda ivs, ds: ds[0]),
     Builtin("norm", ("x",), "the Euclidean norm of a vector (`abs` of a single value)",
-            _scalar, _norm_interval, _norm_emit, np.abs),
+            _scalar, _norm_interval, _norm_emit, np.abs,
+            slope=lambda ivs, ds: iv.mul(_sign(ivs[0]), ds[0])),
     Builtin("clip", ("x", "lo", "hi"), "x limited to [lo, hi], elementwise; lo <= hi",
             _broadcast, _clip_interval,
             lambda c: f"{c.lib}.minimum({c.lib}.maximum({c.vals[0]}, {c.vals[1]}), {c.vals[2]})",
-            lambda x, lo, hi: np.minimum(np.maximum(x, lo), hi), ordered=("lo", "hi")),
+            lambda x, lo, hi: np.minimum(np.maximum(x, lo), hi), ordered=("lo", "hi"),
+            slope=_hull_slope),
     Builtin("where", ("cond", "a", "b"), "a where cond is true (nonzero), else b, elementwise",
             _broadcast, lambda ivs, sizes: iv.hull(ivs[1], ivs[2]), _where_emit,
             lambda cond, a, b: a if cond != 0 else b, chooses=True),
     _variadic("sum", iv.sum_of, iv.scale_sum, _infix("+"), lambda a, b: a + b,
-              "one argument: the sum of its elements; several: their sum"),
+              "one argument: the sum of its elements; several: their sum",
+              lambda ivs, ds: iv.sum_of(ds)),
     _variadic("prod", iv.product, iv.product_of, _infix("*"), lambda a, b: a * b,
               "one argument: the product of its elements; several: their product",
-              combine=lambda c: c.product()),
+              _product_slope, combine=lambda c: c.product()),
     _variadic("min", _min_max(min), lambda a, n: a, _pairwise("minimum"), np.minimum,
-              "one argument: its smallest element; several: the elementwise minimum"),
+              "one argument: its smallest element; several: the elementwise minimum", _hull_slope),
     _variadic("max", _min_max(max), lambda a, n: a, _pairwise("maximum"), np.maximum,
-              "one argument: its largest element; several: the elementwise maximum"),
+              "one argument: its largest element; several: the elementwise maximum", _hull_slope),
 )
 
 BUILTINS: dict[str, Builtin] = {b.name: b for b in _ENTRIES}

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from rewardlang import ast
 from rewardlang.check.declarations import constant, inside, instance
-from rewardlang.check.intervals import fmt, range_hint
+from rewardlang.check.intervals import FLOAT32_MAX, fmt, range_hint
 from rewardlang.check.scope import Scope
 from rewardlang.check.static import NotStatic, evaluate
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error, warning
@@ -232,6 +232,7 @@ def _perturb(decl: ast.FamilyDecl, ctx: FamilyContext) -> PerturbFamily | None:
             )
         )
     _check_slots(decl, reward, ctx)
+    _check_scaled(reward, high, ctx)
     _require_bound(decl, reward, set(), ctx)
     return PerturbFamily(reward.name, kind, low, high, sigma, stratified is not None, size)
 
@@ -311,6 +312,21 @@ def _check_slots(decl, reward: RewardDef, ctx: FamilyContext) -> None:
                                f"family '{decl.name}' makes this exponent non-integer; keep the factor >= 0"),
                 )
             )
+
+
+def _check_scaled(reward: RewardDef, high: float, ctx: FamilyContext) -> None:
+    """A perturbed coefficient is a float32 psi slot: w * Delta must fit for every Delta up to
+    `high` (lognormal's support is unbounded; its draws are not bounded here)."""
+    if reward.combination is None or not math.isfinite(high):
+        return
+    for slot in reward.combination.slots:
+        top = abs(slot.coefficient) * high
+        if FLOAT32_MAX < top < math.inf or (top == math.inf and math.isfinite(slot.coefficient)):
+            what = "weight" if reward.combination.kind == "sum" else "exponent"
+            ctx.out.append(error(
+                "E504", f"the perturbed {what} {slot.coefficient:g} reaches {top:g} at Delta = "
+                f"{high:g}, which overflows float32", slot.span,
+                f"psi is float32 (largest about 3.4e38): rescale the {what}, or narrow the distribution"))
 
 
 # --- grid ------------------------------------------------------------------------------------

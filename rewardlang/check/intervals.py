@@ -19,9 +19,10 @@ from rewardlang.builtins import BUILTINS, CONSTANTS
 from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contains_zero, div,
                                           fmt, hull, int_power, is_point, mul, neg, product,
                                           real_power)
+from rewardlang.check.boxes import Unproven, counterexample
 from rewardlang.check.builtins import bind
-from rewardlang.check.static import (NotStatic, affine, binop, corners, evaluate, names_in,
-                                     nonfinite_error)
+from rewardlang.check.static import (NotStatic, binop, evaluate, names_in, nonfinite_error,
+                                     static_parts)
 from rewardlang.diagnostics import Diagnostic, error, warning
 
 __all__ = ["UNBOUNDED", "UNIT", "Interval", "IntervalChecker", "counterexample", "fmt", "hull"]
@@ -50,6 +51,8 @@ class IntervalChecker:
 
     def interval(self, e) -> Interval:
         if isinstance(e, ast.Number):
+            if FLOAT32_MAX < abs(e.value) < math.inf:
+                self.out.append(error("E504", f"{e.value:g} overflows float32", e.span, FLOAT32_HINT))
             return (e.value, e.value)
         if isinstance(e, ast.Name):
             if e.id in self.names:
@@ -64,14 +67,41 @@ class IntervalChecker:
                 spine.append(spine[-1].left)
             a = self.interval(spine[-1].left)
             for link in reversed(spine):
-                a = self.binop(link, a)
+                a = self.fits(link, self.binop(link, a))
             return a
         if isinstance(e, ast.Vector):
             return hull(*(self.interval(i) for i in e.items)) if e.items else (0.0, 0.0)
         if isinstance(e, ast.Index):
             return self.interval(e.value)
         if isinstance(e, ast.Call):
-            return self.call(e)
+            return self.fits(e, self.call(e))
+        return UNBOUNDED
+
+    def fits(self, e, a: Interval) -> Interval:
+        """`a`, the interval of `e`; an error where `e` is static (it reads params) and exceeds
+        float32 for some parameter value, although it stays finite: the reward computes it in
+        float32, where it is inf. Constants are `point`'s."""
+        ranges = self.shapes.ranges
+        if not (ranges and math.isfinite(a[0]) and math.isfinite(a[1])
+                and max(-a[0], a[1]) > FLOAT32_MAX and not is_point(a)):
+            return a
+        parts = static_parts(e)
+        if not parts or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
+            return a
+        try:
+            found = counterexample(parts, ranges, lambda *vs: not any(_overflows(v) for v in vs),
+                                   lambda I: all(max(-I(x)[0], I(x)[1]) <= FLOAT32_MAX for x in parts))
+        except NotStatic:
+            return a
+        if found is None:
+            return a
+        where = e
+        if isinstance(found, dict):
+            where = next(x for x in parts if _overflows(evaluate(x, found)))
+            message = f"this arithmetic reaches {evaluate(where, found):g}{at(found)}, which overflows float32"
+        else:
+            message = f"this arithmetic may overflow float32{at(found)}"
+        self.out.append(error("E504", message, where.span, FLOAT32_HINT))
         return UNBOUNDED
 
     def binop(self, e: ast.BinOp, a: Interval) -> Interval:
@@ -130,11 +160,16 @@ class IntervalChecker:
         return product([int_power(quiet.interval(f), k) for f, k in counts.items()])
 
     def point(self, e, operands: list[float], value: float) -> Interval:
-        """The exact value of arithmetic on known values; an error where it stops being a number."""
+        """The exact value of arithmetic on known values; an error where it stops being a number,
+        or where it overflows the float32 the reward is computed in."""
         if (math.isnan(value) and not any(math.isnan(o) for o in operands)) or (
                 math.isinf(value) and all(math.isfinite(o) for o in operands)):
             code, message, hint = nonfinite_error(e, value)
             self.out.append(error(code, message, e.span, hint))
+            return UNBOUNDED
+        if _overflows(value) and not any(_overflows(o) for o in operands):
+            self.out.append(error("E504", f"this arithmetic is {value:g}, which overflows float32",
+                                  e.span, FLOAT32_HINT))
             return UNBOUNDED
         return (value, value)
 
@@ -189,6 +224,7 @@ class IntervalChecker:
             d = builtin.domain
             self.out.append(error(d.code, d.message.format(fmt(ivs[0])), exprs[0].span,
                                   self.hint(exprs[0], d.hint)))
+            return UNBOUNDED  # one cause, one diagnostic: not also the nan or inf it computes
         if builtin.ordered is not None:
             self.ordered(e, builtin, bound)
         if builtin.static is not None and all(i is not None and is_point(i) for i in ivs) and all(
@@ -289,10 +325,18 @@ class _Sizes:
         return None if shape is None else math.prod(shape)
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_HINT = ("the reward is computed in float32, whose largest finite value is about 3.4e38: "
+                "rescale it, or write inf where an unbounded value is meant")
+
+
+def _overflows(v: float) -> bool:
+    """Finite, but beyond float32 (where it would be inf)."""
+    return FLOAT32_MAX < abs(v) < math.inf
+
+
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
-UNPROVEN = "somewhere"
 MAX_FACTORS = 16  # products longer than this are not searched for repeated factors
-MAX_BOXES = 256
 
 
 def exact(op: str, a: float, b: float) -> float:
@@ -308,43 +352,8 @@ def _constant(e) -> float | None:
         return None
 
 
-def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
-    """Where a condition on static expressions fails over the box of parameter ranges.
-
-    `holds(*values)` tests one point; `proven(interval_of)` tests a whole box, `interval_of(expr)`
-    giving an expression's interval over it. Corners are tried first; affine expressions take
-    their extremes there, so corners decide. Otherwise the box is split until every part is proven
-    or a failing midpoint is found. Returns None (holds everywhere), the failing parameter values,
-    or UNPROVEN (it may fail somewhere; no failing point was found). Raises NotStatic.
-    """
-    for point in corners(ranges, exprs):
-        if not holds(*(evaluate(x, point) for x in exprs)):
-            return point
-    params = {n for x in exprs for n in names_in(x) if n in ranges}
-    if all(affine(x, params) for x in exprs):
-        return None
-    boxes = [{n: ranges[n] for n in params}]
-    for _ in range(MAX_BOXES):
-        if not boxes:
-            return None
-        box = boxes.pop(0)
-        checker = IntervalChecker(box, _Scalars, [])
-        if proven(checker.interval):
-            continue
-        mid = {n: 0.5 * (lo + hi) for n, (lo, hi) in box.items()}
-        if not holds(*(evaluate(x, mid) for x in exprs)):
-            return mid
-        widest = max(box, key=lambda n: box[n][1] - box[n][0], default=None)
-        if widest is None or not box[widest][0] < mid[widest] < box[widest][1]:
-            return UNPROVEN
-        lo, hi = box[widest]
-        boxes += [box | {widest: (lo, mid[widest])}, box | {widest: (mid[widest], hi)}]
-    return UNPROVEN if boxes else None
-
-
 def at(found, exprs=()) -> str:
-    """' with p = 0.5' for failing parameter values; a note where none was found."""
-    if found == UNPROVEN:
-        params = sorted({n for x in exprs for n in names_in(x)} - set(CONSTANTS))
-        return f" for some value of {', '.join(params)} in its range" if params else ""
+    """' with p = 0.5' for failing parameter values; the region where no proof was found."""
+    if isinstance(found, Unproven):
+        return f" (it could not be proven otherwise for {found})"
     return (" with " + ", ".join(f"{k} = {v:g}" for k, v in found.items())) if found else ""

@@ -73,12 +73,13 @@ def _eval(e, values, found):
 
 def nonfinite_error(node, value: float, what: str = "this arithmetic"):
     """(code, message, hint) for arithmetic that made a value nan or infinite."""
-    if isinstance(node, ast.BinOp) and node.op in ("/", "^") and math.isinf(value) and (
-            node.op == "/" or _is_zero(node.left)):
+    if isinstance(node, ast.BinOp) and (node.op == "/" and _is_zero(node.right) or (
+            node.op in ("/", "^") and math.isinf(value) and (node.op == "/" or _is_zero(node.left)))):
         return "E505", f"{what} divides by zero", "a divisor (or the base of a negative power) must not be 0"
     if math.isnan(value):
         return "E504", f"{what} is undefined (nan)", "inf - inf, 0 * inf and inf / inf have no value"
-    return "E504", f"{what} overflows to {value:g}", "the largest float32 is about 3.4e38"
+    return "E504", f"{what} overflows to {value:g}", ("the reward is computed in float32, whose largest "
+                                                      "finite value is about 3.4e38")
 
 
 def _is_zero(e) -> bool:
@@ -134,6 +135,24 @@ def names_in(e) -> list[str]:
         elif isinstance(node, ast.Slice):
             stack.extend(p for p in (node.step, node.upper, node.lower) if p is not None)
     return found
+
+
+def static_parts(e) -> list:
+    """The arithmetic and calls inside an expression, innermost first (each before the node
+    that uses it)."""
+    out, stack = [], [(e, False)]
+    while stack:
+        node, done = stack.pop()
+        if not isinstance(node, (ast.UnaryOp, ast.BinOp, ast.Call)):
+            continue
+        if done:
+            out.append(node)
+            continue
+        stack.append((node, True))
+        kids = {ast.UnaryOp: lambda n: [n.operand], ast.BinOp: lambda n: [n.right, n.left],
+                ast.Call: lambda n: list(reversed(n.args))}[type(node)](node)
+        stack.extend((k, False) for k in kids)
+    return out
 
 
 def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, float]]:
