@@ -56,6 +56,14 @@ REJECTED = [
     ("term small = tolerance(a, margin=1)\nreward r = prod(small ^ 1.0)", "E302", 2, 17),
     ("term small = tolerance(a, margin=1)\nreward r = prod(speed ^ 2, small)", "E302", 2, 12),
     ("reward r = sum(a ^ 2)", "E302", 1, 16),
+    ("term t = speed * 1e39\nreward r = sum(t, a[0])", "E504", 1, 18),
+    ("term t = speed * (1e20 * 1e20)\nreward r = sum(t, a[0])", "E504", 1, 19),
+    ("term t = speed + exp(100)\nreward r = sum(t, a[0])", "E504", 1, 18),
+    ("reward r(k: real in [1, 10] = 1) = 1e38 * k * speed + a[0]", "E504", 1, 36),
+    ("reward r = sum(1e38 * speed, a[0])\nfamily f = perturb(r, loguniform(0.5, 4))", "E504", 1, 16),
+    ("term t = tolerance(speed, bounds=(1e39, inf))\nreward r = sum(t, a[0])", "E504", 1, 35),
+    ("reward r(k: real in [1, 10] = 1) = tolerance(speed, margin=1e38 * k) + a[0]", "E504", 1, 60),
+    ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
 ]
 
 
@@ -94,12 +102,44 @@ PASSING = [
     "reward r = sum(t, a[0])",
     "term t = (1 + speed * speed) * inf\nreward r = sum(a[0], t)",
     "param k = 3e38 in [0, 3.4e38]\nreward r = sum(k * a[0], speed)",
+    "reward r(v: real in [0, 12] = 3) = tolerance(speed, bounds=(v - 0.1 * v * v / 12, v), margin=1) + a[0]",
+    "reward r(p: real in [0, 1] = 0.5) = tolerance(speed, margin=p * p - p * p * p) + a[0]",
+    "reward r(p: real in [0, 1] = 0.5) = clip(speed, p * p, p) + a[0]",
+    "reward r(p: real in [0, 4] = 1) = clip(speed, sqrt(p), 1 + p / 2) + a[0]",
+    "reward r(k: real in [1, 3] = 1) = 1e38 * k * speed + a[0]",
+    "reward r = sum(1e38 * speed, a[0])\nfamily f = perturb(r, loguniform(0.5, 2))",
 ]
 
 
 @pytest.mark.parametrize("text", PASSING)
 def test_always_defined_spec_passes(text):
     assert not [d for d in diagnostics(text) if d.is_error]
+
+
+@pytest.mark.parametrize("call, code", [("log(0)", "E502"), ("log(-1)", "E502"), ("sqrt(-1)", "E501"),
+                                        ("(-1) ^ 0.5", "E503"), ("0 ^ -1", "E505"), ("1 / 0", "E505")])
+def test_an_undefined_constant_is_one_error(call, code):
+    assert [c for c, _, _ in found(f"term t = speed + {call}\nreward r = sum(t, a[0])")] == [code]
+
+
+def test_a_condition_no_proof_decides_is_an_error_naming_the_region():
+    text = ("reward r(p: real in [0, 10] = 1) = tolerance(speed, bounds=(sin(p) * sin(p) + cos(p) * cos(p)"
+            " - 1e-9, 1)) + a[0]")
+    (d,) = [d for d in diagnostics(text) if d.is_error]
+    assert d.code == "E306" and "could not be proven otherwise for p in [" in d.message
+
+
+def test_a_condition_is_tested_at_every_float32_value_it_cannot_prove():
+    """A failure at one float32 value, which no midpoint hits, is found by enumeration."""
+    from rewardlang import ast
+    from rewardlang.check.boxes import counterexample
+
+    target = float(np.float32(0.3))
+    p = ast.Name("p")
+    square = ast.BinOp("*", p, p)
+    found = counterexample([square], {"p": (0.0, 1.0)}, lambda v: v != target * target,
+                           lambda I: not I(square)[0] <= target * target <= I(square)[1])
+    assert found == {"p": target}
 
 
 @pytest.mark.parametrize("square", ["speed * speed", "0.5 * speed * speed", "speed * 2 * speed",

@@ -22,7 +22,7 @@ from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contai
 from rewardlang.check.boxes import Unproven, counterexample
 from rewardlang.check.builtins import bind
 from rewardlang.check.static import (NotStatic, binop, evaluate, names_in, nonfinite_error,
-                                     static_parts)
+                                     static_numbers, static_parts)
 from rewardlang.diagnostics import Diagnostic, error, warning
 
 __all__ = ["UNBOUNDED", "UNIT", "Interval", "IntervalChecker", "counterexample", "fmt", "hull"]
@@ -85,23 +85,10 @@ class IntervalChecker:
         if not (ranges and math.isfinite(a[0]) and math.isfinite(a[1])
                 and max(-a[0], a[1]) > FLOAT32_MAX and not is_point(a)):
             return a
-        parts = static_parts(e)
-        if not parts or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
-            return a
-        try:
-            found = counterexample(parts, ranges, lambda *vs: not any(_overflows(v) for v in vs),
-                                   lambda I: all(max(-I(x)[0], I(x)[1]) <= FLOAT32_MAX for x in parts))
-        except NotStatic:
-            return a
+        found = float32_overflow(e, ranges)
         if found is None:
             return a
-        where = e
-        if isinstance(found, dict):
-            where = next(x for x in parts if _overflows(evaluate(x, found)))
-            message = f"this arithmetic reaches {evaluate(where, found):g}{at(found)}, which overflows float32"
-        else:
-            message = f"this arithmetic may overflow float32{at(found)}"
-        self.out.append(error("E504", message, where.span, FLOAT32_HINT))
+        self.out.append(found)
         return UNBOUNDED
 
     def binop(self, e: ast.BinOp, a: Interval) -> Interval:
@@ -333,6 +320,29 @@ FLOAT32_HINT = ("the reward is computed in float32, whose largest finite value i
 def _overflows(v: float) -> bool:
     """Finite, but beyond float32 (where it would be inf)."""
     return FLOAT32_MAX < abs(v) < math.inf
+
+
+def float32_overflow(e, ranges: dict[str, Interval]) -> Diagnostic | None:
+    """E504 where a static expression, or a number or arithmetic inside it, is finite but beyond
+    float32 for some parameter value in the ranges (None where it fits, or is not static)."""
+    big = next((n for n in static_numbers(e) if _overflows(n.value)), None)
+    if big is not None:
+        return error("E504", f"{big.value:g} overflows float32", big.span, FLOAT32_HINT)
+    parts = static_parts(e)
+    if not parts or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
+        return None
+    try:
+        found = counterexample(parts, ranges, lambda *vs: not any(_overflows(v) for v in vs),
+                               lambda I: all(max(-I(x)[0], I(x)[1]) <= FLOAT32_MAX for x in parts))
+    except NotStatic:
+        return None
+    if found is None:
+        return None
+    if isinstance(found, dict):
+        where = next(x for x in parts if _overflows(evaluate(x, found)))
+        message = f"this arithmetic reaches {evaluate(where, found):g}{at(found)}, which overflows float32"
+        return error("E504", message, where.span, FLOAT32_HINT)
+    return error("E504", f"this arithmetic may overflow float32{at(found)}", e.span, FLOAT32_HINT)
 
 
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}

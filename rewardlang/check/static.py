@@ -155,6 +155,22 @@ def static_parts(e) -> list:
     return out
 
 
+def static_numbers(e) -> list:
+    """The number literals of an expression (not inside strings, tuples or vectors)."""
+    out, stack = [], [e]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.Number):
+            out.append(node)
+        elif isinstance(node, ast.UnaryOp):
+            stack.append(node.operand)
+        elif isinstance(node, ast.BinOp):
+            stack.extend((node.right, node.left))
+        elif isinstance(node, ast.Call):
+            stack.extend(reversed(node.args))
+    return out
+
+
 def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, float]]:
     """Every corner of the ranges of the parameters the expressions read (capped in number)."""
     names = []

@@ -1,7 +1,7 @@
 """Static checks of `tolerance(...)` calls, mirroring what dm_control's `tolerance` would reject
 at run time, and what would make it leave [0, 1] or return nan: bounds must be a `(lo, hi)` pair
 of numbers with lo <= hi, lo < inf and hi > -inf; margin a finite number >= 0; a known sigmoid; a
-value_at_margin that sigmoid accepts. Options may depend on parameters; each condition must hold
+value_at_margin that sigmoid accepts; each within float32, in which the reward computes. Options may depend on parameters; each condition must hold
 for every parameter value in the ranges (see `intervals.counterexample`), not only at the corners.
 """
 
@@ -11,7 +11,7 @@ import math
 
 from rewardlang import ast
 from rewardlang.builtins import SIGMOIDS
-from rewardlang.check.intervals import at, counterexample
+from rewardlang.check.intervals import at, counterexample, float32_overflow
 from rewardlang.check.static import NotStatic, evaluate, first_nonfinite, nonfinite_error
 from rewardlang.codegen.tolerance import ZERO_AT_MARGIN
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error
@@ -41,6 +41,9 @@ def check_tolerance(call: ast.Call, args: dict, ranges: dict[str, tuple[float, f
                     "use numbers, constants and params; signals and terms belong in the first argument",
                 )
             )
+    if out:
+        return out
+    out += [d for d in (float32_overflow(e, ranges) for e in exprs.values()) if d is not None]
     if out:
         return out
     gap = ast.BinOp("-", lo, hi, bounds.span)
