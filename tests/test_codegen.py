@@ -349,3 +349,12 @@ def test_a_vector_literal_of_thousands_of_items_compiles():
     values = _twins_agree(f"term v = [{items}]\nreward r = sum(v) + max(v)", n=8)
     h = np.random.default_rng(0).normal(0, 2, 8)
     np.testing.assert_allclose(values, h * sum(i % 9 for i in range(3000)) + np.maximum(8 * h, 0), rtol=1e-6)
+
+
+def test_terms_and_store_of_constants_keep_one_row_per_transition():
+    """A term of params only, and a spec that stores nothing, still have the signals' batch."""
+    spec = loads('env dmc("hopper", "stand")\nsignal h = physics.height()\nparam k = 1 in [0.5, 2]\n'
+                 "term c = 2 * k\nreward r = sum(k * 2)\nfamily g = grid(r, k in [0.5, 2])\n")
+    compiled = rewardlang.compile(spec)
+    assert compiled.store({"h": np.zeros((4, 5))}).shape == (4, 5, 0)
+    assert compiled.term_values({"h": np.zeros((4, 5))})["c"].shape == (4, 5)
