@@ -76,6 +76,12 @@ def nonfinite_error(node, value: float, what: str = "this arithmetic"):
     if isinstance(node, ast.BinOp) and (node.op == "/" and _is_zero(node.right) or (
             node.op in ("/", "^") and math.isinf(value) and (node.op == "/" or _is_zero(node.left)))):
         return "E505", f"{what} divides by zero", "a divisor (or the base of a negative power) must not be 0"
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in BUILTINS:
+        name, domain = node.func.id, BUILTINS[node.func.id].domain
+        if domain is not None and (math.isnan(value) or value == -math.inf):
+            return domain.code, f"{what} takes {name}() of a value outside its domain", domain.hint
+        if math.isnan(value):
+            return "E504", f"{what} is undefined (nan)", f"{name}() has no value at an infinite argument"
     if math.isnan(value):
         return "E504", f"{what} is undefined (nan)", "inf - inf, 0 * inf and inf / inf have no value"
     return "E504", f"{what} overflows to {value:g}", ("the reward is computed in float32, whose largest "
