@@ -64,6 +64,7 @@ REJECTED = [
     ("term t = tolerance(speed, bounds=(1e39, inf))\nreward r = sum(t, a[0])", "E504", 1, 35),
     ("reward r(k: real in [1, 10] = 1) = tolerance(speed, margin=1e38 * k) + a[0]", "E504", 1, 60),
     ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
+    ("reward r(q: real in [-1, 1] = 1) = tolerance(speed, margin=(0 / q) ^ 2) + a[0]", "E505", 1, 61),
 ]
 
 

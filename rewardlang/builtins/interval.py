@@ -50,7 +50,7 @@ def contains_zero(a: Interval) -> bool:
 
 def div(a: Interval, b: Interval) -> Interval:
     if contains_zero(b):
-        return (0.0, 0.0) if a == (0.0, 0.0) else UNBOUNDED
+        return UNBOUNDED  # even 0 / b: 0 / 0 is nan
     return mul(a, (1 / b[1], 1 / b[0]))
 
 

@@ -29,7 +29,7 @@ def constant(e, what: str, out: list[Diagnostic]) -> float | None:
         return None
     bad = first_nonfinite(e)
     if bad is not None:
-        code, message, hint = nonfinite_error(*bad, what)
+        code, message, hint = nonfinite_error(*bad, what=what)
         out.append(error(code, message, bad[0].span, hint))
         return None
     if math.isnan(value):

@@ -151,7 +151,7 @@ class IntervalChecker:
         or where it overflows the float32 the reward is computed in."""
         if (math.isnan(value) and not any(math.isnan(o) for o in operands)) or (
                 math.isinf(value) and all(math.isfinite(o) for o in operands)):
-            code, message, hint = nonfinite_error(e, value)
+            code, message, hint = nonfinite_error(e, value, operands)
             self.out.append(error(code, message, e.span, hint))
             return UNBOUNDED
         if _overflows(value) and not any(_overflows(o) for o in operands):

@@ -33,8 +33,8 @@ def evaluate(e, values: dict[str, float] | None = None) -> float:
 
 
 def first_nonfinite(e, values: dict[str, float] | None = None):
-    """(node, value) of the innermost sub-expression that turns finite operands into inf or nan
-    (or numbers into nan), or None; the value of `e` must be static."""
+    """(node, value, operands) of the innermost sub-expression that turns finite operands into
+    inf or nan (or numbers into nan), or None; the value of `e` must be static."""
     found = []
     with np.errstate(all="ignore"):
         _eval(e, values or {}, found)
@@ -71,9 +71,10 @@ def _eval(e, values, found):
     raise NotStatic(e)
 
 
-def nonfinite_error(node, value: float, what: str = "this arithmetic"):
-    """(code, message, hint) for arithmetic that made a value nan or infinite."""
-    if isinstance(node, ast.BinOp) and (node.op == "/" and _is_zero(node.right) or (
+def nonfinite_error(node, value: float, operands=(), what: str = "this arithmetic"):
+    """(code, message, hint) for arithmetic on `operands` that made a value nan or infinite."""
+    divisor = operands[1] if len(operands) == 2 else None
+    if isinstance(node, ast.BinOp) and (node.op == "/" and (divisor == 0 or _is_zero(node.right)) or (
             node.op in ("/", "^") and math.isinf(value) and (node.op == "/" or _is_zero(node.left)))):
         return "E505", f"{what} divides by zero", "a divisor (or the base of a negative power) must not be 0"
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in BUILTINS:
@@ -99,9 +100,9 @@ def _note(node, operands, value, found):
     """Record the first place where the arithmetic itself makes a value non-finite."""
     if found is not None and not found and not math.isfinite(value):
         if math.isnan(value) and not any(math.isnan(o) for o in operands):
-            found.append((node, float(value)))
+            found.append((node, float(value), [float(o) for o in operands]))
         elif math.isinf(value) and all(math.isfinite(o) for o in operands):
-            found.append((node, float(value)))
+            found.append((node, float(value), [float(o) for o in operands]))
     return value
 
 

@@ -91,7 +91,7 @@ def _undefined(where, found, exprs) -> Diagnostic | None:
     for e in exprs:
         bad = first_nonfinite(e, found)
         if bad is not None:
-            code, message, hint = nonfinite_error(*bad, "this tolerance option")
+            code, message, hint = nonfinite_error(*bad, what="this tolerance option")
             return error(code, message + at(found), bad[0].span, hint)
     return None
 
