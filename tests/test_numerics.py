@@ -65,6 +65,7 @@ REJECTED = [
     ("reward r(k: real in [1, 10] = 1) = tolerance(speed, margin=1e38 * k) + a[0]", "E504", 1, 60),
     ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
     ("reward r(q: real in [-1, 1] = 1) = tolerance(speed, margin=(0 / q) ^ 2) + a[0]", "E505", 1, 61),
+    ("reward r(k: real in [0, 2] = 1) = sqrt(k - k * k) + a[0]", "E501", 1, 40),
 ]
 
 
@@ -109,6 +110,7 @@ PASSING = [
     "reward r(p: real in [0, 4] = 1) = clip(speed, sqrt(p), 1 + p / 2) + a[0]",
     "reward r(k: real in [1, 3] = 1) = 1e38 * k * speed + a[0]",
     "reward r = sum(1e38 * speed, a[0])\nfamily f = perturb(r, loguniform(0.5, 2))",
+    "reward r(k: real in [0, 1] = 1) = log(k * k + 1 - k) + sqrt(k - k * k) + (k - k * k) ^ 0.5 + a[0]",
 ]
 
 

@@ -172,11 +172,12 @@ class IntervalChecker:
             if contains_zero(base):
                 self.negative_power_warning(e, base)
             return div((1.0, 1.0), int_power(base, int(-n)))
-        if base[0] < 0:
+        found = self.over_params(e.left, lambda a: a[0] >= 0) if base[0] < 0 else None
+        if found is not None:
             self.out.append(
                 error(
                     "E503",
-                    f"non-integer power of a value that can be negative (base in {fmt(base)})",
+                    f"non-integer power of a value that can be negative (base in {fmt(base)}){at(found)}",
                     e.left.span,
                     self.hint(e.left, "take abs(...) or clip(...) of the base first"),
                 )
@@ -184,7 +185,18 @@ class IntervalChecker:
             return UNBOUNDED
         if expo[0] < 0 and contains_zero(base):
             self.negative_power_warning(e, base)
-        return real_power(base, expo)
+        return real_power((max(base[0], 0.0), base[1]), expo)
+
+    def over_params(self, e, ok):
+        """Where `ok(interval)` fails for the value of `e`: {} if `e` reads more than params (its
+        interval is all there is), else over the parameter box (see `boxes.counterexample`)."""
+        ranges = self.shapes.ranges
+        if not ranges or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
+            return {}
+        try:
+            return counterexample([e], ranges, lambda v: ok((v, v)), lambda I: ok(I(e)))
+        except NotStatic:
+            return {}
 
     def negative_power_warning(self, e: ast.BinOp, base: Interval) -> None:
         self.out.append(
@@ -209,9 +221,11 @@ class IntervalChecker:
             ivs = [self.interval(x) if p in used else None for p, x in zip(builtin.params, exprs)]
         if builtin.domain is not None and not builtin.domain.ok(ivs[0]):
             d = builtin.domain
-            self.out.append(error(d.code, d.message.format(fmt(ivs[0])), exprs[0].span,
-                                  self.hint(exprs[0], d.hint)))
-            return UNBOUNDED  # one cause, one diagnostic: not also the nan or inf it computes
+            found = self.over_params(exprs[0], d.ok)
+            if found is not None:
+                self.out.append(error(d.code, d.message.format(fmt(ivs[0])) + at(found), exprs[0].span,
+                                      self.hint(exprs[0], d.hint)))
+                return UNBOUNDED  # one cause, one diagnostic: not also the nan or inf it computes
         if builtin.ordered is not None:
             self.ordered(e, builtin, bound)
         if builtin.static is not None and all(i is not None and is_point(i) for i in ivs) and all(
