@@ -5,7 +5,11 @@ range over their declared ranges. Each built-in's interval rule and domain come 
 (`tolerance` lies in [0, 1], `exp` > 0, `sqrt` needs >= 0, ...); squares `e * e` and `e ^ 2k` are
 >= 0. With these facts the checker proves that `sqrt`, `log` and non-integer powers only see values
 they are defined on, and warns where a divisor can be zero. Arithmetic on known values is exact:
-`inf - inf`, `0 * inf`, `10 ^ 400` and a division by the constant 0 are errors at their span.
+`inf - inf`, `0 * inf`, `10 ^ 400` and a division by the constant 0 are errors at their span. The
+reward is computed in float32, so a number, or arithmetic on numbers and params, that is finite
+but beyond float32 (`1e39`, `1e20 * 1e20`, `1e38 * k` with k up to 10) is an error too. Where an
+interval alone cannot decide a condition on params only (a domain, an overflow), it is decided
+over the parameter box (`boxes.counterexample`).
 """
 
 from __future__ import annotations
