@@ -66,6 +66,7 @@ REJECTED = [
     ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
     ("reward r(q: real in [-1, 1] = 1) = tolerance(speed, margin=(0 / q) ^ 2) + a[0]", "E505", 1, 61),
     ("reward r(k: real in [0, 2] = 1) = sqrt(k - k * k) + a[0]", "E501", 1, 40),
+    ("term t = speed / 1e-30 ^ 2\nreward r = sum(t, a[0])", "E505", 1, 18),
 ]
 
 
@@ -117,6 +118,14 @@ PASSING = [
 @pytest.mark.parametrize("text", PASSING)
 def test_always_defined_spec_passes(text):
     assert not [d for d in diagnostics(text) if d.is_error]
+
+
+def test_a_proven_interval_beyond_float32_is_unbounded():
+    """The reward runs in float32: a value that reaches 6e38 is inf there, not a finite bound."""
+    spec = loads(PREAMBLE + "reward r = sum(2, a[0] * 3e38 + 3e38)")
+    assert spec.rewards["r"].interval == (2.0, math.inf)
+    spec = loads(PREAMBLE + "reward r = sum(speed, (2 <= 0.5) * where(a[0] > 0, inf, a[0]))")
+    assert spec.rewards["r"].interval == (-math.inf, math.inf)  # 0 * inf is nan
 
 
 @pytest.mark.parametrize("call, code", [("log(0)", "E502"), ("log(-1)", "E502"), ("sqrt(-1)", "E501"),

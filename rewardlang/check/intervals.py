@@ -82,18 +82,17 @@ class IntervalChecker:
         return UNBOUNDED
 
     def fits(self, e, a: Interval) -> Interval:
-        """`a`, the interval of `e`; an error where `e` is static (it reads params) and exceeds
-        float32 for some parameter value, although it stays finite: the reward computes it in
-        float32, where it is inf. Constants are `point`'s."""
+        """`a`, the interval of `e`, as float32 computes it: an end beyond float32 is infinite.
+        An error where `e` is static (it reads params) and exceeds float32 for some parameter
+        value, although it stays finite. Constants are `point`'s."""
         ranges = self.shapes.ranges
-        if not (ranges and math.isfinite(a[0]) and math.isfinite(a[1])
-                and max(-a[0], a[1]) > FLOAT32_MAX and not is_point(a)):
+        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and max(-a[0], a[1]) > FLOAT32_MAX):
             return a
-        found = float32_overflow(e, ranges)
-        if found is None:
-            return a
-        self.out.append(found)
-        return UNBOUNDED
+        found = float32_overflow(e, ranges) if ranges and not is_point(a) else None
+        if found is not None:
+            self.out.append(found)
+            return UNBOUNDED
+        return tuple(math.copysign(math.inf, x) if abs(x) > FLOAT32_MAX else x for x in a)
 
     def binop(self, e: ast.BinOp, a: Interval) -> Interval:
         """`e` whose left operand has interval `a`."""
@@ -114,11 +113,19 @@ class IntervalChecker:
                                           f"{fmt(other)} times inf", e.span,
                                           "keep the other factor away from 0, or drop the inf"))
                     return UNBOUNDED
+            for zero, other in ((a, b), (b, a)):
+                if zero == (0.0, 0.0) and not (math.isfinite(other[0]) and math.isfinite(other[1])):
+                    return UNBOUNDED  # 0 times a value that may be inf is nan
             return self.repeated_factors(e) or mul(a, b)
         if e.op == "/":
             if b == (0.0, 0.0):
                 self.out.append(error("E505", "division by zero", e.right.span,
                                       "a divisor must not be 0"))
+                return UNBOUNDED
+            if is_point(b) and np.float32(b[0]) == 0:
+                self.out.append(error("E505", f"division by {b[0]:g}, which is 0 in float32", e.right.span,
+                                      "the reward is computed in float32, whose smallest nonzero value "
+                                      "is about 1.4e-45"))
                 return UNBOUNDED
             if contains_zero(b):
                 self.out.append(
