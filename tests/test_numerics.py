@@ -63,10 +63,11 @@ REJECTED = [
     ("reward r = sum(1e38 * speed, a[0])\nfamily f = perturb(r, loguniform(0.5, 4))", "E504", 1, 16),
     ("term t = tolerance(speed, bounds=(1e39, inf))\nreward r = sum(t, a[0])", "E504", 1, 35),
     ("reward r(k: real in [1, 10] = 1) = tolerance(speed, margin=1e38 * k) + a[0]", "E504", 1, 60),
-    ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 18),
+    ("term t = speed + 0 / 0\nreward r = sum(t, a[0])", "E505", 1, 22),
     ("reward r(q: real in [-1, 1] = 1) = tolerance(speed, margin=(0 / q) ^ 2) + a[0]", "E505", 1, 61),
     ("reward r(k: real in [0, 2] = 1) = sqrt(k - k * k) + a[0]", "E501", 1, 40),
     ("term t = speed / 1e-30 ^ 2\nreward r = sum(t, a[0])", "E505", 1, 18),
+    ("term t = speed + inf / (3e38 * 0)\nreward r = sum(t, a[0])", "E505", 1, 25),
 ]
 
 

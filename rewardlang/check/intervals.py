@@ -97,6 +97,9 @@ class IntervalChecker:
     def binop(self, e: ast.BinOp, a: Interval) -> Interval:
         """`e` whose left operand has interval `a`."""
         b = self.interval(e.right)
+        if e.op == "/" and b == (0.0, 0.0):
+            self.out.append(error("E505", "division by zero", e.right.span, "a divisor must not be 0"))
+            return UNBOUNDED
         if is_point(a) and is_point(b) and e.op != "^":
             return self.point(e, [a[0], b[0]], exact(e.op, a[0], b[0]))
         if e.op == "^":
@@ -118,10 +121,6 @@ class IntervalChecker:
                     return UNBOUNDED  # 0 times a value that may be inf is nan
             return self.repeated_factors(e) or mul(a, b)
         if e.op == "/":
-            if b == (0.0, 0.0):
-                self.out.append(error("E505", "division by zero", e.right.span,
-                                      "a divisor must not be 0"))
-                return UNBOUNDED
             if is_point(b) and np.float32(b[0]) == 0:
                 self.out.append(error("E505", f"division by {b[0]:g}, which is 0 in float32", e.right.span,
                                       "the reward is computed in float32, whose smallest nonzero value "
