@@ -1,8 +1,9 @@
 """Static checks of `tolerance(...)` calls, mirroring what dm_control's `tolerance` would reject
 at run time, and what would make it leave [0, 1] or return nan: bounds must be a `(lo, hi)` pair
 of numbers with lo <= hi, lo < inf and hi > -inf; margin a finite number >= 0; a known sigmoid; a
-value_at_margin that sigmoid accepts; each within float32, in which the reward computes. Options may depend on parameters; each condition must hold
-for every parameter value in the ranges (see `boxes.counterexample`), not only at the corners.
+value_at_margin that sigmoid accepts; each within float32, in which the reward computes. Options
+may depend on parameters; each condition must hold for every parameter value in the ranges (see
+`boxes.counterexample`), not only at the corners.
 """
 
 from __future__ import annotations
