@@ -5,7 +5,11 @@ range over their declared ranges. Each built-in's interval rule and domain come 
 (`tolerance` lies in [0, 1], `exp` > 0, `sqrt` needs >= 0, ...); squares `e * e` and `e ^ 2k` are
 >= 0. With these facts the checker proves that `sqrt`, `log` and non-integer powers only see values
 they are defined on, and warns where a divisor can be zero. Arithmetic on known values is exact:
-`inf - inf`, `0 * inf`, `10 ^ 400` and a division by the constant 0 are errors at their span.
+`inf - inf`, `0 * inf`, `10 ^ 400` and a division by the constant 0 are errors at their span. The
+reward is computed in float32, so a number, or arithmetic on numbers and params, that is finite
+but beyond float32 (`1e39`, `1e20 * 1e20`, `1e38 * k` with k up to 10) is an error too. Where an
+interval alone cannot decide a condition on params only (a domain, an overflow), it is decided
+over the parameter box (`boxes.counterexample`).
 """
 
 from __future__ import annotations
@@ -19,9 +23,10 @@ from rewardlang.builtins import BUILTINS, CONSTANTS
 from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contains_zero, div,
                                           fmt, hull, int_power, is_point, mul, neg, product,
                                           real_power)
+from rewardlang.check.boxes import Unproven, counterexample
 from rewardlang.check.builtins import bind
-from rewardlang.check.static import (NotStatic, affine, binop, corners, evaluate, names_in,
-                                     nonfinite_error)
+from rewardlang.check.static import (NotStatic, binop, evaluate, names_in, nonfinite_error,
+                                     static_numbers, static_parts)
 from rewardlang.diagnostics import Diagnostic, error, warning
 
 __all__ = ["UNBOUNDED", "UNIT", "Interval", "IntervalChecker", "counterexample", "fmt", "hull"]
@@ -50,6 +55,8 @@ class IntervalChecker:
 
     def interval(self, e) -> Interval:
         if isinstance(e, ast.Number):
+            if FLOAT32_MAX < abs(e.value) < math.inf:
+                self.out.append(error("E504", f"{e.value:g} overflows float32", e.span, FLOAT32_HINT))
             return (e.value, e.value)
         if isinstance(e, ast.Name):
             if e.id in self.names:
@@ -64,19 +71,35 @@ class IntervalChecker:
                 spine.append(spine[-1].left)
             a = self.interval(spine[-1].left)
             for link in reversed(spine):
-                a = self.binop(link, a)
+                a = self.fits(link, self.binop(link, a))
             return a
         if isinstance(e, ast.Vector):
             return hull(*(self.interval(i) for i in e.items)) if e.items else (0.0, 0.0)
         if isinstance(e, ast.Index):
             return self.interval(e.value)
         if isinstance(e, ast.Call):
-            return self.call(e)
+            return self.fits(e, self.call(e))
         return UNBOUNDED
+
+    def fits(self, e, a: Interval) -> Interval:
+        """`a`, the interval of `e`, as float32 computes it: an end beyond float32 is infinite.
+        An error where `e` is static (it reads params) and exceeds float32 for some parameter
+        value, although it stays finite. Constants are `point`'s."""
+        ranges = self.shapes.ranges
+        if not (math.isfinite(a[0]) and math.isfinite(a[1]) and max(-a[0], a[1]) > FLOAT32_MAX):
+            return a
+        found = float32_overflow(e, ranges) if ranges and not is_point(a) else None
+        if found is not None:
+            self.out.append(found)
+            return UNBOUNDED
+        return tuple(math.copysign(math.inf, x) if abs(x) > FLOAT32_MAX else x for x in a)
 
     def binop(self, e: ast.BinOp, a: Interval) -> Interval:
         """`e` whose left operand has interval `a`."""
         b = self.interval(e.right)
+        if e.op == "/" and b == (0.0, 0.0):
+            self.out.append(error("E505", "division by zero", e.right.span, "a divisor must not be 0"))
+            return UNBOUNDED
         if is_point(a) and is_point(b) and e.op != "^":
             return self.point(e, [a[0], b[0]], exact(e.op, a[0], b[0]))
         if e.op == "^":
@@ -93,11 +116,15 @@ class IntervalChecker:
                                           f"{fmt(other)} times inf", e.span,
                                           "keep the other factor away from 0, or drop the inf"))
                     return UNBOUNDED
+            for zero, other in ((a, b), (b, a)):
+                if zero == (0.0, 0.0) and not (math.isfinite(other[0]) and math.isfinite(other[1])):
+                    return UNBOUNDED  # 0 times a value that may be inf is nan
             return self.repeated_factors(e) or mul(a, b)
         if e.op == "/":
-            if b == (0.0, 0.0):
-                self.out.append(error("E505", "division by zero", e.right.span,
-                                      "a divisor must not be 0"))
+            if is_point(b) and np.float32(b[0]) == 0:
+                self.out.append(error("E505", f"division by {b[0]:g}, which is 0 in float32", e.right.span,
+                                      "the reward is computed in float32, whose smallest nonzero value "
+                                      "is about 1.4e-45"))
                 return UNBOUNDED
             if contains_zero(b):
                 self.out.append(
@@ -130,11 +157,16 @@ class IntervalChecker:
         return product([int_power(quiet.interval(f), k) for f, k in counts.items()])
 
     def point(self, e, operands: list[float], value: float) -> Interval:
-        """The exact value of arithmetic on known values; an error where it stops being a number."""
+        """The exact value of arithmetic on known values; an error where it stops being a number,
+        or where it overflows the float32 the reward is computed in."""
         if (math.isnan(value) and not any(math.isnan(o) for o in operands)) or (
                 math.isinf(value) and all(math.isfinite(o) for o in operands)):
-            code, message, hint = nonfinite_error(e, value)
+            code, message, hint = nonfinite_error(e, value, operands)
             self.out.append(error(code, message, e.span, hint))
+            return UNBOUNDED
+        if _overflows(value) and not any(_overflows(o) for o in operands):
+            self.out.append(error("E504", f"this arithmetic is {value:g}, which overflows float32",
+                                  e.span, FLOAT32_HINT))
             return UNBOUNDED
         return (value, value)
 
@@ -150,11 +182,12 @@ class IntervalChecker:
             if contains_zero(base):
                 self.negative_power_warning(e, base)
             return div((1.0, 1.0), int_power(base, int(-n)))
-        if base[0] < 0:
+        found = self.over_params(e.left, lambda a: a[0] >= 0) if base[0] < 0 else None
+        if found is not None:
             self.out.append(
                 error(
                     "E503",
-                    f"non-integer power of a value that can be negative (base in {fmt(base)})",
+                    f"non-integer power of a value that can be negative (base in {fmt(base)}){at(found)}",
                     e.left.span,
                     self.hint(e.left, "take abs(...) or clip(...) of the base first"),
                 )
@@ -162,7 +195,18 @@ class IntervalChecker:
             return UNBOUNDED
         if expo[0] < 0 and contains_zero(base):
             self.negative_power_warning(e, base)
-        return real_power(base, expo)
+        return real_power((max(base[0], 0.0), base[1]), expo)
+
+    def over_params(self, e, ok):
+        """Where `ok(interval)` fails for the value of `e`: {} if `e` reads more than params (its
+        interval is all there is), else over the parameter box (see `boxes.counterexample`)."""
+        ranges = self.shapes.ranges
+        if not ranges or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
+            return {}
+        try:
+            return counterexample([e], ranges, lambda v: ok((v, v)), lambda I: ok(I(e)))
+        except NotStatic:
+            return {}
 
     def negative_power_warning(self, e: ast.BinOp, base: Interval) -> None:
         self.out.append(
@@ -187,8 +231,11 @@ class IntervalChecker:
             ivs = [self.interval(x) if p in used else None for p, x in zip(builtin.params, exprs)]
         if builtin.domain is not None and not builtin.domain.ok(ivs[0]):
             d = builtin.domain
-            self.out.append(error(d.code, d.message.format(fmt(ivs[0])), exprs[0].span,
-                                  self.hint(exprs[0], d.hint)))
+            found = self.over_params(exprs[0], d.ok)
+            if found is not None:
+                self.out.append(error(d.code, d.message.format(fmt(ivs[0])) + at(found), exprs[0].span,
+                                      self.hint(exprs[0], d.hint)))
+                return UNBOUNDED  # one cause, one diagnostic: not also the nan or inf it computes
         if builtin.ordered is not None:
             self.ordered(e, builtin, bound)
         if builtin.static is not None and all(i is not None and is_point(i) for i in ivs) and all(
@@ -289,10 +336,41 @@ class _Sizes:
         return None if shape is None else math.prod(shape)
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_HINT = ("the reward is computed in float32, whose largest finite value is about 3.4e38: "
+                "rescale it, or write inf where an unbounded value is meant")
+
+
+def _overflows(v: float) -> bool:
+    """Finite, but beyond float32 (where it would be inf)."""
+    return FLOAT32_MAX < abs(v) < math.inf
+
+
+def float32_overflow(e, ranges: dict[str, Interval]) -> Diagnostic | None:
+    """E504 where a static expression, or a number or arithmetic inside it, is finite but beyond
+    float32 for some parameter value in the ranges (None where it fits, or is not static)."""
+    big = next((n for n in static_numbers(e) if _overflows(n.value)), None)
+    if big is not None:
+        return error("E504", f"{big.value:g} overflows float32", big.span, FLOAT32_HINT)
+    parts = static_parts(e)
+    if not parts or any(n not in ranges and n not in CONSTANTS for n in names_in(e)):
+        return None
+    try:
+        found = counterexample(parts, ranges, lambda *vs: not any(_overflows(v) for v in vs),
+                               lambda I: all(max(-I(x)[0], I(x)[1]) <= FLOAT32_MAX for x in parts))
+    except NotStatic:
+        return None
+    if found is None:
+        return None
+    if isinstance(found, dict):
+        where = next(x for x in parts if _overflows(evaluate(x, found)))
+        message = f"this arithmetic reaches {evaluate(where, found):g}{at(found)}, which overflows float32"
+        return error("E504", message, where.span, FLOAT32_HINT)
+    return error("E504", f"this arithmetic may overflow float32{at(found)}", e.span, FLOAT32_HINT)
+
+
 _FLIP = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
-UNPROVEN = "somewhere"
 MAX_FACTORS = 16  # products longer than this are not searched for repeated factors
-MAX_BOXES = 256
 
 
 def exact(op: str, a: float, b: float) -> float:
@@ -308,43 +386,8 @@ def _constant(e) -> float | None:
         return None
 
 
-def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
-    """Where a condition on static expressions fails over the box of parameter ranges.
-
-    `holds(*values)` tests one point; `proven(interval_of)` tests a whole box, `interval_of(expr)`
-    giving an expression's interval over it. Corners are tried first; affine expressions take
-    their extremes there, so corners decide. Otherwise the box is split until every part is proven
-    or a failing midpoint is found. Returns None (holds everywhere), the failing parameter values,
-    or UNPROVEN (it may fail somewhere; no failing point was found). Raises NotStatic.
-    """
-    for point in corners(ranges, exprs):
-        if not holds(*(evaluate(x, point) for x in exprs)):
-            return point
-    params = {n for x in exprs for n in names_in(x) if n in ranges}
-    if all(affine(x, params) for x in exprs):
-        return None
-    boxes = [{n: ranges[n] for n in params}]
-    for _ in range(MAX_BOXES):
-        if not boxes:
-            return None
-        box = boxes.pop(0)
-        checker = IntervalChecker(box, _Scalars, [])
-        if proven(checker.interval):
-            continue
-        mid = {n: 0.5 * (lo + hi) for n, (lo, hi) in box.items()}
-        if not holds(*(evaluate(x, mid) for x in exprs)):
-            return mid
-        widest = max(box, key=lambda n: box[n][1] - box[n][0], default=None)
-        if widest is None or not box[widest][0] < mid[widest] < box[widest][1]:
-            return UNPROVEN
-        lo, hi = box[widest]
-        boxes += [box | {widest: (lo, mid[widest])}, box | {widest: (mid[widest], hi)}]
-    return UNPROVEN if boxes else None
-
-
 def at(found, exprs=()) -> str:
-    """' with p = 0.5' for failing parameter values; a note where none was found."""
-    if found == UNPROVEN:
-        params = sorted({n for x in exprs for n in names_in(x)} - set(CONSTANTS))
-        return f" for some value of {', '.join(params)} in its range" if params else ""
+    """' with p = 0.5' for failing parameter values; the region where no proof was found."""
+    if isinstance(found, Unproven):
+        return f" (it could not be proven otherwise for {found})"
     return (" with " + ", ".join(f"{k} = {v:g}" for k, v in found.items())) if found else ""

@@ -33,8 +33,8 @@ def evaluate(e, values: dict[str, float] | None = None) -> float:
 
 
 def first_nonfinite(e, values: dict[str, float] | None = None):
-    """(node, value) of the innermost sub-expression that turns finite operands into inf or nan
-    (or numbers into nan), or None; the value of `e` must be static."""
+    """(node, value, operands) of the innermost sub-expression that turns finite operands into
+    inf or nan (or numbers into nan), or None; the value of `e` must be static."""
     found = []
     with np.errstate(all="ignore"):
         _eval(e, values or {}, found)
@@ -71,14 +71,22 @@ def _eval(e, values, found):
     raise NotStatic(e)
 
 
-def nonfinite_error(node, value: float, what: str = "this arithmetic"):
-    """(code, message, hint) for arithmetic that made a value nan or infinite."""
-    if isinstance(node, ast.BinOp) and node.op in ("/", "^") and math.isinf(value) and (
-            node.op == "/" or _is_zero(node.left)):
+def nonfinite_error(node, value: float, operands=(), what: str = "this arithmetic"):
+    """(code, message, hint) for arithmetic on `operands` that made a value nan or infinite."""
+    divisor = operands[1] if len(operands) == 2 else None
+    if isinstance(node, ast.BinOp) and (node.op == "/" and (divisor == 0 or _is_zero(node.right)) or (
+            node.op in ("/", "^") and math.isinf(value) and (node.op == "/" or _is_zero(node.left)))):
         return "E505", f"{what} divides by zero", "a divisor (or the base of a negative power) must not be 0"
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in BUILTINS:
+        name, domain = node.func.id, BUILTINS[node.func.id].domain
+        if domain is not None and (math.isnan(value) or value == -math.inf):
+            return domain.code, f"{what} takes {name}() of a value outside its domain", domain.hint
+        if math.isnan(value):
+            return "E504", f"{what} is undefined (nan)", f"{name}() has no value at an infinite argument"
     if math.isnan(value):
         return "E504", f"{what} is undefined (nan)", "inf - inf, 0 * inf and inf / inf have no value"
-    return "E504", f"{what} overflows to {value:g}", "the largest float32 is about 3.4e38"
+    return "E504", f"{what} overflows to {value:g}", ("the reward is computed in float32, whose largest "
+                                                      "finite value is about 3.4e38")
 
 
 def _is_zero(e) -> bool:
@@ -92,9 +100,9 @@ def _note(node, operands, value, found):
     """Record the first place where the arithmetic itself makes a value non-finite."""
     if found is not None and not found and not math.isfinite(value):
         if math.isnan(value) and not any(math.isnan(o) for o in operands):
-            found.append((node, float(value)))
+            found.append((node, float(value), [float(o) for o in operands]))
         elif math.isinf(value) and all(math.isfinite(o) for o in operands):
-            found.append((node, float(value)))
+            found.append((node, float(value), [float(o) for o in operands]))
     return value
 
 
@@ -134,6 +142,40 @@ def names_in(e) -> list[str]:
         elif isinstance(node, ast.Slice):
             stack.extend(p for p in (node.step, node.upper, node.lower) if p is not None)
     return found
+
+
+def static_parts(e) -> list:
+    """The arithmetic and calls inside an expression, innermost first (each before the node
+    that uses it)."""
+    out, stack = [], [(e, False)]
+    while stack:
+        node, done = stack.pop()
+        if not isinstance(node, (ast.UnaryOp, ast.BinOp, ast.Call)):
+            continue
+        if done:
+            out.append(node)
+            continue
+        stack.append((node, True))
+        kids = {ast.UnaryOp: lambda n: [n.operand], ast.BinOp: lambda n: [n.right, n.left],
+                ast.Call: lambda n: list(reversed(n.args))}[type(node)](node)
+        stack.extend((k, False) for k in kids)
+    return out
+
+
+def static_numbers(e) -> list:
+    """The number literals of an expression (not inside strings, tuples or vectors)."""
+    out, stack = [], [e]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.Number):
+            out.append(node)
+        elif isinstance(node, ast.UnaryOp):
+            stack.append(node.operand)
+        elif isinstance(node, ast.BinOp):
+            stack.extend((node.right, node.left))
+        elif isinstance(node, ast.Call):
+            stack.extend(reversed(node.args))
+    return out
 
 
 def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, float]]:
