@@ -226,7 +226,7 @@ def _duplicate_members(an: Analysis, families: dict[str, Family], spec: S.Spec):
         for row_i, row in enumerate(fam.members[1:], start=1):
             reward = an.rewards[int(row[0])]
             key = (reward,) + tuple(float(row[j]) for j in an.reads(reward))
-            if key in seen and fam.labels[seen[key]] != fam.labels[row_i]:  # else `check` warned
+            if key in seen and not isinstance(spec.families[name].kind, S.SetFamily):  # `check` warns of sets
                 yield warning("W701", f"members {seen[key]} ({fam.labels[seen[key]]}) and {row_i} "
                               f"({fam.labels[row_i]}) of family '{name}' are the same reward",
                               spec.families[name].span, "drop one, or vary a parameter the reward "

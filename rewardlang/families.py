@@ -109,11 +109,6 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
-def _instance_label(inst: S.RewardInstance) -> str:
-    args = ", ".join(f"{k}={_fmt(v)}" for k, v in inst.args)
-    return f"{inst.reward}({args})" if args else inst.reward
-
-
 def _perturb(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray, seed: int) -> Family:
     kind: S.PerturbFamily = fam.kind
     base = an.psi_of(S.RewardInstance(kind.reward))
@@ -159,7 +154,7 @@ def _grid(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray) -> Family:
 
 def _from_instances(fam, kind_name, insts, an: Analysis, nominal) -> Family:
     rows = np.vstack([nominal[None]] + [an.psi_of(i)[None] for i in insts])
-    labels = ["nominal"] + [_instance_label(i) for i in insts]
+    labels = ["nominal"] + [i.label for i in insts]
     varied = tuple(j for j in range(rows.shape[1]) if np.unique(rows[:, j]).size > 1)
     return _finite(fam.name, kind_name, rows, labels, varied, an)
 

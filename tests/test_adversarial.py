@@ -69,7 +69,9 @@ def assert_rendered_at_its_line(diag, source: str) -> None:
     shown = re.match(r"^ *(\d+) \| (.*)$", out[1]) if len(out) > 1 else None
     assert shown, f"no source line under {out[0]}"
     assert int(shown.group(1)) == diag.span.line
-    assert shown.group(2) == source_lines(source)[diag.span.line - 1].expandtabs(1), out[0]
+    line = source_lines(source)[diag.span.line - 1].expandtabs(1)
+    shown_as_space = re.sub("[\f\v\x1c-\x1f\x85\u2028\u2029]", " ", line)  # would move a terminal's cursor
+    assert shown.group(2) == shown_as_space, out[0]
 
 
 def outcome(path: Path):

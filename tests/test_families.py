@@ -145,7 +145,9 @@ def test_continuous_sample_support_and_cond(compiled):
 def test_identical_members_warn_at_check_and_once():
     spec = loads(SPEC.split("family prc")[0] + "family dup = set(track(v=2.0), track(v=2.0))\n")
     assert [w.code for w in spec.warnings] == ["W701"]
-    assert [w.code for w in rewardlang.compile(spec).warnings] == []  # not repeated by compile
+    compiled = rewardlang.compile(spec)
+    assert [w.code for w in compiled.warnings] == []  # not repeated by compile
+    assert compiled.family("dup").size == 2  # a warning keeps the family
 
 
 @pytest.mark.parametrize("name", ["prc", "fixed", "plain", "lnorm", "speeds", "tasks", "cont"])

@@ -14,7 +14,7 @@ from rewardlang import ast
 from rewardlang.check.declarations import constant, inside, instance
 from rewardlang.check.intervals import FLOAT32_MAX, fmt, range_hint
 from rewardlang.check.scope import Scope
-from rewardlang.check.static import NotStatic, evaluate
+from rewardlang.check.static import NotStatic, evaluate, names_in
 from rewardlang.diagnostics import Diagnostic, did_you_mean, error, warning
 from rewardlang.spec import (
     Combination,
@@ -106,9 +106,10 @@ def reduce_family(decl: ast.FamilyDecl, ctx: FamilyContext) -> FamilyDef | None:
         hint = did_you_mean(decl.kind, KINDS) or f"family kinds: {', '.join(KINDS)}"
         ctx.out.append(error("E601", f"unknown family kind '{decl.kind}'", decl.kind_span, hint))
         return None
-    n_errors = len(ctx.out)
+    errors = lambda: sum(d.is_error for d in ctx.out)  # noqa: E731 - warnings keep the family
+    before = errors()
     kind = {"perturb": _perturb, "grid": _grid, "set": _set, "sample": _sample}[decl.kind](decl, ctx)
-    if kind is None or len(ctx.out) > n_errors:
+    if kind is None or errors() > before:
         return None
     return FamilyDef(decl.name, kind, decl.span)
 
@@ -447,20 +448,29 @@ def _set(decl: ast.FamilyDecl, ctx: FamilyContext) -> SetFamily | None:
 
 
 def _duplicates(decl, members: list[RewardInstance], ctx: FamilyContext) -> None:
-    """W701 for members that bind the same reward to the same values."""
+    """W701 for members that are the same reward: the same reward bound to the same values of the
+    parameters it reads (a global param it never reads makes no difference)."""
     seen: dict[tuple, int] = {}
     for i, m in enumerate(members, start=1):
-        key = (m.reward, tuple(sorted(m.args)))
+        read = _reads(m.reward, ctx)
+        key = (m.reward, tuple(sorted((k, v) for k, v in m.args if k in read)))
         if key in seen:
             ctx.out.append(warning("W701", f"members {seen[key]} and {i} of family '{decl.name}' are "
-                                   f"the same reward ({_label(m)})", m.span,
+                                   f"the same reward ({m.label})", m.span,
                                    "drop one, or vary a parameter the reward reads"))
         seen.setdefault(key, i)
 
 
-def _label(m: RewardInstance) -> str:
-    args = ", ".join(f"{k}={v:g}" for k, v in m.args)
-    return f"{m.reward}({args})" if args else m.reward
+def _reads(reward: str, ctx: FamilyContext) -> set[str]:
+    """The names a reward reads, through the terms it uses."""
+    found, stack = set(), [ctx.rewards[reward].expr]
+    while stack:
+        for name in names_in(stack.pop()):
+            if name not in found:
+                found.add(name)
+                if name in ctx.scope.terms:
+                    stack.append(ctx.scope.terms[name].expr)
+    return found
 
 
 # --- sample ----------------------------------------------------------------------------------
