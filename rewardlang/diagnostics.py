@@ -46,8 +46,8 @@ a problem raises `SpecError` holding all diagnostics found so far (warnings incl
 | E501 | error | `sqrt` of a value that can be negative |
 | E502 | error | `log` of a value that can be zero or negative |
 | E503 | error | non-integer power of a value that can be negative |
-| E504 | error | arithmetic on known values is undefined (`inf - inf`, `0 * inf`) or overflows (`10 ^ 400`) |
-| E505 | error | division by the constant zero |
+| E504 | error | arithmetic on known values is undefined (`inf - inf`, `0 * inf`) or leaves float32 (`10 ^ 400`, `1e39`, a perturbed weight) |
+| E505 | error | division by the constant zero (also zero in float32, or for some parameter value) |
 | E601 | error | unknown family kind |
 | E602 | error | `perturb` needs a reward whose top level is `sum(...)` or `prod(...)` with coefficient slots |
 | E603 | error | perturbed `prod` exponent on a term that can be negative |
