@@ -83,11 +83,12 @@ def register(app: typer.Typer, run, existing) -> None:
     def train(
         spec: Path = typer.Argument(..., help="A .rew file or a compiled artifact directory."),
         family: Optional[str] = typer.Option(None, "--family", help="Family to condition on (RCRL); none = baseline."),
-        agent: Optional[str] = typer.Option(None, "--agent", help="The backbone (default simbav2)."),
+        agent: Optional[str] = typer.Option(None, "--agent", help="The backbone: simbav2 (default) | brc."),
+        tasks: Optional[str] = typer.Option(None, "--tasks", help="Multi-task (brc): one env per member of this finite family, each acting under its own; with --family of the same family, ARC."),
         alpha: Optional[float] = typer.Option(None, "--alpha", min=0.0, max=1.0, help="Nominal fraction of each update batch."),
         steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Total env steps."),
         seed: Optional[int] = typer.Option(None, "--seed"),
-        preset: Optional[str] = typer.Option(None, "--preset", help="A preset of the agent (simbav2: simbav2 | cpu-small | simbav2-rcrl-split); default its first."),
+        preset: Optional[str] = typer.Option(None, "--preset", help="A preset of the agent (simbav2: simbav2 | cpu-small | simbav2-rcrl-split; brc: brc | brc-cpu); default its first."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON/YAML file of config overrides."),
         out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<spec>-<family>-s<seed>)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out (default runs/<spec>-<family>-s<seed>) from its last checkpoint."),
@@ -110,7 +111,7 @@ def register(app: typer.Typer, run, existing) -> None:
                                    seed=seed, out=out, config=config and existing(config), resume=resume,
                                    force=force, stop=stop, num_envs=num_envs, eval_every=eval_every,
                                    eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
-                                   explore_family=explore_family or None, alpha=alpha,
+                                   explore_family=explore_family or None, alpha=alpha, tasks=tasks,
                                    no_condition=no_condition or None)
             _done(result)
 

@@ -27,6 +27,8 @@ class TrainConfig(BaseModel):
         default_factory=lambda: agents.get(DEFAULT_AGENT).config())
     family: str | None = Field(None, description="conditioning family; None = baseline (alpha forced to 1)")
     explore_family: bool = Field(False, description="act under a family member sampled per episode")
+    tasks: str | None = Field(None, description="multi-task: one env per row 1.. of this finite family, "
+                              "each acting under its own row")
     steps: int = Field(1_000_000, gt=0, description="total env steps")
     seed: int = 0
     num_envs: int = Field(1, gt=0)

@@ -81,7 +81,7 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     cfg = run.config
     setup = run.setup(cfg)  # a finetuned run: its nominal is the finetuning target
     compiled = setup.compiled
-    name = family or cfg.family
+    name = family or cfg.family or cfg.tasks
     finite = [f for f in compiled.families if compiled.family(f).members is not None]
     if name is None:
         raise UsageError(f"the run has no family; pass --family (finite families: {', '.join(finite) or 'none'})")
@@ -91,7 +91,7 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     if fam.members is None:
         raise UsageError(f"family '{name}' is continuous; eval sweeps finite families "
                          f"({', '.join(finite) or 'none'})")
-    steered = name == cfg.family and setup.cond.kind == "embedding"
+    steered = name in (cfg.family, cfg.tasks) and setup.cond.kind == "embedding"
     agent, parts, meta = run.load(setup, last)
     obs_norm = ObsNormalizer(setup.spaces.obs_dim, cfg.normalize_obs)
     obs_norm.load_state_dict(parts["obs_norm"])

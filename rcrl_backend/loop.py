@@ -25,13 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rcrl_backend import checkpoint, rcrl
+from rcrl_backend import checkpoint, rcrl, tasks
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import Diverged, Interrupted
 from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.normalize import ObsNormalizer, RewardNormalizer
-from rcrl_backend.replay import ReplayBuffer, row_mask
+from rcrl_backend.replay import ReplayBuffer, TaskReplay, row_mask
 from rcrl_backend.run import EVAL_SEED, RunDir, Setup, sections
 
 
@@ -57,12 +57,23 @@ class Trainer:
         obs_dim = s.spaces.obs_dim
         self.action_dim = s.spaces.action_dim
         self.env = VecEnv(s.binding, s.compiled, cfg.num_envs, cfg.seed, s.repeat, cfg.max_episode_steps)
-        self.eval_env = VecEnv(s.binding, s.compiled, cfg.eval_episodes, cfg.seed + EVAL_SEED, s.repeat,
-                               cfg.max_episode_steps)
-        self.replay = ReplayBuffer(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat, s.compiled.stored.size)
+        eval_tasks = 1 if s.env_tasks is None else len(s.env_tasks)  # multi-task: every task is evaluated
+        self.eval_env = VecEnv(s.binding, s.compiled, cfg.eval_episodes * eval_tasks, cfg.seed + EVAL_SEED,
+                               s.repeat, cfg.max_episode_steps)
+        if s.env_tasks is None:
+            self.replay = ReplayBuffer(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat,
+                                       s.compiled.stored.size)
+        else:
+            self.replay = TaskReplay(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat,
+                                     s.compiled.stored.size, s.env_tasks)
         self.obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
-        self.reward_norm = RewardNormalizer(len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max,
-                                            cfg.normalize_reward)
+        own_normalizer = getattr(self.backbone, "reward_normalizer", None)  # a backbone's own statistics
+        self.reward_norm = own_normalizer(s) if own_normalizer else RewardNormalizer(
+            len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max, cfg.normalize_reward)
+        # rows with identical rewards on the collected data are merged once updates start (`tasks`)
+        self.merges_rows = (getattr(self.backbone, "multitask", False) and s.family is not None
+                            and s.family.size is not None and rcrl.relabels(s.family, cfg.agent))
+        self.member_rep: np.ndarray | None = None
         self.rng = np.random.default_rng(cfg.seed)
         key = jax.random.key(cfg.seed)
         key, init_key = jax.random.split(key)
@@ -70,7 +81,7 @@ class Trainer:
         self.agent = s.init_agent(init_key)
         self.update = self.backbone.make_update(s.compiled, s.family, cfg.agent)
         self.member_rewards = rcrl.member_rewards(s.compiled, s.members)
-        self.act_cond = self._nominal_conds(cfg.num_envs)
+        self.act_cond = s.acting_conds(cfg.num_envs)
         self.env_steps = self.agent_steps = self.updates = self.episodes = 0
         self.last_eval = float("nan")
         self.obs = self.env.reset()
@@ -94,6 +105,8 @@ class Trainer:
         arrays |= {f"reward_norm/{k}": v for k, v in self.reward_norm.state_dict().items()}
         arrays["key"] = np.asarray(jax.random.key_data(self.key))
         arrays["act_cond"] = self.act_cond
+        if self.member_rep is not None:
+            arrays["member_rep"] = self.member_rep
         return arrays
 
     def meta(self) -> dict:
@@ -116,9 +129,10 @@ class Trainer:
         self.replay.load_state_dict(parts["replay"])
         self.obs_norm.load_state_dict(parts["obs_norm"])
         self.reward_norm.load_state_dict(parts["reward_norm"])
-        self.reward_norm.ret[:] = 0.0  # the episodes in flight are restarted below
+        self.reward_norm.restart()  # the episodes in flight are restarted below
         self.key = jax.random.wrap_key_data(parts[""]["key"])
         self.act_cond = parts[""]["act_cond"]
+        self.member_rep = parts[""].get("member_rep")
         self.env_steps, self.agent_steps = meta["env_steps"], meta["agent_steps"]
         self.updates, self.episodes, self.last_eval = meta["updates"], meta["episodes"], meta["last_eval"]
         self.rng.bit_generator.state = meta["rng"]
@@ -150,7 +164,7 @@ class Trainer:
         if not np.isfinite(rewards).all():
             member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
             raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
-        self.reward_norm.update(rewards, step.terminated | step.truncated)
+        self.reward_norm.update(rewards, step.terminated | step.truncated, truncated=step.truncated)
         t4 = time.perf_counter()
         self.obs = step.obs
         self.agent_steps += 1
@@ -166,6 +180,23 @@ class Trainer:
             self._explore_conds(np.array([ep.env_index for ep in step.episodes]))
         for name, dt in (("act", t1 - t0), ("env", t2 - t1), ("replay", t3 - t2), ("normalize", t4 - t3)):
             self._timers[name] += dt
+        if self.merges_rows and self.member_rep is None and self.replay.size >= self.cfg.agent.warmup_steps:
+            self.merge_rows(writer)
+
+    def merge_rows(self, writer: MetricsWriter) -> None:
+        """Merge the family rows whose rewards are identical on everything collected so far, and
+        report which (an `arc` record)."""
+        data = self.replay.all()
+        rewards = np.asarray(self.member_rewards(data["stored"], data["mask"]))
+        acting = self.setup.env_tasks if self.setup.env_tasks is not None else [0]
+        self.member_rep = tasks.merge_identical(rewards, acting)
+        if self.setup.env_tasks is not None:
+            self.act_cond = self.member_rep[self.setup.env_tasks]
+        merged = tasks.merged_pairs(self.member_rep, self.setup.family.labels)
+        distinct = sorted({int(r) for r in self.member_rep[1:]})
+        writer.write("arc", self.env_steps, {
+            "merged": "; ".join(merged) or "none", "rows": len(self.member_rep),
+            "distinct": len(distinct), "distinct_rows": " ".join(self.setup.family.labels[r] for r in distinct)})
 
     def train_updates(self) -> None:
         if self.replay.size < self.cfg.agent.warmup_steps:
@@ -176,6 +207,8 @@ class Trainer:
             batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
             batch["obs"] = self.obs_norm(batch["obs"])
             batch["next_obs"] = self.obs_norm(batch["next_obs"])
+            if self.member_rep is not None:
+                batch["member_rep"] = self.member_rep
             self.agent, metrics = self.update(self.agent, batch, scale, self._next_key())
             metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
             bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
@@ -188,11 +221,30 @@ class Trainer:
     def evaluate(self, writer: MetricsWriter) -> dict:
         t = time.perf_counter()
         n = self.cfg.eval_episodes
+        if self.setup.env_tasks is not None:
+            return self._evaluate_tasks(writer, t)
         psi = np.broadcast_to(self.setup.members[0], (n, self.setup.members.shape[1]))
         seeds = self.cfg.seed * 7919 + EVAL_SEED + np.arange(n)
         result = rollout(self.backbone, self.agent, self.eval_env, self.setup.compiled, self.obs_norm,
                          self._nominal_conds(n), psi, seeds)
         record = summary(result)
+        self.last_eval = record["return"]
+        writer.write("eval", self.env_steps, record)
+        self._timers["eval"] += time.perf_counter() - t
+        return record
+
+    def _evaluate_tasks(self, writer: MetricsWriter, t: float) -> dict:
+        """Multi-task: `eval_episodes` episodes of every task, each under its own row and judged by
+        its own reward; `return/<task>` per task, `return` their mean."""
+        n, rows = self.cfg.eval_episodes, self.setup.env_tasks
+        each = np.repeat(rows, n)
+        cond = each if self.member_rep is None else self.member_rep[each]
+        seeds = self.cfg.seed * 7919 + EVAL_SEED + np.tile(np.arange(n), len(rows))
+        result = rollout(self.backbone, self.agent, self.eval_env, self.setup.compiled, self.obs_norm,
+                         cond, self.setup.members[each], seeds)
+        record = summary(result)
+        for r in rows:
+            record[f"return/{self.setup.family.labels[r]}"] = float(result["return"][each == r].mean())
         self.last_eval = record["return"]
         writer.write("eval", self.env_steps, record)
         self._timers["eval"] += time.perf_counter() - t

@@ -79,12 +79,17 @@ class RewardNormalizer:
         self.rms = RunningMeanStd((num_members,))
         self.ret_max = np.zeros((num_members,), np.float64)  # running max |G|
 
-    def update(self, rewards: np.ndarray, done: np.ndarray) -> None:
-        """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated."""
+    def update(self, rewards: np.ndarray, done: np.ndarray, truncated: np.ndarray | None = None) -> None:
+        """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated
+        (`truncated` is not needed: a return restarts at either)."""
         keep = 1.0 - np.asarray(done, np.float64)[None, :]
         self.ret = self.gamma * keep * self.ret + rewards
         self.rms.update(self.ret.T)
         self.ret_max = np.maximum(self.ret_max, np.abs(self.ret).max(axis=1))
+
+    def restart(self) -> None:
+        """Forget the returns of the episodes in flight (a resumed run restarts them)."""
+        self.ret[:] = 0.0
 
     def scale(self) -> np.ndarray:
         """(M,) float32 divisors: max(std(G), max|G| / G_max); ones when disabled."""
@@ -104,3 +109,65 @@ class RewardNormalizer:
         self.ret = np.asarray(state["ret"], np.float64)
         self.ret_max = np.asarray(state["ret_max"], np.float64)
         self.rms.load_state_dict({k[4:]: v for k, v in state.items() if k.startswith("rms_")})
+
+
+class ReturnRangeNormalizer:
+    """BRC's reward statistics, one per member: the largest |discounted return| seen at any step
+    of a finished episode (a truncated one bootstraps with its mean reward times 1 / (1 - gamma)).
+
+    `pairs` (M, N) bool says which envs' episodes count for which member (default all): in
+    multi-task training without relabelling a task's scale comes from its own env only, as BRC
+    keeps one normalizer per task. `scale()` is (M,) max|G|, 0 until a member has a finished
+    episode, and -1 everywhere when disabled; the agent turns it into its divisor (it adds its
+    current temperature's entropy bonus, see `agents.brc`).
+    """
+
+    def __init__(self, num_members: int, num_envs: int, gamma: float, enabled: bool = True,
+                 pairs: np.ndarray | None = None):
+        self.enabled = enabled
+        self.gamma = float(gamma)
+        self.pairs = np.ones((num_members, num_envs), bool) if pairs is None else np.asarray(pairs, bool)
+        self.low = np.full(num_members, np.inf)
+        self.high = np.full(num_members, -np.inf)
+        self._episodes: list[list[np.ndarray]] = [[] for _ in range(num_envs)]
+
+    def update(self, rewards: np.ndarray, done: np.ndarray, truncated: np.ndarray | None = None) -> None:
+        """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated;
+        truncated (N,): the episodes cut by the time limit (default: none)."""
+        cut = np.zeros(len(done), bool) if truncated is None else np.asarray(truncated, bool)
+        for n, episode in enumerate(self._episodes):
+            episode.append(np.asarray(rewards[:, n], np.float64))
+            if done[n]:
+                self._finish(n, bool(cut[n]))
+
+    def _finish(self, n: int, truncated: bool) -> None:
+        rewards = np.stack(self._episodes[n])  # (T, M)
+        self._episodes[n] = []
+        value = rewards.mean(0) / (1.0 - self.gamma) if truncated else np.zeros(rewards.shape[1])
+        low, high = np.full_like(value, np.inf), np.full_like(value, -np.inf)
+        for r in rewards[::-1]:
+            value = r + self.gamma * value
+            low, high = np.minimum(low, value), np.maximum(high, value)
+        counts = self.pairs[:, n]
+        self.low = np.where(counts, np.minimum(self.low, low), self.low)
+        self.high = np.where(counts, np.maximum(self.high, high), self.high)
+
+    def restart(self) -> None:
+        """Forget the episodes in flight (a resumed run restarts them)."""
+        self._episodes = [[] for _ in self._episodes]
+
+    def scale(self) -> np.ndarray:
+        if not self.enabled:
+            return -np.ones_like(self.low, np.float32)
+        seen = np.isfinite(self.high)
+        return np.where(seen, np.maximum(np.abs(self.high), np.abs(self.low)), 0.0).astype(np.float32)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"low": self.low, "high": self.high}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        if np.shape(state["low"]) != self.low.shape:
+            raise ValueError(f"reward normalizer has {np.shape(state['low'])[0]} members in the "
+                             f"checkpoint, {self.low.shape[0]} here")
+        self.low = np.asarray(state["low"], np.float64)
+        self.high = np.asarray(state["high"], np.float64)

@@ -56,6 +56,11 @@ class ReplayBuffer:
         batch["mask"] = row_mask(self.data["n_valid"][idx], self.repeat)
         return batch
 
+    def all(self) -> dict[str, np.ndarray]:
+        """Every stored transition's `stored` (n, R, k) and `mask` (n, R)."""
+        return {"stored": self.data["stored"][: self.size],
+                "mask": row_mask(self.data["n_valid"][: self.size], self.repeat)}
+
     def state_dict(self) -> dict[str, np.ndarray]:
         """The filled part only, oldest first, so a checkpoint costs what was collected."""
         if self.size < self.capacity:
@@ -84,3 +89,49 @@ class ReplayBuffer:
 def row_mask(n_valid: np.ndarray, repeat: int) -> np.ndarray:
     """(n,) row counts -> (n, R) float32 mask of the real rows."""
     return (np.arange(repeat)[None, :] < np.asarray(n_valid)[:, None]).astype(np.float32)
+
+
+class TaskReplay:
+    """One `ReplayBuffer` per task for multi-task training (env i collects task i), as BRC keeps
+    them: every task holds as many transitions, and `sample` draws equally many from each (the
+    remainder of the batch from the first tasks), with `task` (B,) int32: each one's family row."""
+
+    def __init__(self, capacity: int, obs_dim: int, action_dim: int, repeat: int, stored_dim: int,
+                 rows):
+        self.rows = np.asarray(rows, np.int32)
+        per_task = max(int(capacity) // len(self.rows), 1)
+        self.buffers = [ReplayBuffer(per_task, obs_dim, action_dim, repeat, stored_dim) for _ in self.rows]
+
+    @property
+    def size(self) -> int:
+        return sum(b.size for b in self.buffers)
+
+    def add(self, obs, action, next_obs, terminated, stored, n_valid) -> None:
+        """One transition per env, env i of task i."""
+        for i, buffer in enumerate(self.buffers):
+            buffer.add(obs[i:i + 1], action[i:i + 1], next_obs[i:i + 1], terminated[i:i + 1],
+                       stored[i:i + 1], n_valid[i:i + 1])
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
+        counts = np.full(len(self.buffers), batch_size // len(self.buffers))
+        counts[: batch_size % len(self.buffers)] += 1
+        parts = [b.sample(rng, int(n)) for b, n in zip(self.buffers, counts)]
+        # interleaved task by task, so that any leading part of the batch (a split batch's
+        # nominal part) is as balanced as the whole
+        order = np.argsort(np.concatenate([np.arange(n) for n in counts]), kind="stable")
+        batch = {name: np.concatenate([p[name] for p in parts])[order] for name in parts[0]}
+        batch["task"] = np.repeat(self.rows, counts)[order]
+        return batch
+
+    def all(self) -> dict[str, np.ndarray]:
+        """Every stored transition's `stored` and `mask`, task after task."""
+        parts = [b.all() for b in self.buffers]
+        return {name: np.concatenate([p[name] for p in parts]) for name in ("stored", "mask")}
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {f"task{i}/{k}": v for i, b in enumerate(self.buffers) for k, v in b.state_dict().items()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for i, b in enumerate(self.buffers):
+            prefix = f"task{i}/"
+            b.load_state_dict({k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)})

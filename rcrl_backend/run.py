@@ -38,6 +38,7 @@ class Setup:
     cond: rcrl.Conditioning
     members: np.ndarray  # (M, p): rows with their own reward statistics (row 0 = nominal)
     repeat: int
+    env_tasks: np.ndarray | None = None  # multi-task: the family row each env acts under
 
     @property
     def backbone(self) -> agents.Agent:
@@ -52,6 +53,13 @@ class Setup:
         if self.cond.kind == "none":
             return 0
         return self.family.nominal_cond
+
+    def acting_conds(self, n: int) -> np.ndarray:
+        """What n envs act under: each env its task (multi-task), else the nominal."""
+        if self.env_tasks is not None:
+            return np.asarray(self.env_tasks, np.int32).copy()
+        c = np.asarray(self.nominal_cond)
+        return np.broadcast_to(c, (n,) + c.shape).copy()
 
     def init_agent(self, key):
         return self.backbone.init(key, self.spaces, self.cond, self.cfg.agent)
@@ -92,6 +100,8 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
         raise UsageError(f"the spec has no family '{cfg.family}' (families: {known})")
     binding = bind(compiled.spec.env)
     repeat = cfg.action_repeat or binding.default_action_repeat
+    if cfg.tasks is not None:
+        return _multitask_setup(compiled, cfg, binding, repeat)
     family = compiled.family(cfg.family) if cfg.family else None
     if target_cond is not None and family is not None:
         members = np.array(family.members, np.float32)
@@ -115,6 +125,48 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     if statistics == "none":
         resolved = resolved.model_copy(update={"normalize_reward": False})
     return Setup(compiled, binding, resolved, family, cond, members, repeat)
+
+
+def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int) -> Setup:
+    """One env per row 1.. of the finite family `cfg.tasks`, conditioned on its row; with
+    `cfg.family` (the same family) transitions are also relabelled with the other rows (ARC)."""
+    if cfg.tasks not in compiled.families:
+        known = ", ".join(compiled.families) or "none"
+        raise UsageError(f"the spec has no family '{cfg.tasks}' (families: {known})")
+    family = compiled.family(cfg.tasks)
+    if family.size is None:
+        raise UsageError(f"--tasks needs a finite family; '{cfg.tasks}' is continuous")
+    if cfg.family not in (None, cfg.tasks):
+        raise UsageError(f"multi-task relabelling uses the tasks themselves: pass --family {cfg.tasks} "
+                         f"or no --family (got --family {cfg.family})")
+    if not getattr(cfg.backbone, "multitask", False):
+        multi = [n for n in agents.names() if getattr(agents.get(n), "multitask", False)]
+        raise UsageError(f"agent '{cfg.agent.name}' trains one task; --tasks needs a multi-task agent "
+                         f"({', '.join(multi)})")
+    if cfg.explore_family:
+        raise UsageError("--explore-family and --tasks both choose what the envs act under; pass one")
+    if cfg.num_envs not in (1, family.size):
+        raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({family.size}); got --num-envs {cfg.num_envs}")
+    agent_cfg = cfg.agent
+    if cfg.family is None:  # each transition keeps its own task: no relabelling
+        agent_cfg = agent_cfg.model_copy(update={"alpha": 1.0})
+        if agent_cfg.split_batch:
+            agent_cfg = agent_cfg.model_copy(update={"batch_size": agent_cfg.nominal_batch, "nominal_batch": None,
+                                                     "conditioned_batch": None})
+    agent_steps = math.ceil(cfg.steps / (family.size * repeat))
+    first_update = math.ceil(agent_cfg.warmup_steps / family.size)
+    agent_cfg = agent_cfg.resolve(
+        episodic=binding.kind == "gym", action_repeat=repeat,
+        max_episode_steps=cfg.max_episode_steps, agent_steps=max(agent_steps - first_update + 1, 1),
+    )
+    cond = rcrl.Conditioning() if agent_cfg.no_condition else rcrl.Conditioning(
+        "embedding", num=family.size + 1, dim=agent_cfg.embed_dim)
+    resolved = cfg.model_copy(update={"agent": agent_cfg, "num_envs": family.size})
+    if cfg.backbone.reward_statistics == "none":
+        resolved = resolved.model_copy(update={"normalize_reward": False})
+    members = np.asarray(family.members, np.float32)
+    return Setup(compiled, binding, resolved, family, cond, members, repeat,
+                 env_tasks=np.arange(1, family.size + 1, dtype=np.int32))
 
 
 def load_compiled(path: Path, seed: int):

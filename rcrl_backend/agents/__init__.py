@@ -2,5 +2,6 @@
 
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, get, names, register
 from rcrl_backend.agents import simbav2  # noqa: F401  (registers "simbav2")
+from rcrl_backend.agents import brc  # noqa: F401, E402  (registers "brc")
 
 __all__ = ["Agent", "AgentConfig", "Spaces", "get", "names", "register"]

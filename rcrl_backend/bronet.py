@@ -1,0 +1,78 @@
+"""BroNet (Nauman et al., 2024-2025): the residual LayerNorm MLP behind BRC's actor and critic.
+
+An input layer (Dense, LayerNorm, ReLU) is followed by `blocks` residual blocks
+x + LN(Dense(ReLU(LN(Dense(x))))); kernels start orthogonal with gain sqrt(2), as in BRC's
+reference. The critic ends in a Dense layer over the categorical value atoms; the actor ends in
+two Dense heads, the mean and a log-std squashed into [log_std_min, log_std_max].
+"""
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+EPS = 1e-8
+
+
+def _dense(features: int, gain: float = math.sqrt(2.0)) -> nn.Dense:
+    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(gain))
+
+
+class BroNetBlock(nn.Module):
+    width: int
+
+    @nn.compact
+    def __call__(self, x):
+        h = nn.relu(nn.LayerNorm()(_dense(self.width)(x)))
+        return x + nn.LayerNorm()(_dense(self.width)(h))
+
+
+class BroNet(nn.Module):
+    """Input layer and `blocks` residual blocks, all `width` wide."""
+
+    width: int
+    blocks: int
+
+    @nn.compact
+    def __call__(self, x):
+        x = nn.relu(nn.LayerNorm()(_dense(self.width)(x)))
+        for _ in range(self.blocks):
+            x = BroNetBlock(self.width)(x)
+        return x
+
+
+class Actor(nn.Module):
+    """Tanh-Gaussian policy head: the pre-tanh mean and a bounded log-std."""
+
+    width: int
+    blocks: int
+    action_dim: int
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+
+    @nn.compact
+    def __call__(self, x):
+        z = BroNet(self.width, self.blocks)(x)
+        mean = _dense(self.action_dim)(z)
+        raw = _dense(self.action_dim, gain=1.0)(z)
+        span = self.log_std_max - self.log_std_min
+        return mean, self.log_std_min + span * 0.5 * (1.0 + jnp.tanh(raw))
+
+
+class Critic(nn.Module):
+    """One categorical Q-network: log-probabilities over the value atoms."""
+
+    width: int
+    blocks: int
+    num_atoms: int
+
+    @nn.compact
+    def __call__(self, x):
+        return jax.nn.log_softmax(_dense(self.num_atoms)(BroNet(self.width, self.blocks)(x)), axis=-1)
+
+
+def task_embedding(table: jax.Array, rows) -> jax.Array:
+    """BRC's task embedding: a learned table row scaled to unit norm."""
+    emb = table[rows]
+    return emb / jnp.maximum(jnp.linalg.norm(emb, axis=-1, keepdims=True), EPS)

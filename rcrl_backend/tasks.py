@@ -1,0 +1,98 @@
+"""Multi-task training from one spec, and auxiliary reward conditioning (ARC), over a finite family.
+
+Rows of a finite family (row 0 the nominal) are the tasks. Multi-task training (`--tasks F`) runs one
+env per row 1.. of F, each acting under its own row; every transition keeps the row it was collected
+under (`task`), and an update batch takes equally many transitions of every task. ARC (paper 3.1,
+appendix D.2; `--family F`) relabels transitions with the other rows' rewards, recomputed exactly
+from the stored values of every repeated env step: in a split batch the first part keeps each
+transition's own task, the rest gets a row drawn uniformly among the other distinct rewards. On a
+single task the own task is the nominal (row 0) and the other rows are auxiliary rewards.
+
+Rows whose rewards are identical on the collected data (walker's nominal `walk` and the set's
+`walk`; HumanoidBench's tasks that differ only in their scene) are merged: `merge_identical` maps
+every row to one representative, the one an env acts under when the group has one. Relabelling
+draws among representatives only and conditions on them, so merged rows share one embedding.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rcrl_backend import rcrl
+
+
+def merge_identical(rewards: np.ndarray, acting_rows) -> np.ndarray:
+    """rewards (M, N): every row's reward on N collected transitions -> (M,) int32 representative
+    of each row: rows with bitwise-equal rewards share one, the lowest acting row of the group if
+    it has one, else its lowest row."""
+    rewards = np.asarray(rewards)
+    acting = set(int(r) for r in np.ravel(acting_rows))
+    rep = np.arange(len(rewards), dtype=np.int32)
+    _, group = np.unique(rewards, axis=0, return_inverse=True)
+    group = np.ravel(group)
+    for g in np.unique(group):
+        rows = np.flatnonzero(group == g)
+        preferred = [r for r in rows if r in acting]
+        rep[rows] = min(preferred) if preferred else rows.min()
+    return rep
+
+
+def merged_pairs(rep: np.ndarray, labels: list[str]) -> list[str]:
+    """What `merge_identical` merged, readably: ["nominal = walk", ...]."""
+    return [f"{labels[i]} = {labels[r]}" for i, r in enumerate(rep) if r != i]
+
+
+def identity(size: int) -> np.ndarray:
+    """The representatives before anything is merged: every row its own."""
+    return np.arange(size, dtype=np.int32)
+
+
+def make_relabel(compiled, family, cfg):
+    """Build `relabel(key, stored, mask, own, rep) -> (reward, row, is_own)`.
+
+    stored (B, R, k) and mask (B, R) as in `rcrl_backend.replay` (mask None: all rows real); own
+    (B,) int32: the row each transition was collected under (0 on a single task); rep (M,) int32:
+    each row's representative (`merge_identical`, or `identity`). reward (B,) is unnormalized;
+    row (B,) is the representative it was computed for, the conditioning and reward-scale index.
+    Alternatives are the representatives among rows 1.. other than the transition's own.
+    """
+    if family is None or family.size is None:
+        nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
+
+        def nominal_only(key, stored, mask, own, rep):
+            reward = _sum_rows(compiled.reward(nominal_psi[None, None, :], stored), mask)
+            return reward, jnp.zeros(stored.shape[:1], jnp.int32), jnp.ones(stored.shape[:1], bool)
+
+        return nominal_only
+
+    members = jnp.asarray(family.members, jnp.float32)
+    reward_fn = compiled.reward_for(family.rewards)
+    relabelling = rcrl.relabels(family, cfg)
+
+    def relabel(key, stored, mask, own, rep):
+        batch = stored.shape[0]
+        own_row = rep[own]
+        if relabelling:
+            k_mix, k_alt = jax.random.split(key)
+            if cfg.split_batch:
+                is_own = jnp.arange(batch) < cfg.nominal_batch
+            else:
+                is_own = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
+            index = jnp.arange(members.shape[0])
+            allowed = (rep == index) & (index > 0)  # representatives among rows 1..
+            allowed = allowed[None, :] & (rep[None, :] != own_row[:, None])
+            alt = jax.random.categorical(k_alt, jnp.where(allowed, 0.0, -jnp.inf))
+            alt = jnp.where(allowed.any(-1), alt, own_row)
+            row = jnp.where(is_own, own_row, alt).astype(jnp.int32)
+        else:
+            is_own, row = jnp.ones((batch,), bool), own_row.astype(jnp.int32)
+        return _sum_rows(reward_fn(members[row][:, None, :], stored), mask), row, is_own
+
+    return relabel
+
+
+def _sum_rows(rows, mask):
+    """Agent-step reward: the sum over the real env steps of a repeat."""
+    return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)
