@@ -1,0 +1,138 @@
+"""BRC behind the agent protocol: presets, BroNet layout, init/act/update, reward scales, train + resume."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rcrl_backend
+import rewardlang
+from rcrl_backend import agents, config, rcrl
+from rcrl_backend.agents import brc
+from rcrl_backend.agents.protocol import Spaces
+from rcrl_backend.bronet import Critic
+from rcrl_backend.envs import VecEnv
+from rcrl_backend.normalize import ReturnRangeNormalizer
+from rcrl_backend.replay import row_mask
+from rewardlang.bindings import bind
+
+WALKER = Path(__file__).parent.parent / "specs" / "dmc" / "walker_walk.rew"
+TINY = {"critic_width": 32, "actor_width": 16, "nominal_batch": 16, "conditioned_batch": 16, "embed_dim": 4}
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    return rewardlang.compile(rewardlang.load(WALKER), seed=0)
+
+
+@pytest.fixture(scope="module")
+def collected(compiled):
+    """Real walker transitions: (obs, action, next_obs, terminated, stored, mask), 48 of them."""
+    env = VecEnv(bind(compiled.spec.env), compiled, 4, 0, 2)
+    rng = np.random.default_rng(0)
+    obs, parts = env.reset(np.arange(4)), []
+    for _ in range(12):
+        action = rng.uniform(-1, 1, (4, 6))
+        step = env.step(action)
+        parts.append((obs, action, step.next_obs, step.terminated, step.stored, row_mask(step.n_valid, 2)))
+        obs = step.obs
+    return [np.concatenate(p).astype(np.float32) for p in zip(*parts)]
+
+
+def batch_of(collected, size):
+    names = ("obs", "action", "next_obs", "terminated", "stored", "mask")
+    return {n: jnp.asarray(v[:size]) for n, v in zip(names, collected)}
+
+
+def tiny(**over):
+    cfg = brc.BRCConfig(**{**TINY, **over})
+    return cfg.resolve(episodic=False, action_repeat=1, max_episode_steps=1000, agent_steps=100)
+
+
+def test_brc_preset_is_the_papers_table():
+    table = config.build("brc", "brc")
+    cfg = table.agent.resolve(episodic=False, action_repeat=1, max_episode_steps=1000, agent_steps=10)
+    assert table.action_repeat == 1 and cfg.utd == 2 and cfg.discount == 0.99
+    assert (cfg.critic_width, cfg.critic_blocks, cfg.actor_width, cfg.actor_blocks) == (4096, 2, 256, 1)
+    assert (cfg.nominal_batch, cfg.conditioned_batch, cfg.alpha) == (1024, 1024, 0.5)
+    assert (cfg.num_atoms, cfg.v_max, cfg.embed_dim) == (101, 10.0, 32)
+    assert "brc" in agents.names() and list(agents.get("brc").presets) == ["brc", "brc-cpu"]
+
+
+def test_a_baseline_brc_batch_is_its_nominal_part():
+    cfg = brc.BRCConfig(nominal_batch=1024, conditioned_batch=1024)
+    assert cfg.update_batch_size == 2048
+    assert cfg.model_copy(update={"alpha": 1.0}).update_batch_size == 1024
+
+
+def test_bronet_critic_is_an_input_layer_residual_blocks_and_an_atom_head():
+    params = Critic(8, 2, 101).init(jax.random.key(0), jnp.zeros((1, 5)))["params"]
+    bronet = params["BroNet_0"]
+    assert set(bronet) == {"Dense_0", "LayerNorm_0", "BroNetBlock_0", "BroNetBlock_1"}
+    assert set(bronet["BroNetBlock_0"]) == {"Dense_0", "Dense_1", "LayerNorm_0", "LayerNorm_1"}
+    assert params["Dense_0"]["kernel"].shape == (8, 101)
+    kernel = np.asarray(bronet["BroNetBlock_0"]["Dense_0"]["kernel"])
+    np.testing.assert_allclose(kernel.T @ kernel, 2.0 * np.eye(8), atol=1e-4)  # orthogonal, gain sqrt(2)
+
+
+@pytest.mark.parametrize("family", [None, "tasks"])
+def test_brc_protocol_init_act_update(compiled, collected, family):
+    backbone = agents.get("brc")
+    fam = compiled.family(family) if family else None
+    cfg = tiny() if fam else tiny(alpha=1.0)
+    cond = rcrl.conditioning(fam, cfg)
+    state = backbone.init(jax.random.key(0), Spaces((24,), 6), cond, cfg)
+    members = len(fam.members) if fam else 1
+    assert len(state.critic["members"]) == 2 and ("embed" in state.critic) == (fam is not None)
+    cond_row = np.zeros(3, np.int32)
+    action = backbone.act(state, jnp.asarray(collected[0][:3]), cond_row, jax.random.key(1))
+    assert action.shape == (3, 6) and np.all(np.abs(np.asarray(action)) <= 1.0)
+    update = backbone.make_update(compiled, fam, cfg)
+    batch = batch_of(collected, cfg.update_batch_size)
+    before = jax.tree.map(np.asarray, state.actor)
+    for i in range(3):
+        state, metrics = update(state, batch, jnp.full((members,), 3.0), jax.random.key(i))
+    assert all(np.isfinite(float(v)) for v in metrics.values())
+    assert float(metrics["nominal_fraction"]) == (0.5 if fam else 1.0)
+    assert int(state.step) == 3
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a) - b).max()), state.actor, before)
+    assert max(jax.tree.leaves(moved)) > 0.0
+
+
+def test_reward_divisor_adds_the_entropy_bonus_of_the_temperature():
+    cfg = tiny()
+    divisor = brc.reward_divisor(cfg, jnp.asarray([50.0, 0.0, -1.0]), 0.2, action_dim=6)
+    bonus = 0.2 * 100.0 * 3.0 / 2.0  # temperature * 1/(1-0.99) * |-0.5 * 6| / 2
+    np.testing.assert_allclose(np.asarray(divisor), [(50.0 + bonus) / 10.0, bonus / 10.0, 1.0], rtol=1e-6)
+
+
+def test_return_range_is_the_largest_discounted_return_of_finished_episodes():
+    norm = ReturnRangeNormalizer(2, 2, gamma=0.5)
+    rewards = [np.array([[1.0, 0.0], [-2.0, 0.0]]), np.array([[1.0, 0.0], [4.0, 0.0]])]
+    norm.update(rewards[0], np.array([False, False]))
+    assert np.all(norm.scale() == 0.0)  # nothing finished yet
+    norm.update(rewards[1], np.array([True, False]), truncated=np.array([False, False]))
+    # member 0, env 0: returns 1 + 0.5 * 1 = 1.5 and 1; member 1: -2 + 0.5 * 4 = 0 and 4
+    np.testing.assert_allclose(norm.scale(), [1.5, 4.0])
+    norm.update(np.array([[0.0, 2.0], [0.0, 0.0]]), np.array([False, True]), truncated=np.array([False, True]))
+    # env 1 was cut: its member-0 rewards 0, 0, 2 bootstrap with mean 2/3 / (1 - 0.5)
+    last = 2.0 + 0.5 * (2.0 / 3.0) / 0.5
+    np.testing.assert_allclose(norm.scale()[0], max(1.5, last))
+    assert np.all(ReturnRangeNormalizer(2, 1, 0.9, enabled=False).scale() == -1.0)
+
+
+def test_brc_trains_evaluates_checkpoints_and_resumes(tmp_path):
+    over = {"agent": {**TINY, "warmup_steps": 100}, "max_episode_steps": 100, "eval_episodes": 1,
+            "checkpoint_every": 150, "eval_every": 150}
+    run = rcrl_backend.train(WALKER, agent="brc", preset="brc-cpu", steps=150, out=tmp_path / "run",
+                             config=over, progress=False)
+    assert run.state["env_steps"] == 150 and run.state["updates"] == 2 * 51
+    assert run.config.agent.name == "brc" and run.config.action_repeat == 1
+    first = [r for r in run.metrics("eval")]
+    assert len(first) == 1 and np.isfinite(first[0]["return"])
+    assert run.metrics("train")[-1]["reward_scale/nominal"] > 0.0  # episodes of 100 steps finished
+    run.resume(300, progress=False)
+    assert run.state["env_steps"] == 300 and run.state["updates"] == 2 * 201
+    assert [r["step"] for r in run.metrics("eval")] == [150, 300]

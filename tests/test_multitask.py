@@ -1,0 +1,167 @@
+"""Multi-task collection from one spec, ARC relabelling against the envs' own rewards, merged rows."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rcrl_backend
+import rewardlang
+from rcrl_backend import config, tasks
+from rcrl_backend.agents import brc
+from rcrl_backend.envs import VecEnv
+from rcrl_backend.errors import UsageError
+from rcrl_backend.loop import Trainer
+from rcrl_backend.metrics import MetricsWriter
+from rcrl_backend.replay import row_mask
+from rcrl_backend.run import RunDir, make_setup
+from rewardlang.bindings import bind
+
+ROOT = Path(__file__).parent.parent
+WALKER = ROOT / "specs" / "dmc" / "walker_walk.rew"
+TINY = {"critic_width": 32, "actor_width": 16, "nominal_batch": 16, "conditioned_batch": 16, "embed_dim": 4}
+TASK_OF_ROW = {1: "stand", 2: "walk", 3: "run"}  # the `tasks` set's rows and dm_control's walker tasks
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    return rewardlang.compile(rewardlang.load(WALKER), seed=0)
+
+
+def walker_env(compiled, task: str, n: int, repeat: int) -> VecEnv:
+    """dm_control's walker-`task` (its own reward), storing the walker spec's values."""
+    source = compiled.spec.source.replace('dmc("walker", "walk")', f'dmc("walker", "{task}")')
+    return VecEnv(bind(rewardlang.loads(source).env), compiled, n, 0, repeat)
+
+
+@pytest.fixture(scope="module")
+def same_transitions(compiled):
+    """The same random transitions stepped in walker-stand, -walk and -run: the walk env's stored
+    values and every task's own env reward, (N,) per task."""
+    envs = {row: walker_env(compiled, task, 4, 2) for row, task in TASK_OF_ROW.items()}
+    rng = np.random.default_rng(1)
+    for env in envs.values():
+        env.reset(np.arange(4))
+    stored, mask, reward = [], [], {row: [] for row in envs}
+    for _ in range(40):
+        action = rng.uniform(-1, 1, (4, 6))
+        steps = {row: env.step(action) for row, env in envs.items()}
+        np.testing.assert_array_equal(steps[1].next_obs, steps[3].next_obs)  # one trajectory
+        stored.append(steps[2].stored)
+        mask.append(row_mask(steps[2].n_valid, 2))
+        for row, step in steps.items():
+            reward[row].append(step.reward)
+    return (jnp.asarray(np.concatenate(stored)), jnp.asarray(np.concatenate(mask)),
+            {row: np.concatenate(r) for row, r in reward.items()})
+
+
+def arc_cfg(nominal: int, conditioned: int):
+    return brc.BRCConfig(nominal_batch=nominal, conditioned_batch=conditioned).resolve(
+        episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=1)
+
+
+def test_relabelled_reward_of_a_task_equals_its_env_reward_on_the_same_transition(compiled, same_transitions):
+    stored, mask, env_reward = same_transitions
+    family = compiled.family("tasks")
+    n = stored.shape[0]
+    own_part = jax.jit(tasks.make_relabel(compiled, family, arc_cfg(n, 0)))
+    for row in TASK_OF_ROW:
+        reward, got_row, is_own = own_part(jax.random.key(0), stored, mask, jnp.full((n,), row, jnp.int32),
+                                           jnp.asarray(tasks.identity(4)))
+        assert np.all(np.asarray(is_own)) and np.all(np.asarray(got_row) == row)
+        np.testing.assert_allclose(np.asarray(reward), env_reward[row], atol=1e-5)
+
+
+def test_arc_draws_the_other_tasks_and_their_rewards_are_exact(compiled, same_transitions):
+    stored, mask, env_reward = same_transitions
+    n = stored.shape[0]
+    relabel = jax.jit(tasks.make_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
+    own = jnp.asarray(np.arange(n) % 3 + 1, jnp.int32)
+    reward, row, is_own = relabel(jax.random.key(3), stored, mask, own, jnp.asarray(tasks.identity(4)))
+    row = np.asarray(row)
+    assert not np.any(np.asarray(is_own)) and np.all(row != np.asarray(own)) and np.all(row >= 1)
+    assert set(row) == {1, 2, 3}
+    expected = np.choose(row - 1, [env_reward[1], env_reward[2], env_reward[3]])
+    np.testing.assert_allclose(np.asarray(reward), expected, atol=1e-5)
+
+
+def test_identical_rewards_are_merged_into_the_row_an_env_acts_under():
+    rewards = np.array([[1.0, 2.0], [0.0, 2.0], [1.0, 2.0], [3.0, 2.0]])
+    assert list(tasks.merge_identical(rewards, acting_rows=[0])) == [0, 1, 0, 3]
+    assert list(tasks.merge_identical(rewards, acting_rows=[1, 2, 3])) == [2, 1, 2, 3]
+    assert tasks.merged_pairs(np.array([2, 1, 2, 3]), ["nominal", "a", "b", "c"]) == ["nominal = b"]
+
+
+def test_merged_rows_are_never_drawn_as_alternatives(compiled, same_transitions):
+    stored, mask, _ = same_transitions
+    n = stored.shape[0]
+    relabel = jax.jit(tasks.make_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
+    rep = jnp.asarray([0, 1, 0, 3], jnp.int32)  # the nominal walk and the set's walk merged
+    _, row, _ = relabel(jax.random.key(0), stored, mask, jnp.zeros((n,), jnp.int32), rep)
+    assert set(np.asarray(row)) == {1, 3}
+
+
+def trainer(tmp_path, **over):
+    cfg = config.build("brc", "brc-cpu", config.merge(
+        {"agent": {**TINY, "warmup_steps": 30}, "tasks": "tasks", "steps": 300}, over))
+    setup = make_setup(rewardlang.compile(rewardlang.load(WALKER), seed=0), cfg)
+    return Trainer(setup, RunDir(tmp_path), progress=False)
+
+
+def test_each_env_acts_under_its_own_task_and_batches_are_task_balanced(tmp_path):
+    t = trainer(tmp_path)
+    assert t.cfg.num_envs == 3 and list(t.act_cond) == [1, 2, 3]
+    writer = MetricsWriter(tmp_path, tensorboard=False)
+    for _ in range(12):
+        t.collect(writer)
+    writer.close()
+    assert [b.size for b in t.replay.buffers] == [12, 12, 12]
+    for i, buffer in enumerate(t.replay.buffers):  # env i's transitions went to task i's buffer
+        np.testing.assert_array_equal(buffer.data["next_obs"][11], t.obs[i])
+    batch = t.replay.sample(np.random.default_rng(0), 32)
+    assert np.bincount(batch["task"], minlength=4).tolist() == [0, 11, 11, 10]
+    assert np.bincount(batch["task"][:16], minlength=4).tolist() == [0, 6, 5, 5]  # the nominal part too
+    state = t.agent
+    obs = jnp.asarray(t.obs_norm(t.obs))
+    own = np.asarray(t.backbone.act(state, obs, t.act_cond, jax.random.key(0), True))
+    for i, row in enumerate([1, 2, 3]):
+        alone = np.asarray(t.backbone.act(state, obs[i:i + 1], np.array([row]), jax.random.key(0), True))
+        np.testing.assert_allclose(own[i], alone[0], atol=1e-6)
+    other = np.asarray(t.backbone.act(state, obs, np.zeros(3, np.int32), jax.random.key(0), True))
+    assert not np.allclose(own, other)
+
+
+def test_tasks_needs_a_finite_family_of_the_spec_and_a_multitask_agent(tmp_path):
+    with pytest.raises(UsageError, match="no family 'nope'"):
+        trainer(tmp_path, tasks="nope")
+    with pytest.raises(UsageError, match="--family tasks"):
+        trainer(tmp_path, family="prc")
+    with pytest.raises(UsageError, match="multi-task agent \\(brc\\)"):
+        rcrl_backend.train(WALKER, agent="simbav2", tasks="tasks", steps=10, out=tmp_path / "s", progress=False)
+
+
+def test_multitask_arc_run_reports_merged_rows_evaluates_every_task_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    cfg = tmp_path / "over.json"
+    cfg.write_text(json.dumps({"agent": {**TINY, "warmup_steps": 60}, "max_episode_steps": 50,
+                               "checkpoint_every": 90}))
+    cli = [str(Path(sys.executable).parent / "rewardlang"), "train", str(WALKER), "--agent", "brc", "--preset", "brc-cpu",
+           "--tasks", "tasks", "--family", "tasks", "--eval-episodes", "1", "--eval-every", "90",
+           "--config", str(cfg), "--out", str(out)]
+    done = subprocess.run(cli + ["--steps", "90"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    run = rcrl_backend.Run(out)
+    (arc,) = run.metrics("arc")
+    assert arc["merged"] == "nominal = walk" and arc["distinct_rows"] == "stand_only walk run"
+    (ev,) = run.metrics("eval")
+    assert {"return/stand_only", "return/walk", "return/run"} <= set(ev)
+    np.testing.assert_allclose(ev["return"], np.mean([ev[f"return/{t}"] for t in ("stand_only", "walk", "run")]))
+    assert run.metrics("train")[-1]["nominal_fraction"] == 0.5
+    done = subprocess.run(cli + ["--steps", "180", "--resume"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert run.state["env_steps"] == 180 and len(run.metrics("arc")) == 1
