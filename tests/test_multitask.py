@@ -165,3 +165,12 @@ def test_multitask_arc_run_reports_merged_rows_evaluates_every_task_and_resumes(
     done = subprocess.run(cli + ["--steps", "180", "--resume"], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     assert run.state["env_steps"] == 180 and len(run.metrics("arc")) == 1
+
+
+def test_single_task_arc_relabels_with_the_other_members_and_merges_the_nominal(tmp_path):
+    over = {"agent": {**TINY, "warmup_steps": 40}, "max_episode_steps": 50, "eval_episodes": 1}
+    run = rcrl_backend.train(WALKER, agent="brc", preset="brc-cpu", family="tasks", steps=60,
+                             out=tmp_path / "run", config=over, progress=False)
+    (arc,) = run.metrics("arc")
+    assert arc["merged"] == "walk = nominal" and arc["distinct_rows"] == "nominal stand_only run"
+    assert run.config.num_envs == 1 and run.metrics("train")[-1]["nominal_fraction"] == 0.5
