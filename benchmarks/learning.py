@@ -10,6 +10,12 @@ percentile intervals of a stratified bootstrap (runs resampled within each task,
 `get_interval_estimates` does; that module needs `arch`, which does not import with pandas 3).
 
     python benchmarks/learning.py --tasks cheetah_run,hopper --seeds 0,1 --steps 100000 --preset cpu-small
+
+`--suite` picks the comparison: `simbav2` (baseline vs RCRL-PRC, above), `brc-mt` (walker's
+{stand_only, walk, run} multi-task BRC vs BRC+ARC; the score is the mean over the three tasks) or
+`brc-st` (walker-walk BRC vs BRC+ARC with the other two walker tasks as auxiliary rewards):
+
+    python benchmarks/learning.py --suite brc-mt --tasks walker_walk --seeds 0,1,2 --steps 20000
 """
 
 from __future__ import annotations
@@ -28,6 +34,12 @@ TASKS = {  # spec, (random, optimal) return used to normalize
     "hopper": ("specs/gym/hopper.rew", (18.791, 3226.0)),
 }
 VARIANTS = {"baseline": {"family": None}, "rcrl-prc": {"family": "prc"}}
+SUITES = {  # suite -> (default preset, variants)
+    "simbav2": ("cpu-small", VARIANTS),
+    "brc-mt": ("brc-cpu", {"brc-mt": {"agent": "brc", "tasks": "tasks"},
+                           "brc-mt-arc": {"agent": "brc", "tasks": "tasks", "family": "tasks"}}),
+    "brc-st": ("brc-cpu", {"brc": {"agent": "brc"}, "brc-arc": {"agent": "brc", "family": "tasks"}}),
+}
 
 
 def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
@@ -46,7 +58,7 @@ def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
     if args.warmup is not None:
         overrides["warmup_steps"] = args.warmup
     run = rcrl_backend.train(TASKS[task][0], preset=args.preset, seed=seed, steps=args.steps, out=out,
-                             force=True, progress=False, **VARIANTS[variant], **overrides)
+                             force=True, progress=False, **SUITES[args.suite][1][variant], **overrides)
     return run.metrics("eval")
 
 
@@ -73,10 +85,13 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=10_000)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--warmup", type=int, default=None, help="override the preset's warm-up transitions")
-    ap.add_argument("--preset", default="cpu-small")
+    ap.add_argument("--suite", default="simbav2", choices=list(SUITES))
+    ap.add_argument("--preset", default=None, help="default: the suite's (cpu-small, brc-cpu)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/learning"))
     ap.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     args = ap.parse_args()
+    args.preset = args.preset or SUITES[args.suite][0]
+    variants = SUITES[args.suite][1]
 
     from rliable import metrics as rly_metrics
 
@@ -86,10 +101,10 @@ def main() -> None:
     tasks = args.tasks.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     table = {v: {"final": np.zeros((len(seeds), len(tasks))), "auc": np.zeros((len(seeds), len(tasks)))}
-             for v in VARIANTS}
+             for v in variants}
     raw = {}
     for j, task in enumerate(tasks):
-        for variant in VARIANTS:
+        for variant in variants:
             for i, seed in enumerate(seeds):
                 evals = run_one(task, variant, seed, args)
                 table[variant]["final"][i, j], table[variant]["auc"][i, j] = scores(evals, task)
@@ -98,24 +113,24 @@ def main() -> None:
     summary = {}
     for kind in ("final", "auc"):
         summary[kind] = {}
-        for v in VARIANTS:
+        for v in variants:
             point, low, high = stratified_bootstrap(table[v][kind], rly_metrics.aggregate_iqm, args.reps)
             summary[kind][v] = {"iqm": point, "ci95": [low, high]}
     print(f"tasks {tasks}, seeds {seeds}, {args.steps} env steps, preset {args.preset}, "
           f"{args.eval_episodes} eval episodes every {args.eval_every}")
     print("| variant | final IQM [95% CI] | AUC IQM [95% CI] |")
     print("| --- | --- | --- |")
-    for v in VARIANTS:
+    for v in variants:
         f, a = summary["final"][v], summary["auc"][v]
         print(f"| {v} | {f['iqm']:.3f} [{f['ci95'][0]:.3f}, {f['ci95'][1]:.3f}] | "
               f"{a['iqm']:.3f} [{a['ci95'][0]:.3f}, {a['ci95'][1]:.3f}] |")
     print("\nper task, mean normalized final return over seeds:")
     for j, task in enumerate(tasks):
-        print(f"  {task}: " + ", ".join(f"{v} {table[v]['final'][:, j].mean():.3f}" for v in VARIANTS))
+        print(f"  {task}: " + ", ".join(f"{v} {table[v]['final'][:, j].mean():.3f}" for v in variants))
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps(
         {"args": {k: str(v) for k, v in vars(args).items()}, "summary": summary,
-         "normalized": {v: {k: table[v][k].tolist() for k in table[v]} for v in VARIANTS},
+         "normalized": {v: {k: table[v][k].tolist() for k in table[v]} for v in variants},
          "curves": raw}, indent=2))
 
 
