@@ -4,9 +4,14 @@ Per agent step: act on the normalized observation under the nominal reward (or, 
 `explore_family`, under a family member drawn per episode), step N envs with action repeat, store
 the transition with its stored values (R, k), update every member's reward-normalization statistics
 with that member's reward, and, once `agent.warmup_steps` transitions are in the buffer, run `utd`
-updates on uniform batches. Everything a run mutates lives in one `Trainer` and goes into every
-checkpoint, so a resumed run continues from the exact agent, optimizer, normalizer, replay and RNG
-state (the episodes in flight when it stopped are restarted).
+updates on uniform batches. Multi-task (`--tasks`, see `rcrl_backend.tasks`): env i acts under
+task row i, the replay keeps one buffer per task and batches are task-balanced, evaluation runs
+every task; with relabelling, rows whose rewards are identical on the data collected by the end of
+warm-up are merged once (an `arc` metrics record says which).
+
+Everything a run mutates lives in one `Trainer` and goes into every checkpoint, so a resumed run
+continues from the exact agent, optimizer, normalizer, replay and RNG state (the episodes in flight
+when it stopped are restarted).
 
 `Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
 parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was

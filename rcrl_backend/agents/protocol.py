@@ -97,7 +97,12 @@ class Agent(Protocol):
     """One backbone. `presets` map a name to overrides of the whole `TrainConfig` (agent fields
     under "agent"); the first is the backbone's default. `reward_statistics` says which reward
     scales the loop keeps: one per member of a finite family ("per_member"), the nominal's only
-    ("nominal"), or none (rewards used as they are)."""
+    ("nominal"), or none (rewards used as they are).
+
+    Optional: `reward_normalizer(setup)` returns the backbone's own reward statistics (an object
+    like `normalize.RewardNormalizer`, default that one), and `multitask = True` says the update
+    reads `batch["task"]` (the family row each transition was collected under, `--tasks`) and
+    `batch["member_rep"]` (rows merged for identical rewards, `rcrl_backend.tasks`)."""
 
     name: ClassVar[str]
     config: ClassVar[type[AgentConfig]]
