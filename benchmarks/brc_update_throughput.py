@@ -10,7 +10,8 @@ and of process CPU time. Settings:
     brc-mt-arc     ours, 3 tasks, ARC: B/2 own task + B/2 relabelled with another task's reward
 
     python benchmarks/brc_update_throughput.py --reference-python /work/venv-brc/bin/python \\
-        --reference-path /path/to/BiggerRegularizedCategorical --out benchmarks/results/brc_update_throughput.json
+        --reference-path /path/to/BiggerRegularizedCategorical \\
+        --out benchmarks/results/brc_update_throughput.json
 """
 
 import argparse
@@ -127,15 +128,15 @@ def main():
             samples[name].append(built[name].time(args.seconds))
             print(name, json.dumps(samples[name][-1]), file=sys.stderr, flush=True)
 
-    results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in ("updates_per_s", "updates_per_cpu_s")}
-               for name in names}
+    rates = ("updates_per_s", "updates_per_cpu_s")
+    results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in rates} for name in names}
     ratios = {}
     for a, b in [("brc", "reference"), ("brc-mt", "reference-mt"), ("brc-mt-arc", "brc-mt")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k] for k in results[a]}
-    report = {"device": jax.devices()[0].device_kind, "batch": args.batch, "critic": f"{args.critic_width} x {args.critic_depth}",
-              "actor": args.actor_width, "rounds": args.rounds, "seconds": args.seconds, "results": results,
-              "ratios": ratios}
+    report = {"device": jax.devices()[0].device_kind, "batch": args.batch,
+              "critic": f"{args.critic_width} x {args.critic_depth}", "actor": args.actor_width,
+              "rounds": args.rounds, "seconds": args.seconds, "results": results, "ratios": ratios}
     print(json.dumps(report, indent=2))
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=2))

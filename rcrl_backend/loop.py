@@ -201,7 +201,8 @@ class Trainer:
         distinct = sorted({int(r) for r in self.member_rep[1:]})
         writer.write("arc", self.env_steps, {
             "merged": "; ".join(merged) or "none", "rows": len(self.member_rep),
-            "distinct": len(distinct), "distinct_rows": " ".join(self.setup.family.labels[r] for r in distinct)})
+            "distinct": len(distinct),
+            "distinct_rows": " ".join(self.setup.family.labels[r] for r in distinct)})
 
     def train_updates(self) -> None:
         if self.replay.size < self.cfg.agent.warmup_steps:

@@ -146,13 +146,14 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int) -> Setup:
     if cfg.explore_family:
         raise UsageError("--explore-family and --tasks both choose what the envs act under; pass one")
     if cfg.num_envs not in (1, family.size):
-        raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({family.size}); got --num-envs {cfg.num_envs}")
+        raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({family.size}); "
+                         f"got --num-envs {cfg.num_envs}")
     agent_cfg = cfg.agent
     if cfg.family is None:  # each transition keeps its own task: no relabelling
         agent_cfg = agent_cfg.model_copy(update={"alpha": 1.0})
         if agent_cfg.split_batch:
-            agent_cfg = agent_cfg.model_copy(update={"batch_size": agent_cfg.nominal_batch, "nominal_batch": None,
-                                                     "conditioned_batch": None})
+            agent_cfg = agent_cfg.model_copy(update={
+                "batch_size": agent_cfg.nominal_batch, "nominal_batch": None, "conditioned_batch": None})
     agent_steps = math.ceil(cfg.steps / (family.size * repeat))
     first_update = math.ceil(agent_cfg.warmup_steps / family.size)
     agent_cfg = agent_cfg.resolve(

@@ -142,7 +142,8 @@ def test_tasks_needs_a_finite_family_of_the_spec_and_a_multitask_agent(tmp_path)
     with pytest.raises(UsageError, match="--family tasks"):
         trainer(tmp_path, family="prc")
     with pytest.raises(UsageError, match="multi-task agent \\(brc\\)"):
-        rcrl_backend.train(WALKER, agent="simbav2", tasks="tasks", steps=10, out=tmp_path / "s", progress=False)
+        rcrl_backend.train(WALKER, agent="simbav2", tasks="tasks", steps=10, out=tmp_path / "s",
+                           progress=False)
 
 
 def test_multitask_arc_run_reports_merged_rows_evaluates_every_task_and_resumes(tmp_path):
@@ -150,8 +151,8 @@ def test_multitask_arc_run_reports_merged_rows_evaluates_every_task_and_resumes(
     cfg = tmp_path / "over.json"
     cfg.write_text(json.dumps({"agent": {**TINY, "warmup_steps": 60}, "max_episode_steps": 50,
                                "checkpoint_every": 90}))
-    cli = [str(Path(sys.executable).parent / "rewardlang"), "train", str(WALKER), "--agent", "brc", "--preset", "brc-cpu",
-           "--tasks", "tasks", "--family", "tasks", "--eval-episodes", "1", "--eval-every", "90",
+    cli = [str(Path(sys.executable).parent / "rewardlang"), "train", str(WALKER), "--agent", "brc",
+           "--preset", "brc-cpu", "--tasks", "tasks", "--family", "tasks", "--eval-episodes", "1", "--eval-every", "90",
            "--config", str(cfg), "--out", str(out)]
     done = subprocess.run(cli + ["--steps", "90"], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
@@ -160,7 +161,8 @@ def test_multitask_arc_run_reports_merged_rows_evaluates_every_task_and_resumes(
     assert arc["merged"] == "nominal = walk" and arc["distinct_rows"] == "stand_only walk run"
     (ev,) = run.metrics("eval")
     assert {"return/stand_only", "return/walk", "return/run"} <= set(ev)
-    np.testing.assert_allclose(ev["return"], np.mean([ev[f"return/{t}"] for t in ("stand_only", "walk", "run")]))
+    per_task = [ev[f"return/{t}"] for t in ("stand_only", "walk", "run")]
+    np.testing.assert_allclose(ev["return"], np.mean(per_task))
     assert run.metrics("train")[-1]["nominal_fraction"] == 0.5
     done = subprocess.run(cli + ["--steps", "180", "--resume"], capture_output=True, text=True, cwd=ROOT)
     assert done.returncode == 0, done.stderr
