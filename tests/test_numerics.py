@@ -145,7 +145,7 @@ def test_a_condition_no_proof_decides_is_an_error_naming_the_region():
 def test_a_condition_is_tested_at_every_float32_value_it_cannot_prove():
     """A failure at one float32 value, which no midpoint hits, is found by enumeration."""
     from rewardlang import ast
-    from rewardlang.check.boxes import counterexample
+    from rewardlang.check.intervals import counterexample
 
     target = float(np.float32(0.3))
     p = ast.Name("p")

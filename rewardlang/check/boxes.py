@@ -20,7 +20,6 @@ from rewardlang import ast
 from rewardlang.builtins import BUILTINS, CONSTANTS
 from rewardlang.builtins.interval import (Interval, add, contains_zero, div, int_power, mul, neg,
                                           real_power)
-from rewardlang.check import intervals
 from rewardlang.check.static import affine, corners, evaluate, names_in
 
 BUDGET = 2000  # evaluations (of a piece or of a point) before giving up without a proof
@@ -38,11 +37,12 @@ class Unproven:
         return ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, (lo, hi) in self.region.items())
 
 
-def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
+def counterexample(exprs, ranges: dict[str, Interval], holds, proven, interval):
     """Where a condition on static expressions fails over the box of parameter ranges.
 
     `holds(*values)` tests one point; `proven(interval_of)` tests a whole box, `interval_of(expr)`
-    giving an enclosure of an expression's values over it. Returns None (holds for every float32
+    giving an enclosure of an expression's values over it; `interval(expr, box)` is the plain interval
+    arithmetic it sharpens (the checker's, passed in). Returns None (holds for every float32
     value in the ranges), the failing parameter values, or `Unproven`. Raises NotStatic.
     """
     def fails(point) -> bool:
@@ -58,7 +58,7 @@ def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
     while pieces:
         box = pieces.pop()
         spent += 1
-        if proven(enclosure(box)):
+        if proven(enclosure(box, interval)):
             continue
         values = {n: _float32_values(*box[n]) for n in params}
         if all(v is not None for v in values.values()) and \
@@ -122,39 +122,35 @@ def _split(lo: float, hi: float) -> float:
     return float(mid)
 
 
-def enclosure(box: dict[str, Interval]):
+def enclosure(box: dict[str, Interval], interval):
     """`interval_of(expr)` over the box: interval arithmetic, sharpened where the expression is
     monotone in a parameter (then fixed at the end that gives each extreme)."""
     def interval_of(e) -> Interval:
-        plain = _interval(e, box)
-        slopes = gradient(e, box)
+        plain = interval(e, box)
+        slopes = gradient(e, box, interval)
         fixed = {n: d for n, d in (slopes or {}).items() if d[0] >= 0 or d[1] <= 0}
         if not fixed:
             return plain
         low = box | {n: (box[n][0],) * 2 if d[0] >= 0 else (box[n][1],) * 2 for n, d in fixed.items()}
         high = box | {n: (box[n][1],) * 2 if d[0] >= 0 else (box[n][0],) * 2 for n, d in fixed.items()}
-        return (max(plain[0], _interval(e, low)[0]), min(plain[1], _interval(e, high)[1]))
+        return (max(plain[0], interval(e, low)[0]), min(plain[1], interval(e, high)[1]))
     return interval_of
-
-
-def _interval(e, box) -> Interval:
-    return intervals.IntervalChecker(box, intervals._Scalars, []).interval(e)
 
 
 class _NoSlope(Exception):
     """The expression is not continuous (a comparison, `where`) or has no slope rule."""
 
 
-def gradient(e, box: dict[str, Interval]) -> dict[str, Interval] | None:
+def gradient(e, box: dict[str, Interval], interval) -> dict[str, Interval] | None:
     """Enclosures of the partial derivatives of a static expression over the box (a parameter it
     does not read is absent), or None where one cannot be given."""
     try:
-        return _slopes(e, box)[1]
+        return _slopes(e, box, interval)[1]
     except _NoSlope:
         return None
 
 
-def _slopes(e, box) -> tuple[Interval, dict[str, Interval]]:
+def _slopes(e, box, interval) -> tuple[Interval, dict[str, Interval]]:
     """(interval, {param: derivative enclosure}) of e over the box."""
     if isinstance(e, ast.Number):
         return (e.value, e.value), {}
@@ -165,26 +161,26 @@ def _slopes(e, box) -> tuple[Interval, dict[str, Interval]]:
             return (CONSTANTS[e.id],) * 2, {}
         raise _NoSlope
     if isinstance(e, ast.UnaryOp):
-        a, da = _slopes(e.operand, box)
+        a, da = _slopes(e.operand, box, interval)
         return (neg(a), {n: neg(d) for n, d in da.items()}) if e.op == "-" else (a, da)
     if isinstance(e, ast.BinOp):
-        return _bin_slopes(e, box)
+        return _bin_slopes(e, box, interval)
     if isinstance(e, ast.Call) and isinstance(e.func, ast.Name) and not e.kwargs:
         builtin = BUILTINS.get(e.func.id)
         if builtin is None or builtin.slope is None or builtin.chooses or (
                 not builtin.variadic and len(e.args) != len(builtin.params)):
             raise _NoSlope
-        parts = [_slopes(a, box) for a in e.args]
+        parts = [_slopes(a, box, interval) for a in e.args]
         ivs = [p[0] for p in parts]
         names = {n for _, d in parts for n in d}
-        return _interval(e, box), {n: builtin.slope(ivs, [d.get(n, (0.0, 0.0)) for _, d in parts])
+        return interval(e, box), {n: builtin.slope(ivs, [d.get(n, (0.0, 0.0)) for _, d in parts])
                                    for n in names}
     raise _NoSlope
 
 
-def _bin_slopes(e: ast.BinOp, box) -> tuple[Interval, dict[str, Interval]]:
-    u, du = _slopes(e.left, box)
-    v, dv = _slopes(e.right, box)
+def _bin_slopes(e: ast.BinOp, box, interval) -> tuple[Interval, dict[str, Interval]]:
+    u, du = _slopes(e.left, box, interval)
+    v, dv = _slopes(e.right, box, interval)
     zero = (0.0, 0.0)
     names = set(du) | set(dv)
     if e.op in ("+", "-"):
@@ -212,4 +208,4 @@ def _bin_slopes(e: ast.BinOp, box) -> tuple[Interval, dict[str, Interval]]:
         out = {n: mul(mul((c, c), power), d) for n, d in du.items()}
     else:
         raise _NoSlope
-    return _interval(e, box), out
+    return interval(e, box), out

@@ -23,7 +23,8 @@ from rewardlang.builtins import BUILTINS, CONSTANTS
 from rewardlang.builtins.interval import (UNBOUNDED, UNIT, Interval, add, contains_zero, div,
                                           fmt, hull, int_power, is_point, mul, neg, product,
                                           real_power)
-from rewardlang.check.boxes import Unproven, counterexample
+from rewardlang.check import boxes
+from rewardlang.check.boxes import Unproven
 from rewardlang.check.builtins import bind
 from rewardlang.check.static import (NotStatic, binop, evaluate, names_in, nonfinite_error,
                                      static_numbers, static_parts)
@@ -40,6 +41,15 @@ class _Scalars:
     @staticmethod
     def shape(e):
         return ()
+
+
+def counterexample(exprs, ranges: dict[str, Interval], holds, proven):
+    """`boxes.counterexample` with this module's interval arithmetic over each piece of the box."""
+    return boxes.counterexample(exprs, ranges, holds, proven, _static_interval)
+
+
+def _static_interval(e, box: dict[str, Interval]) -> Interval:
+    return IntervalChecker(box, _Scalars, []).interval(e)
 
 
 class IntervalChecker:
