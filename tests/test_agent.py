@@ -176,11 +176,11 @@ def test_is_finite_flags_a_nan_and_a_foreign_state_is_refused(baseline):
 def test_tanh_gaussian_log_density_matches_the_change_of_variables():
     from jax.scipy.stats import norm
 
-    from rcrl_backend.agents.simbav2 import _squash
+    from rcrl_backend.policy import squash
 
     mean, log_std = jnp.array([[0.3, -1.2]]), jnp.array([[-0.5, 0.2]])
-    action, log_prob = _squash(mean, log_std, jax.random.key(0), False)
+    action, log_prob = squash(mean, log_std, jax.random.key(0), False)
     u = jnp.arctanh(action)
     naive = norm.logpdf(u, mean, jnp.exp(log_std)) - jnp.log(1.0 - action**2)
     np.testing.assert_allclose(log_prob, naive.sum(-1), rtol=1e-4)
-    np.testing.assert_array_equal(_squash(mean, log_std, None, True)[0], jnp.tanh(mean))
+    np.testing.assert_array_equal(squash(mean, log_std, None, True)[0], jnp.tanh(mean))

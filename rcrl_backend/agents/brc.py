@@ -29,11 +29,11 @@ from pydantic import Field
 
 from rcrl_backend import distributional as dist
 from rcrl_backend import rcrl, tasks
+from rcrl_backend.policy import inputs, squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
 from rcrl_backend.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
-LOG_2 = float(np.log(2.0))
 EPS = 1e-8
 
 
@@ -150,31 +150,17 @@ def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
     return rcrl.features(conditioning, table, value, batch_shape)
 
 
-def _concat(*parts):
-    return jnp.concatenate([p for p in parts if p is not None], axis=-1)
-
-
-def _squash(mean, log_std, key, deterministic):
-    """tanh(N(mean, std)) and its log-density; deterministic: tanh(mean), the reference's
-    evaluation at temperature 0."""
-    if deterministic:
-        return jnp.tanh(mean), None
-    noise = jax.random.normal(key, mean.shape)
-    u = mean + jnp.exp(log_std) * noise
-    log_normal = -0.5 * noise**2 - log_std - 0.5 * np.log(2.0 * np.pi)
-    log_det = 2.0 * (LOG_2 - u - jax.nn.softplus(-2.0 * u))  # log(1 - tanh(u)^2), stably
-    return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
 
 
 def _policy(cfg, action_dim, actor_params, obs, feat, key, deterministic=False):
-    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, _concat(obs, feat))
-    return _squash(mean, log_std, key, deterministic)
+    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, inputs(obs, feat))
+    return squash(mean, log_std, key, deterministic)
 
 
 def _critic_probs(cfg, params, obs, action, feat):
     """Each member's log-probabilities (E, B, atoms); members applied one by one (faster on CPU
     than a vmapped ensemble)."""
-    x = _concat(obs, action, feat)
+    x = inputs(obs, action, feat)
     net = _critic_net(cfg)
     return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
 

@@ -19,16 +19,15 @@ from typing import Literal
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from pydantic import Field
 
 from rcrl_backend import distributional as dist
 from rcrl_backend import rcrl
+from rcrl_backend.policy import inputs, squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
 from rcrl_backend.networks import Actor, Critic, project_to_sphere
 
-LOG_2 = float(np.log(2.0))
 
 
 def heuristic_discount(effective_episode_length: float) -> float:
@@ -135,9 +134,6 @@ def _optimizer(cfg: SimbaV2Config) -> optax.GradientTransformation:
     return optax.adam(optax.linear_schedule(cfg.lr_init, cfg.lr_end, cfg.lr_decay_steps))
 
 
-def _concat(*parts):
-    return jnp.concatenate([p for p in parts if p is not None], axis=-1)
-
 
 @partial(jax.jit, static_argnums=(0, 2))
 def _init_params(net, key, input_dim: int):
@@ -171,26 +167,15 @@ def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning,
 def _policy(state, actor_params, obs, cond_feat, key):
     """A sampled action of the tanh-Gaussian policy and its log-density."""
     net = _actor_net(state.cfg, state.action_dim)
-    mean, log_std = net.apply({"params": actor_params}, _concat(obs, cond_feat))
-    return _squash(mean, log_std, key, False)
+    mean, log_std = net.apply({"params": actor_params}, inputs(obs, cond_feat))
+    return squash(mean, log_std, key, False)
 
-
-def _squash(mean, log_std, key, deterministic):
-    """tanh(N(mean, std)): action in (-1, 1) and its log-density by the change of variables;
-    deterministic mode returns tanh(mean), what the reference's temperature 0 gives."""
-    if deterministic:
-        return jnp.tanh(mean), None
-    noise = jax.random.normal(key, mean.shape)
-    u = mean + jnp.exp(log_std) * noise
-    log_normal = -0.5 * noise**2 - log_std - 0.5 * np.log(2.0 * np.pi)
-    log_det = 2.0 * (LOG_2 - u - jax.nn.softplus(-2.0 * u))  # log(1 - tanh(u)^2), stably
-    return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
 
 
 def _critic_log_probs(cfg, params, obs, action, cond_feat):
     """Categorical log-probabilities of every member, (E, B, num_atoms). Members are applied one by
     one: on CPU, XLA runs a vmapped (batched) matmul and its gradient about 2x slower."""
-    x = _concat(obs, action, cond_feat)
+    x = inputs(obs, action, cond_feat)
     net = _critic_net(cfg)
     return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
 
@@ -207,8 +192,8 @@ def act(state: AgentState, obs, cond, key, deterministic: bool = False):
 def _act(actor, table, obs, cond, key, cfg, conditioning, action_dim, deterministic):
     feat = rcrl.features(conditioning, table, cond, obs.shape[:-1])
     net = _actor_net(cfg, action_dim)
-    mean, log_std = net.apply({"params": actor}, _concat(obs, feat))
-    return _squash(mean, log_std, key, deterministic)[0]
+    mean, log_std = net.apply({"params": actor}, inputs(obs, feat))
+    return squash(mean, log_std, key, deterministic)[0]
 
 
 @jax.jit
