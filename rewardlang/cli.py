@@ -156,6 +156,25 @@ _register_backend_commands(app, _run, _existing)
 def main() -> None:
     """Console-script entry point."""
     try:
-        app(standalone_mode=True)
+        if not _wants_json(sys.argv[1:]):
+            app(standalone_mode=True)  # typer prints usage errors (exit 2) itself
+            return
+        code = app(standalone_mode=False)
     except KeyboardInterrupt:
         sys.exit(130)
+    except Exception as exc:
+        if not _is_usage_error(exc):
+            raise
+        print(json_module.dumps({"ok": False, "error": exc.format_message(), "diagnostics": []}, indent=2))
+        sys.exit(exc.exit_code)
+    sys.exit(code if isinstance(code, int) else EXIT_OK)
+
+
+def _wants_json(argv: list[str]) -> bool:
+    """`check ... --json`: the caller parses stdout, so even a bad option is answered in JSON."""
+    return bool(argv) and argv[0] == "check" and "--json" in argv
+
+
+def _is_usage_error(exc: Exception) -> bool:
+    """click's usage errors (a bad option or argument), whichever click typer runs on."""
+    return callable(getattr(exc, "format_message", None)) and isinstance(getattr(exc, "exit_code", None), int)

@@ -83,3 +83,16 @@ def test_a_spec_path_with_odd_characters_checks_and_compiles(tmp_path):
     compiled = invoke("compile", odd, "-o", tmp_path / "out")
     assert compiled.exit_code == 0, compiled.output
     assert (tmp_path / "out" / "we ird [x] $`'.ir.json").exists()
+
+
+@pytest.mark.parametrize("args", [["--bogus", "specs/dmc/hopper_hop.rew"], ["a.rew", "b.rew"]])
+def test_check_json_answers_a_bad_option_in_json(args):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(sys.executable).with_name("rewardlang")
+    proc = subprocess.run([str(script), "check", "--json", *args], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    doc = json.loads(proc.stdout)
+    assert doc["ok"] is False and doc["error"] and doc["diagnostics"] == []
