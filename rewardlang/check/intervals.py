@@ -67,6 +67,10 @@ class IntervalChecker:
         if isinstance(e, ast.Number):
             if FLOAT32_MAX < abs(e.value) < math.inf:
                 self.out.append(error("E504", f"{e.value:g} overflows float32", e.span, FLOAT32_HINT))
+            elif e.value != 0 and np.float32(e.value) == 0:
+                self.out.append(error("E504", f"{e.value:g} underflows to 0 in float32", e.span,
+                                      "the reward is computed in float32, whose smallest positive value "
+                                      "is about 1.4e-45: rescale it, or write 0 where zero is meant"))
             return (e.value, e.value)
         if isinstance(e, ast.Name):
             if e.id in self.names:
