@@ -73,6 +73,21 @@ def switch_nominal(compiled, reward: str):
     return compiled.with_nominal(reward, "--reward")
 
 
+def _require_continuous(binding) -> None:
+    """The backbones act in a bounded continuous action space (a vector in [low, high]) and read flat
+    observations; other envs check and compile, but cannot be trained on here."""
+    space = getattr(binding, "action_space", None)
+    dtype = getattr(space, "dtype", None) or np.float64
+    shape = binding.action_shape
+    if shape is None or len(shape) != 1 or not np.issubdtype(dtype, np.floating) \
+            or not (np.isfinite(binding.action_low).all() and np.isfinite(binding.action_high).all()):
+        raise UsageError(f"{binding.id}: training needs a bounded continuous action space (a Box vector "
+                         f"with finite bounds); this env's actions are {space if space is not None else shape}")
+    if binding.obs_shape is None:
+        raise UsageError(f"{binding.id}: training needs observations with a flat form; this env's are a "
+                         f"Dict or Tuple of spaces")
+
+
 def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     """Bind the env, pick the family and resolve the run-dependent agent settings.
 
@@ -89,6 +104,7 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
         known = ", ".join(compiled.families) or "none"
         raise UsageError(f"the spec has no family '{cfg.family}' (families: {known})")
     binding = bind(compiled.spec.env)
+    _require_continuous(binding)
     repeat = cfg.action_repeat or binding.default_action_repeat
     if cfg.tasks is not None:
         return _multitask_setup(compiled, cfg, binding, repeat)

@@ -245,3 +245,11 @@ def test_update_rewards_skip_the_padding_rows_of_a_cut_repeat():
     expected = masked_reward_np(compiled, compiled.nominal_psi, stored, n_valid)
     np.testing.assert_allclose(reward, expected, rtol=1e-5)
     assert not np.allclose(expected, compiled.reward_np(compiled.nominal_psi[None, None], stored).sum(-1))
+
+
+def test_training_on_a_discrete_action_env_is_a_usage_error_that_writes_nothing(tmp_path):
+    spec = tmp_path / "frozen.rew"
+    spec.write_text('env gym("FrozenLake-v1")\nsignal o = obs\nsignal a = action\nreward r = (o == 15) - 0.01 * (a == 0)\n')
+    result = _train(spec, "--steps", 50, "--out", tmp_path / "run")
+    assert result.exit_code == 2 and "continuous action space" in result.output and "Discrete(4)" in result.output
+    assert not (tmp_path / "run").exists()
