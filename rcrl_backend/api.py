@@ -86,7 +86,9 @@ class Run:
         Actor and critic come from the run's newest checkpoint, the optimizer and the temperature
         start fresh, the conditioning switches to the target reward (its row of the run's finite
         family, when the family holds it), the target becomes the nominal reward, exploration
-        starts from the transferred policy, and the observation normalizer carries over.
+        starts from the transferred policy, and the observation normalizer carries over. A
+        multi-task run (`--tasks F`) is finetuned on one of its tasks: one env acting under that
+        task's row, judged by its reward (a reward outside F is a UsageError).
         """
         last = self.dir.require_checkpoint()
         cfg0 = self.config
@@ -94,15 +96,17 @@ class Run:
         target = switch_nominal(compiled, reward)
         psi = target.nominal_psi
         source_setup = make_setup(compiled, cfg0, self.dir.target_cond())
-        cond = 0
-        if source_setup.cond.kind == "vector":
+        cond, update = 0, {}
+        if source_setup.env_tasks is not None:  # multi-task: one env, under the target's task row
+            cond, update = _task_row(source_setup.family, psi, reward), {"num_envs": 1}
+        elif source_setup.cond.kind == "vector":
             raise UsageError("finetune switches the conditioning to a trained member: it needs a run trained "
                              "on a finite family (or without conditioning)")
-        if source_setup.cond.kind == "embedding":
+        elif source_setup.cond.kind == "embedding":
             rows = np.flatnonzero(np.all(np.isclose(source_setup.family.members[1:], psi, atol=1e-6), axis=1))
             cond = int(rows[0]) + 1 if len(rows) else 0
         cfg = cfg0.model_copy(update={"steps": steps, "seed": cfg0.seed if seed is None else seed,
-                                      "agent": cfg0.agent.rescheduled()})
+                                      "agent": cfg0.agent.rescheduled(), **update})
         setup = make_setup(target, cfg, cond)
         slug = "".join(c if c.isalnum() or c in "._-" else "_" for c in reward).strip("_")
         run = RunDir(Path(out) if out else self.path.parent / f"{self.path.name}-ft-{slug}")
@@ -116,11 +120,20 @@ class Run:
             trainer.obs_norm.load_state_dict(parts["obs_norm"])
 
         if progress:
-            where = f"row {cond} of family '{cfg0.family}'" if cond else "the nominal row"
+            where = f"row {cond} of family '{cfg0.tasks or cfg0.family}'" if cond else "the nominal row"
             _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
                              highlight=False, soft_wrap=True)
         _train_in(run, setup, None, init=transfer, policy_warmup=True, progress=progress, stop=stop)
         return Run(run.path)
+
+
+def _task_row(family, psi, reward: str) -> int:
+    """The task row of a multi-task run's family that `psi` is (the lowest, if several are)."""
+    rows = np.flatnonzero(np.all(np.isclose(family.members[1:], psi, atol=1e-6), axis=1))
+    if not len(rows):
+        raise UsageError(f"{reward} is not one of the run's tasks ({', '.join(family.labels[1:])}); "
+                         f"finetune a multi-task run on one of them")
+    return int(rows[0]) + 1
 
 
 def train(spec: Path | str, *, family: str | None = None, agent: str | None = None,

@@ -79,7 +79,7 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     With `target_cond` (finetuning), `compiled` carries the target as its nominal (see
     `switch_nominal`): it is acted on, judged and trained as the nominal, conditioned on
     `target_cond` (the row of the family that holds it, or 0). Raises UsageError for an
-    inconsistent config.
+    inconsistent config. A multi-task run's `target_cond` is the task row the one env acts under.
     """
     from rewardlang.bindings import bind
 
@@ -91,7 +91,7 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     binding = bind(compiled.spec.env)
     repeat = cfg.action_repeat or binding.default_action_repeat
     if cfg.tasks is not None:
-        return _multitask_setup(compiled, cfg, binding, repeat)
+        return _multitask_setup(compiled, cfg, binding, repeat, target_cond)
     family = compiled.family(cfg.family) if cfg.family else None
     if target_cond is not None and family is not None:
         members = np.array(family.members, np.float32)
@@ -117,9 +117,10 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     return Setup(compiled, binding, resolved, family, cond, members, repeat)
 
 
-def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int) -> Setup:
+def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_cond=None) -> Setup:
     """One env per row 1.. of the finite family `cfg.tasks`, conditioned on its row; with
-    `cfg.family` (the same family) transitions are also relabelled with the other rows (ARC)."""
+    `cfg.family` (the same family) transitions are also relabelled with the other rows (ARC).
+    With `target_cond` (finetuning) one env acts under that row alone."""
     if cfg.tasks not in compiled.families:
         known = ", ".join(compiled.families) or "none"
         raise UsageError(f"the spec has no family '{cfg.tasks}' (families: {known})")
@@ -135,8 +136,10 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int) -> Setup:
                          f"({', '.join(multi)})")
     if cfg.explore_family:
         raise UsageError("--explore-family and --tasks both choose what the envs act under; pass one")
-    if cfg.num_envs not in (1, family.size):
-        raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({family.size}); "
+    rows = np.arange(1, family.size + 1) if target_cond is None else np.array([target_cond])
+    rows = rows.astype(np.int32)
+    if cfg.num_envs not in (1, len(rows)):
+        raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({len(rows)}); "
                          f"got --num-envs {cfg.num_envs}")
     agent_cfg = cfg.agent
     if cfg.family is None:  # each transition keeps its own task: no relabelling
@@ -144,20 +147,19 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int) -> Setup:
         if agent_cfg.split_batch:
             agent_cfg = agent_cfg.model_copy(update={
                 "batch_size": agent_cfg.nominal_batch, "nominal_batch": None, "conditioned_batch": None})
-    agent_steps = math.ceil(cfg.steps / (family.size * repeat))
-    first_update = math.ceil(agent_cfg.warmup_steps / family.size)
+    agent_steps = math.ceil(cfg.steps / (len(rows) * repeat))
+    first_update = math.ceil(agent_cfg.warmup_steps / len(rows))
     agent_cfg = agent_cfg.resolve(
         episodic=binding.kind == "gym", action_repeat=repeat,
         max_episode_steps=cfg.max_episode_steps, agent_steps=max(agent_steps - first_update + 1, 1),
     )
     cond = rcrl.Conditioning() if agent_cfg.no_condition else rcrl.Conditioning(
         "embedding", num=family.size + 1, dim=agent_cfg.embed_dim)
-    resolved = cfg.model_copy(update={"agent": agent_cfg, "num_envs": family.size})
+    resolved = cfg.model_copy(update={"agent": agent_cfg, "num_envs": len(rows)})
     if cfg.backbone.reward_statistics == "none":
         resolved = resolved.model_copy(update={"normalize_reward": False})
     members = np.asarray(family.members, np.float32)
-    return Setup(compiled, binding, resolved, family, cond, members, repeat,
-                 env_tasks=np.arange(1, family.size + 1, dtype=np.int32))
+    return Setup(compiled, binding, resolved, family, cond, members, repeat, env_tasks=rows)
 
 
 def load_compiled(path: Path, seed: int):

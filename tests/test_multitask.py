@@ -13,6 +13,7 @@ import pytest
 import rcrl_backend
 import rewardlang
 from rcrl_backend import config, tasks
+from rcrl_backend.api import _task_row
 from rcrl_backend.agents import brc
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
@@ -176,3 +177,40 @@ def test_single_task_arc_relabels_with_the_other_members_and_merges_the_nominal(
     (arc,) = run.metrics("arc")
     assert arc["merged"] == "walk = nominal" and arc["distinct_rows"] == "nominal stand_only run"
     assert run.config.num_envs == 1 and run.metrics("train")[-1]["nominal_fraction"] == 0.5
+
+
+def test_finetune_of_a_multitask_run_trains_one_task_under_its_row_and_judges_it_by_its_reward(tmp_path):
+    """40 env steps of finetuning stay inside the warm-up (no update yet), so its checkpoint shows
+    what was carried over; the one env acts under the target's task row."""
+    over = {"agent": {**TINY, "warmup_steps": 60}, "max_episode_steps": 50, "eval_episodes": 1}
+    source = rcrl_backend.train(WALKER, agent="brc", preset="brc-cpu", tasks="tasks", steps=90,
+                                out=tmp_path / "mt", config=over, progress=False)
+    ft = source.finetune("run", steps=40, out=tmp_path / "ft", progress=False)
+    assert ft.config.num_envs == 1 and ft.dir.target_cond() == 3
+    setup = ft.dir.setup()
+    assert list(setup.env_tasks) == [3] and list(setup.acting_conds(1)) == [3]
+    src, got = (_checkpoint(run.path) for run in (source, ft))
+    assert got["meta"]["updates"] == 0
+    for name in [k for k in got["agent"] if k.startswith(("actor/", "critic/", "target_critic/"))]:
+        np.testing.assert_array_equal(got["agent"][name], src["agent"][name], err_msg=name)
+    opt = [k for k in got["agent"] if k.startswith(("actor_opt/", "critic_opt/"))]
+    assert opt and all(not got["agent"][k].any() for k in opt) and any(src["agent"][k].any() for k in opt)
+    added = got["meta"]["agent_steps"]  # one observation of one env per agent step
+    assert got["state"]["obs_norm/count"] == src["state"]["obs_norm/count"] + added
+    (ev,) = [r for r in ft.metrics("eval") if r["step"] == 40]
+    assert "return/run" in ev and "return/walk" not in ev and ev["return"] == ev["return/run"]
+    compiled = ft.dir.compiled()
+    np.testing.assert_array_equal(compiled.nominal_psi, compiled.family("tasks").members[3])
+    ft.resume(steps=100, progress=False)  # past the warm-up: updates on the one task
+    assert ft.state["updates"] > 0 and ft.metrics("train")[-1]["nominal_fraction"] == 1.0
+    with pytest.raises(UsageError, match="not one of the run's tasks \\(stand_only, walk, run\\)"):
+        _task_row(compiled.family("tasks"), compiled.family("prc").members[1], "walk'")
+
+
+def _checkpoint(run: Path) -> dict:
+    last = run / "checkpoints" / (run / "checkpoints" / "latest").read_text()
+    out = {"meta": json.loads((last / "meta.json").read_text())}
+    for name in ("agent", "state"):
+        with np.load(last / f"{name}.npz") as f:
+            out[name] = {k: f[k] for k in f.files}
+    return out
