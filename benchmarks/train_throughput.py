@@ -5,7 +5,8 @@ warm-up buffer, run a few training steps to compile everything, then time `--win
 the real loop (act, env steps with signal extraction, stored values, per-member reward statistics,
 replay, `utd` updates), alternating between the two variants in `--rounds` chunks so that load from
 other processes hits both alike. Reports env steps/s, each part's share of the time, and RCRL's
-end-to-end time relative to the baseline's.
+end-to-end time relative to the baseline's: the median over rounds of the per-round ratio, in wall
+time and in process CPU time (steadier when other processes share the cores).
 
     python benchmarks/train_throughput.py --spec specs/dmc/cheetah_run.rew --family prc --preset cpu-small
 """
@@ -14,20 +15,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
 
 def make_trainer(compiled, family: str | None, agent: str, preset: str | None, seed: int, tmp: Path):
-    """A trainer with a full warm-up buffer and everything compiled."""
+    """A trainer with a full warm-up buffer and everything compiled. A split batch (BRC: nominal +
+    conditioned) is compared at equal batch: the baseline, which drops the conditioned part, gets
+    a nominal part as large as the whole."""
     from rcrl_backend.config import build
     from rcrl_backend.loop import Trainer
     from rcrl_backend.metrics import MetricsWriter
     from rcrl_backend.run import RunDir, make_setup
 
-    cfg = build(agent, preset, {"family": family, "seed": seed, "steps": 10**7, "eval_every": 10**9,
-                                "log_every": 10**9, "checkpoint_every": 10**9, "buffer_capacity": 100_000})
+    over = {"family": family, "seed": seed, "steps": 10**7, "eval_every": 10**9,
+            "log_every": 10**9, "checkpoint_every": 10**9, "buffer_capacity": 100_000}
+    cfg = build(agent, preset, over)
+    if family is None and cfg.agent.split_batch:  # equal batch: the baseline's is nominal + conditioned
+        whole = cfg.agent.nominal_batch + cfg.agent.conditioned_batch
+        cfg = build(agent, preset, {**over, "agent": {"nominal_batch": whole, "conditioned_batch": whole}})
     trainer = Trainer(make_setup(compiled, cfg), RunDir(tmp), progress=False)
     writer = MetricsWriter(tmp, tensorboard=False)
     while trainer.replay.size < cfg.agent.warmup_steps + 3:
@@ -36,15 +44,16 @@ def make_trainer(compiled, family: str | None, agent: str, preset: str | None, s
     return trainer, writer
 
 
-def timed(trainer, writer, steps: int, totals: dict) -> None:
-    """Run `steps` agent steps of the real loop and add where the time went to `totals`."""
+def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
+    """Run `steps` agent steps of the real loop, add where the time went to `totals`, and
+    return (wall, process CPU) seconds."""
     trainer._timers = dict.fromkeys(trainer._timers, 0.0)
     trainer.env.timers = dict.fromkeys(trainer.env.timers, 0.0)
-    steps0, updates0, t0 = trainer.env_steps, trainer.updates, time.perf_counter()
+    steps0, updates0, t0, cpu0 = trainer.env_steps, trainer.updates, time.perf_counter(), time.process_time()
     for _ in range(steps):
         trainer.collect(writer)
         trainer.train_updates()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     env_t, loop_t = trainer.env.timers, trainer._timers
     parts = {
         "env step + extraction": env_t["env"],
@@ -60,6 +69,7 @@ def timed(trainer, writer, steps: int, totals: dict) -> None:
     for k, v in {**parts, "wall": wall, "env_steps": trainer.env_steps - steps0,
                  "updates": trainer.updates - updates0}.items():
         totals[k] = totals.get(k, 0.0) + v
+    return wall, cpu
 
 
 def summarize(totals: dict, members: int, family) -> dict:
@@ -92,11 +102,10 @@ def main() -> None:
     families = (None, args.family)
     with tempfile.TemporaryDirectory() as tmp:
         runs = [make_trainer(compiled, fam, args.agent, args.preset, args.seed, Path(tmp) / str(fam)) for fam in families]
-        totals = [{}, {}]
+        totals, rounds = [{}, {}], []
         chunk = max(args.window // args.rounds, 1)
         for _ in range(args.rounds):
-            for (trainer, writer), tot in zip(runs, totals):
-                timed(trainer, writer, chunk, tot)
+            rounds.append([timed(trainer, writer, chunk, tot) for (trainer, writer), tot in zip(runs, totals)])
         for _, writer in runs:
             writer.close()
     results = [summarize(tot, len(tr.setup.members), fam) for (tr, _), tot, fam in zip(runs, totals, families)]
@@ -109,12 +118,15 @@ def main() -> None:
     print(f"| updates/s | {base['updates_per_s']:.1f} | {rcrl['updates_per_s']:.1f} |")
     for part in base["shares"]:
         print(f"| share: {part} | {base['shares'][part]:.1%} | {rcrl['shares'][part]:.1%} |")
-    ratio = rcrl["wall_s"] / base["wall_s"]
-    print(f"\nRCRL / baseline wall time for the same window: {ratio:.3f}")
+    ratios = {kind: statistics.median(r[i] / b[i] for b, r in rounds) for i, kind in enumerate(("wall", "cpu"))}
+    print(f"\nRCRL / baseline time, median over {args.rounds} rounds of {chunk} agent steps: "
+          f"{ratios['wall']:.3f} wall, {ratios['cpu']:.3f} CPU (per round, wall: "
+          + " ".join(f"{r[0] / b[0]:.3f}" for b, r in rounds) + ")")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                         "results": results, "rcrl_over_baseline": ratio}, indent=2))
+                                         "results": results, "rcrl_over_baseline": ratios,
+                                         "rounds": rounds}, indent=2))
 
 
 if __name__ == "__main__":

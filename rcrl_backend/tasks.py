@@ -80,17 +80,27 @@ def make_relabel(compiled, family, cfg):
                 is_own = jnp.arange(batch) < cfg.nominal_batch
             else:
                 is_own = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
-            index = jnp.arange(members.shape[0])
-            allowed = (rep == index) & (index > 0)  # representatives among rows 1..
-            allowed = allowed[None, :] & (rep[None, :] != own_row[:, None])
-            alt = jax.random.categorical(k_alt, jnp.where(allowed, 0.0, -jnp.inf))
-            alt = jnp.where(allowed.any(-1), alt, own_row)
+            alt = _draw_other(k_alt, rep, own_row)
             row = jnp.where(is_own, own_row, alt).astype(jnp.int32)
         else:
             is_own, row = jnp.ones((batch,), bool), own_row.astype(jnp.int32)
         return _sum_rows(reward_fn(members[row][:, None, :], stored), mask), row, is_own
 
     return relabel
+
+
+def _draw_other(key, rep, own_row):
+    """(B,) rows drawn uniformly among the representatives among rows 1.. other than each own row
+    (the own row where there is none). O(B + M log M): one sorted list of the representatives, and
+    one uniform position in it per transition that skips the own row, instead of a (B, M) draw."""
+    index = jnp.arange(rep.shape[0])
+    candidate = (rep == index) & (index > 0)
+    order = jnp.sort(jnp.where(candidate, index, rep.shape[0]))  # the representatives first, ascending
+    own_in = candidate[own_row]
+    count = candidate.sum() - own_in
+    j = jax.random.randint(key, own_row.shape, 0, jnp.maximum(count, 1))
+    j = j + (own_in & (j >= jnp.searchsorted(order, own_row)))  # step over the own row
+    return jnp.where(count > 0, order[j], own_row)
 
 
 def _sum_rows(rows, mask):

@@ -214,3 +214,16 @@ def _checkpoint(run: Path) -> dict:
         with np.load(last / f"{name}.npz") as f:
             out[name] = {k: f[k] for k in f.files}
     return out
+
+
+def test_arc_draws_every_other_distinct_row_equally_often():
+    rep = jnp.asarray([2, 1, 2, 3, 1, 5], jnp.int32)  # representatives among rows 1..: 1, 2, 3, 5
+    own = np.repeat(np.arange(6, dtype=np.int32), 6000)
+    alt = np.asarray(jax.jit(tasks._draw_other)(jax.random.key(0), rep, rep[own]))
+    for row in range(6):
+        drawn = alt[own == row]
+        others = sorted({1, 2, 3, 5} - {int(rep[row])})
+        assert sorted(np.unique(drawn)) == others
+        np.testing.assert_allclose(np.bincount(drawn, minlength=6)[others] / len(drawn), 1 / 3, atol=0.03)
+    alone = tasks._draw_other(jax.random.key(1), jnp.asarray([0, 1], jnp.int32), jnp.asarray([1, 0], jnp.int32))
+    assert np.asarray(alone).tolist() == [1, 1]  # no other row: the own one; from the nominal: the one task
