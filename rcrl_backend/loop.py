@@ -193,7 +193,9 @@ class Trainer:
         report which (an `arc` record)."""
         data = self.replay.all()
         rewards = np.asarray(self.member_rewards(data["stored"], data["mask"]))
-        acting = self.setup.env_tasks if self.setup.env_tasks is not None else [0]
+        # the rows envs act under win their group, so updates train the row acting uses (on a single
+        # task the nominal's, which a finetune onto a member of the family sets to that member's row)
+        acting = self.setup.env_tasks if self.setup.env_tasks is not None else [int(self.setup.nominal_cond)]
         self.member_rep = tasks.merge_identical(rewards, acting)
         if self.setup.env_tasks is not None:
             self.act_cond = self.member_rep[self.setup.env_tasks]

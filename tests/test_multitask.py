@@ -177,6 +177,10 @@ def test_single_task_arc_relabels_with_the_other_members_and_merges_the_nominal(
     (arc,) = run.metrics("arc")
     assert arc["merged"] == "walk = nominal" and arc["distinct_rows"] == "nominal stand_only run"
     assert run.config.num_envs == 1 and run.metrics("train")[-1]["nominal_fraction"] == 0.5
+    # finetuned onto a member, the env acts under that member's row, so its row is the one updates train
+    ft = run.finetune("run", steps=60, out=tmp_path / "ft", progress=False)
+    (arc,) = ft.metrics("arc")
+    assert ft.dir.target_cond() == 3 and arc["merged"] == "nominal = run"
 
 
 def test_finetune_of_a_multitask_run_trains_one_task_under_its_row_and_judges_it_by_its_reward(tmp_path):
