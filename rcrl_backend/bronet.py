@@ -12,6 +12,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rcrl_backend.policy import bounded_log_std
+
 EPS = 1e-8
 
 
@@ -56,8 +58,7 @@ class Actor(nn.Module):
         z = BroNet(self.width, self.blocks)(x)
         mean = _dense(self.action_dim)(z)
         raw = _dense(self.action_dim, gain=1.0)(z)
-        span = self.log_std_max - self.log_std_min
-        return mean, self.log_std_min + span * 0.5 * (1.0 + jnp.tanh(raw))
+        return mean, bounded_log_std(raw, self.log_std_min, self.log_std_max)
 
 
 class Critic(nn.Module):

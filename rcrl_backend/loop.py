@@ -97,10 +97,6 @@ class Trainer:
 
     # -- state -----------------------------------------------------------------------------
 
-    def _nominal_conds(self, n: int) -> np.ndarray:
-        c = np.asarray(self.setup.nominal_cond)
-        return np.broadcast_to(c, (n,) + c.shape).copy()
-
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
         return sub
@@ -234,7 +230,7 @@ class Trainer:
         psi = np.broadcast_to(self.setup.members[0], (n, self.setup.members.shape[1]))
         seeds = self.cfg.seed * 7919 + EVAL_SEED + np.arange(n)
         result = rollout(self.backbone, self.agent, self.eval_env, self.setup.compiled, self.obs_norm,
-                         self._nominal_conds(n), psi, seeds)
+                         self.setup.nominal_conds(n), psi, seeds)
         record = summary(result)
         self.last_eval = record["return"]
         writer.write("eval", self.env_steps, record)

@@ -11,6 +11,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rcrl_backend.policy import bounded_log_std
+
 EPS = 1e-8
 SPHERE_KERNEL = "hyper_kernel"
 
@@ -137,8 +139,7 @@ class Actor(nn.Module):
         z = Trunk(self.width, self.blocks, self.c_shift)(x)
         mean = HyperHead(self.width, self.action_dim, name="mean")(z)
         raw = HyperHead(self.width, self.action_dim, name="log_std")(z)
-        span = self.log_std_max - self.log_std_min
-        return mean, self.log_std_min + span * 0.5 * (1.0 + jnp.tanh(raw))
+        return mean, bounded_log_std(raw, self.log_std_min, self.log_std_max)
 
 
 class Critic(nn.Module):

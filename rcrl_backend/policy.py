@@ -24,6 +24,11 @@ def squash(mean, log_std, key, deterministic: bool):
     return jnp.tanh(u), jnp.sum(log_normal - log_det, axis=-1)
 
 
+def bounded_log_std(raw, log_std_min: float, log_std_max: float):
+    """A network's raw output mapped smoothly into [log_std_min, log_std_max] (both references)."""
+    return log_std_min + (log_std_max - log_std_min) * 0.5 * (1.0 + jnp.tanh(raw))
+
+
 def inputs(*parts):
     """The network input: the parts that are present (conditioning may be None), concatenated."""
     return jnp.concatenate([p for p in parts if p is not None], axis=-1)

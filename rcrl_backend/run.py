@@ -58,6 +58,10 @@ class Setup:
         """What n envs act under: each env its task (multi-task), else the nominal."""
         if self.env_tasks is not None:
             return np.asarray(self.env_tasks, np.int32).copy()
+        return self.nominal_conds(n)
+
+    def nominal_conds(self, n: int) -> np.ndarray:
+        """The nominal's conditioning, once per env (what evaluation under the nominal acts on)."""
         c = np.asarray(self.nominal_cond)
         return np.broadcast_to(c, (n,) + c.shape).copy()
 
