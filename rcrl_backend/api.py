@@ -85,8 +85,10 @@ class Run:
 
         Actor and critic come from the run's newest checkpoint, the optimizer and the temperature
         start fresh, the conditioning switches to the target reward (its row of the run's finite
-        family, when the family holds it), the target becomes the nominal reward, exploration
-        starts from the transferred policy, and the observation normalizer carries over. A
+        family, when the family holds it; for a continuous family, its standardized vector, and a
+        target outside the family's support is a UsageError), the target becomes the nominal
+        reward, exploration starts from the transferred policy, and the observation normalizer
+        carries over. A
         multi-task run (`--tasks F`) is finetuned on one of its tasks: one env acting under that
         task's row, judged by its reward (a reward outside F is a UsageError).
         """
@@ -100,8 +102,7 @@ class Run:
         if source_setup.env_tasks is not None:  # multi-task: one env, under the target's task row
             cond, update = _task_row(source_setup.family, psi, reward), {"num_envs": 1}
         elif source_setup.cond.kind == "vector":
-            raise UsageError("finetune switches the conditioning to a trained member: it needs a run trained "
-                             "on a finite family (or without conditioning)")
+            cond = _member_vector(source_setup, psi, reward)
         elif source_setup.cond.kind == "embedding":
             rows = np.flatnonzero(np.all(np.isclose(source_setup.family.members[1:], psi, atol=1e-6), axis=1))
             cond = int(rows[0]) + 1 if len(rows) else 0
@@ -120,11 +121,24 @@ class Run:
             trainer.obs_norm.load_state_dict(parts["obs_norm"])
 
         if progress:
-            where = f"row {cond} of family '{cfg0.tasks or cfg0.family}'" if cond else "the nominal row"
+            family = f"family '{cfg0.tasks or cfg0.family}'"
+            where = f"the vector {cond} of {family}" if isinstance(cond, list) else \
+                f"row {cond} of {family}" if cond else "the nominal row"
             _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
                              highlight=False, soft_wrap=True)
         _train_in(run, setup, None, init=transfer, policy_warmup=True, progress=progress, stop=stop)
         return Run(run.path)
+
+
+def _member_vector(setup: Setup, psi, reward: str) -> list[float]:
+    """The standardized vector a run conditioned on a continuous family acts under for `psi`: the
+    family's own (`Family.condition`), or the run's nominal one when psi is not a member. Outside
+    the family's support it is a UsageError: that input was never trained, so nothing transfers."""
+    try:
+        vector = setup.family.condition(psi)
+    except ValueError as err:
+        raise UsageError(f"{reward}: {err}; finetune onto a member the run was trained on") from None
+    return [float(x) for x in (setup.nominal_cond if vector is None else vector)]
 
 
 def _task_row(family, psi, reward: str) -> int:

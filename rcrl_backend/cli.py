@@ -120,12 +120,17 @@ def register(app: typer.Typer, run, existing) -> None:
     @app.command("eval")
     def eval_(
         run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
-        family: Optional[str] = typer.Option(None, "--family", help="Finite family to sweep (default: the run's)."),
+        family: Optional[str] = typer.Option(None, "--family", help="Family to sweep, finite or continuous (default: the run's)."),
         episodes: int = typer.Option(10, "--episodes", min=1, help="Deterministic episodes per member."),
-        members: int = typer.Option(33, "--members", min=1, help="Sweep at most this many evenly spaced members."),
+        members: int = typer.Option(33, "--members", min=1, help="A finite family: at most this many evenly spaced members; a continuous one: this many members drawn from it (the same draws for every run), sorted along its parameter when it has one."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
     ) -> None:
-        """Zero-shot steering sweep: return of every family member under its own conditioning."""
+        """Zero-shot steering sweep: the return of every family member under its own reward.
+
+        On the family the run was conditioned on, each member acts under its own conditioning
+        (steering); on any other family (or an unconditioned run) the agent acts under the
+        nominal, and one set of --episodes rollouts is judged under every member's reward.
+        """
 
         def body():
             from rcrl_backend import api
@@ -139,13 +144,18 @@ def register(app: typer.Typer, run, existing) -> None:
     @app.command()
     def finetune(
         run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
-        reward: str = typer.Option(..., "--reward", help="The target reward, e.g. 'stand_at(h=0.5)'."),
+        reward: str = typer.Option(..., "--reward", help="The target reward, e.g. 'stand_at(h=0.5)'; on a continuous family, a member inside its support."),
         steps: int = typer.Option(..., "--steps", min=1, help="Env steps of finetuning."),
         out: Optional[Path] = typer.Option(None, "--out", help="New run directory (default RUN-ft-<reward>)."),
         seed: Optional[int] = typer.Option(None, "--seed"),
         force: bool = typer.Option(False, "--force", help="Start over in an existing output directory."),
     ) -> None:
-        """Load actor and critic, re-init the optimizer, condition on the target reward and train on it."""
+        """Load actor and critic, re-init the optimizer, condition on the target reward and train on it.
+
+        The conditioning becomes the target's: its row of a finite family, or its standardized
+        vector in a continuous family (the run's nominal conditioning when the family does not
+        hold the target).
+        """
 
         def body():
             from rcrl_backend import api
@@ -163,8 +173,9 @@ def _print_sweep(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    view = Table(title=f"{doc['run']}: family '{doc['family']}', conditioning on "
-                       f"{'each member' if doc['conditioning'] == 'member' else 'the nominal'}, "
+    how = "each member" if doc["conditioning"] == "member" else \
+        f"the nominal (one set of {doc['rollouts']} rollouts judged under every member's reward)"
+    view = Table(title=f"{doc['run']}: family '{doc['family']}', conditioning on {how}, "
                        f"{doc['episodes']} episodes each")
     for col in ("#", "member", "return", "std", "length"):
         view.add_column(col, justify="right" if col != "member" else "left")

@@ -97,8 +97,9 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
 
     With `target_cond` (finetuning), `compiled` carries the target as its nominal (see
     `switch_nominal`): it is acted on, judged and trained as the nominal, conditioned on
-    `target_cond` (the row of the family that holds it, or 0). Raises UsageError for an
-    inconsistent config. A multi-task run's `target_cond` is the task row the one env acts under.
+    `target_cond` (the row of the family that holds it, or 0; for a continuous family its
+    standardized vector). Raises UsageError for an inconsistent config. A multi-task run's
+    `target_cond` is the task row the one env acts under.
     """
     from rewardlang.bindings import bind
 
@@ -113,7 +114,9 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     if cfg.tasks is not None:
         return _multitask_setup(compiled, cfg, binding, repeat, target_cond)
     family = compiled.family(cfg.family) if cfg.family else None
-    if target_cond is not None and family is not None:
+    if target_cond is not None and family is not None and family.size is None:  # the target's vector
+        family = dataclasses.replace(family, nominal_cond=np.asarray(target_cond, np.float32))
+    elif target_cond is not None and family is not None:
         members = np.array(family.members, np.float32)
         members[0] = compiled.nominal_psi
         family = dataclasses.replace(family, members=members, nominal_cond=target_cond)
@@ -288,7 +291,8 @@ class RunDir:
         return compiled
 
     def target_cond(self):
-        """The conditioning row of a finetuned run's target (None for a run trained from scratch)."""
+        """The conditioning of a finetuned run's target, a row or a continuous family's vector (a
+        list); None for a run trained from scratch."""
         retarget = self.info.get("retarget")
         return None if retarget is None else retarget["cond"]
 

@@ -45,10 +45,20 @@ class Family:
     slots: tuple[int, ...]  # the psi slots this family varies
     rewards: tuple[str, ...]  # the rewards its rows (nominal included) select
     _draw: Callable = field(repr=False)
+    _condition: Callable | None = field(default=None, repr=False)  # continuous families
 
     def sample(self, key: jax.Array, n: int):
         """(psi (n, p) float32, cond): int32 rows (finite) or float32 (n, cond_dim) vectors."""
         return self._draw(key, n)
+
+    def condition(self, psi) -> np.ndarray | None:
+        """A continuous family's conditioning vector (cond_dim,) for one psi (p,), standardized as
+        `sample` standardizes its draws: what an agent acts under to be steered to that member.
+        None when psi is not one of the family's (another reward, or a slot the family does not
+        vary differs); ValueError, naming the value, when it lies outside the family's support."""
+        if self._condition is None:
+            raise TypeError(f"family '{self.name}' is finite: its members are rows, not vectors")
+        return self._condition(np.asarray(psi, np.float64))
 
 
 def _uniforms(key, n: int, m: int, stratified: bool) -> jax.Array:
@@ -105,6 +115,19 @@ def _finite(name, kind_name, rows: np.ndarray, labels: list[str], slots, an: Ana
                   tuple(int(s) for s in slots), rewards, draw)
 
 
+def _varies_only(base: np.ndarray, slots, psi: np.ndarray) -> bool:
+    """Whether psi equals the family's base psi outside the slots it varies (selector included)."""
+    others = np.ones(len(base), bool)
+    others[list(slots)] = False
+    return bool(np.allclose(psi[others], base[others], rtol=1e-6, atol=1e-6))
+
+
+def _within(x: float, lo: float, hi: float, open_low: bool = False) -> bool:
+    """lo <= x <= hi up to float32 rounding of x (x > lo for an open lower end)."""
+    tol = 1e-6 * max(1.0, abs(x))
+    return (x > lo if open_low else x >= lo - tol) and x <= hi + tol
+
+
 def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
@@ -132,8 +155,27 @@ def _perturb(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray, seed: int) -> 
         return psi_of(log_delta), cond.astype(jnp.float32)
 
     nominal_cond = np.asarray(standardize(np.zeros(len(slots))), np.float32)
+    coefficients = np.asarray(base, np.float64)[slots]
+    names = [an.psi_slots[s].name for s in slots]
+
+    def condition(psi):
+        if not _varies_only(np.asarray(base, np.float64), slots, psi):
+            return None
+        zero = coefficients == 0
+        if not np.allclose(psi[slots][zero], 0.0):
+            return None  # Delta scales a zero coefficient to zero
+        delta = np.where(zero, 1.0, psi[slots] / np.where(zero, 1.0, coefficients))
+        lo, hi = (0.0, np.inf) if kind.dist == "lognormal" else (kind.low, kind.high)
+        for name, d in zip(names, delta):
+            if not _within(float(d), lo, hi, open_low=kind.dist == "lognormal"):
+                dist = f"lognormal({kind.sigma:g})" if kind.dist == "lognormal" else \
+                    f"loguniform({kind.low:g}, {kind.high:g})"
+                raise ValueError(f"Delta[{name}] = {d:.4g} is outside the support of family "
+                                 f"'{fam.name}' ({dist})")
+        return np.asarray(standardize(np.log(delta)), np.float32)
+
     return Family(fam.name, "perturb", None, None, None, len(slots), nominal_cond,
-                  tuple(int(s) for s in slots), _continuous_rewards(an, kind.reward), draw)
+                  tuple(int(s) for s in slots), _continuous_rewards(an, kind.reward), draw, condition)
 
 
 def _axis_slot(an: Analysis, reward: str, name: str) -> int:
@@ -203,8 +245,26 @@ def _sample(fam: S.FamilyDef, an: Analysis, nominal: np.ndarray) -> Family:
         psi = jnp.broadcast_to(base_j, (n,) + base_j.shape).at[:, slots_j].set(values)
         return psi, cond
 
+    def condition(psi):
+        if not _varies_only(np.asarray(base, np.float64), slots, psi):
+            return None
+        for (name, dist), s in zip(kind.axes, slots):
+            lo, hi = _support(dist)
+            if not _within(float(psi[s]), lo, hi, open_low=dist.kind == "lognormal"):
+                args = ", ".join(f"{float(a):g}" for a in dist.args)
+                raise ValueError(f"{name}={psi[s]:.4g} is outside the support of family '{fam.name}' "
+                                 f"({name} ~ {dist.kind}({args}))")
+        return np.asarray([std(psi[s]) for s, (_, std) in zip(slots, samplers)], np.float32)
+
     return Family(fam.name, "sample", None, None, None, len(slots), nominal_cond, tuple(slots),
-                  _continuous_rewards(an, kind.reward), draw)
+                  _continuous_rewards(an, kind.reward), draw, condition)
+
+
+def _support(dist: S.Distribution) -> tuple[float, float]:
+    """The closed range of a `sample` axis (lognormal: open at 0)."""
+    if dist.kind in ("uniform", "loguniform"):
+        return float(dist.args[0]), float(dist.args[1])
+    return (0.0, math.inf) if dist.kind == "lognormal" else (-math.inf, math.inf)
 
 
 def _continuous_rewards(an: Analysis, reward: str) -> tuple[str, ...]:
