@@ -125,12 +125,7 @@ def register(app: typer.Typer, run, existing) -> None:
         members: int = typer.Option(33, "--members", min=1, help="A finite family: at most this many evenly spaced members; a continuous one: this many members drawn from it (the same draws for every run), sorted along its parameter when it has one."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
     ) -> None:
-        """Zero-shot steering sweep: the return of every family member under its own reward.
-
-        On the family the run was conditioned on, each member acts under its own conditioning
-        (steering); on any other family (or an unconditioned run) the agent acts under the
-        nominal, and one set of --episodes rollouts is judged under every member's reward.
-        """
+        """Zero-shot steering sweep: every family member's return, each member acting under its own conditioning on the family the run was conditioned on, else one set of rollouts under the nominal judged with every member's reward."""
 
         def body():
             from rcrl_backend import api
@@ -150,12 +145,7 @@ def register(app: typer.Typer, run, existing) -> None:
         seed: Optional[int] = typer.Option(None, "--seed"),
         force: bool = typer.Option(False, "--force", help="Start over in an existing output directory."),
     ) -> None:
-        """Load actor and critic, re-init the optimizer, condition on the target reward and train on it.
-
-        The conditioning becomes the target's: its row of a finite family, or its standardized
-        vector in a continuous family (the run's nominal conditioning when the family does not
-        hold the target).
-        """
+        """Load actor and critic, re-init the optimizer, condition on the target reward (its row of a finite family, its standardized vector in a continuous one) and train on it."""
 
         def body():
             from rcrl_backend import api

@@ -131,6 +131,29 @@ def test_a_sweep_under_the_nominal_judges_one_set_of_rollouts_with_every_members
     assert len({round(m["return"], 6) for m in doc["members"]}) == members  # members really differ
 
 
+def test_a_continuous_family_conditions_a_member_on_its_standardized_vector(spec):
+    import rewardlang
+
+    compiled = rewardlang.compile(rewardlang.load(spec))
+    speed, wide = compiled.family("speed"), compiled.family("wide")
+    target = lambda reward: compiled.with_nominal(reward).nominal_psi  # noqa: E731
+    np.testing.assert_allclose(speed.condition(target("run_at(v=4)")), [(4 - 2.5) / SPEED_SCALE], rtol=1e-6)
+    np.testing.assert_allclose(speed.condition(target("run_at(v=0)")), [-math.sqrt(3)], rtol=1e-6)
+    assert speed.condition(target("run")) is None  # another reward: not one of the family's
+    with pytest.raises(ValueError, match=r"v=7 is outside the support of family 'speed' \(v ~ uniform\(0, 5\)\)"):
+        speed.condition(target("run_at(v=7)"))
+    psi, cond = speed.sample(jax.random.PRNGKey(0), 5)
+    np.testing.assert_allclose([speed.condition(p) for p in np.asarray(psi)], cond, rtol=1e-5, atol=1e-6)
+    psi, cond = wide.sample(jax.random.PRNGKey(0), 5)  # perturb: log Delta over log-uniform(0.5, 2)
+    np.testing.assert_allclose([wide.condition(p) for p in np.asarray(psi)], cond, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(wide.condition(compiled.nominal_psi), [0.0], atol=1e-7)
+    assert wide.condition(target("run_at(v=4)")) is None
+    tripled = compiled.nominal_psi.copy()
+    tripled[wide.slots[0]] *= 3
+    with pytest.raises(ValueError, match="outside the support of family 'wide'"):
+        wide.condition(tripled)
+
+
 def _state(run: Path) -> dict:
     last = run / "checkpoints" / (run / "checkpoints" / "latest").read_text()
     with np.load(last / "state.npz") as f:
@@ -148,6 +171,11 @@ def test_finetune_onto_a_continuous_member_acts_under_its_standardized_vector_an
     np.testing.assert_allclose(info["retarget"]["cond"], vector, rtol=1e-6)
     state = _state(ft)
     assert state["meta"]["updates"] == 0  # still in the warm-up: what acted is the transferred policy
+    last = lambda run: run / "checkpoints" / (run / "checkpoints" / "latest").read_text()  # noqa: E731
+    with np.load(last(speed_run.path) / "agent.npz") as src, np.load(last(ft) / "agent.npz") as got:
+        actor = [k for k in got.files if k.startswith("actor/")]
+        assert actor and all(np.array_equal(got[k], src[k]) for k in actor)
+        assert not any(got[k].any() for k in got.files if k.startswith("actor_opt/"))  # a fresh optimizer
     np.testing.assert_allclose(state["act_cond"], [vector], rtol=1e-6)
     result = CliRunner().invoke(app, ["train", str(spec), "--resume", "--steps", "200", "--out", str(ft)])
     assert result.exit_code == 0, result.output
