@@ -189,3 +189,5 @@ def test_finetune_onto_a_continuous_member_acts_under_its_standardized_vector_an
                                       "--steps", "100", "--out", str(tmp_path / "far")])
     assert result.exit_code == 2 and "outside the support" in result.output and "uniform(0, 5)" in result.output
     assert not (tmp_path / "far").exists()
+    other = speed_run.finetune("run", steps=100, out=tmp_path / "other", progress=False)  # not a member
+    np.testing.assert_allclose(_state(other.path)["act_cond"], speed_run.dir.setup().nominal_conds(1))
