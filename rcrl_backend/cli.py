@@ -1,10 +1,11 @@
-"""`rewardlang train / eval / finetune`: typer commands over `rcrl_backend.api`.
+"""`rewardlang train / eval / finetune / sweep`: typer commands over `rcrl_backend.api` and `.sweep`.
 
 This is the only place where the backend's typed errors become exit codes and where process-wide
 state is touched: the Ctrl-C handler (the first Ctrl-C stops the run after a checkpoint, a second
 one at once) and JAX's persistent compilation cache. Imports nothing heavy at module level (JAX and
 the envs load inside the command bodies), so that `rewardlang check` starts fast. Exit codes: 0 ok,
-1 spec error, 2 usage error, 3 training diverged, 130 interrupted by Ctrl-C (after a checkpoint).
+1 spec error (for `sweep`: a trial failed), 2 usage error, 3 training diverged, 130 interrupted by
+Ctrl-C (after a checkpoint). In a sweep the Ray workers run each trial as `train` does.
 """
 
 from __future__ import annotations
@@ -157,6 +158,78 @@ def register(app: typer.Typer, run, existing) -> None:
             _done(result)
 
         run(lambda: _command(body))
+
+    @app.command()
+    def sweep(
+        sweep_file: Path = typer.Argument(..., help="A sweep file (YAML): specs x families x variants x seeds x overrides."),
+        address: Optional[str] = typer.Option(None, "--address", help="An existing Ray cluster (default: a local Ray on this machine)."),
+        cpus_per_trial: Optional[float] = typer.Option(None, "--cpus-per-trial", min=0.01, help="CPUs Ray reserves per trial (default: the file's, else every core of a node)."),
+        dry_run: bool = typer.Option(False, "--dry-run", help="List the trials and what a run would do; run nothing."),
+    ) -> None:
+        """Run a sweep on Ray: one run directory per trial; a rerun skips finished trials and resumes the others."""
+        failed = []
+
+        def body():
+            from rcrl_backend import sweep as sweeps
+            from rcrl_backend.errors import Interrupted
+
+            plan = sweeps.load(existing(sweep_file))
+            if dry_run:
+                _print_trials(plan, sweeps)
+                return
+            with _stop_on_ctrl_c() as stop:
+                results = sweeps.run(plan, address=address, cpus_per_trial=cpus_per_trial, stop=stop,
+                                     trial_fn=_sweep_trial)
+            _print_outcomes(results, plan.out / sweeps.INDEX)
+            failed.extend(r for r in results if r["status"] == "failed")
+            if any(r["status"] in ("interrupted", "cancelled") for r in results):
+                raise Interrupted("sweep interrupted; the trials kept their checkpoints: rerun the same "
+                                  "command to resume them", plan.out)
+
+        run(lambda: _command(body) or (1 if failed else 0))
+
+
+def _sweep_trial(trial):
+    """One trial in a Ray worker, as `train` runs: the compilation cache, and Ray's cancel (a
+    SIGINT in the worker) stops the run after a checkpoint."""
+    from rcrl_backend import sweep
+
+    use_compilation_cache()
+    with _stop_on_ctrl_c() as stop:
+        return sweep.run_trial(trial, stop)
+
+
+def _print_trials(plan, sweeps) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title=f"{len(plan.trials())} trials of {plan.steps} env steps in {plan.out}")
+    view.add_column("trial (<spec>-<variant>-<family>-s<seed>[-<field>=<value>...])", overflow="fold")
+    view.add_column("a run would", no_wrap=True)
+    for t in plan.trials():
+        todo, steps = sweeps.state(t)
+        view.add_row(t.name, {"new": "start", "resume": f"resume at {steps}", "finished": "skip"}[todo])
+    Console().print(view)
+
+
+def _print_outcomes(results: list[dict], index: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    view = Table(title="sweep")
+    view.add_column("trial", overflow="fold")
+    for col in ("status", "steps", "last eval"):
+        view.add_column(col, justify="left" if col == "status" else "right", no_wrap=True)
+    for r in results:
+        ev = "-" if r["last_eval"] is None else f"{r['last_eval']:.1f}"
+        view.add_row(r["name"], r["status"], str(r["env_steps"]), ev)
+    console = Console()
+    console.print(view)
+    for r in results:
+        if r["status"] == "failed":
+            console.print(f"failed: {r['name']}: {r['error']}; log {r['log']}", markup=False, highlight=False,
+                          soft_wrap=True)
+    console.print(f"wrote {index}", markup=False, highlight=False)
 
 
 def _print_sweep(doc: dict) -> None:

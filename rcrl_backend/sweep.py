@@ -1,0 +1,386 @@
+"""A sweep: specs x families x variants x seeds x an override grid, each trial one run directory,
+trained through `rcrl_backend.train` inside a Ray task.
+
+    out: runs/sweeps/prc              # the sweep's root: one run directory per trial, and sweep.json
+    steps: 20000                      # env steps of every trial
+    specs: [specs/dmc/cheetah_run.rew, specs/dmc/walker_walk.rew]
+    families: [null, prc]             # null: the baseline
+    variants:                         # named override sets (default: one named "default")
+      simbav2: {agent: simbav2, preset: cpu-small, config: {eval_every: 5000}}
+    seeds: [0, 1, 2]
+    overrides: {critic_width: [128, 256]}   # a grid of config fields, as `train(**overrides)` takes them
+    config: {eval_episodes: 5}        # overrides shared by every trial (a `--config` mapping)
+    cpus_per_trial: 2                 # default: every core of a node, as JAX uses them all
+
+Paths are relative to the working directory. A trial is named `<spec>-<variant>-<family>-s<seed>`
+(then `-<field>=<value>` per grid field); the name is its run directory under `out`, so a rerun
+finds it: a finished trial is skipped, one with a checkpoint resumes from it, any other starts over.
+Each trial writes what it prints (and its traceback, if it fails) to `trial.log` in its directory.
+On a cluster (`address`), `out` must be on a filesystem that every node shares.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import logging
+import re
+import threading
+import traceback
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Annotated, Any, Callable
+
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator,
+                      model_validator)
+
+from rcrl_backend.errors import UsageError
+
+LOG = "trial.log"
+INDEX = "sweep.json"
+AXES = ("family", "seed", "steps")  # set by the sweep's own axes, never by a config or a grid field
+NAME = re.compile(r"[A-Za-z0-9_.+]+")
+
+
+def _exists(path: Path) -> Path:
+    if not path.exists():
+        raise ValueError(f"no such file or directory: {path}")
+    return path
+
+
+class Variant(BaseModel):
+    """A named set of overrides: the backbone, its preset and a `--config` mapping."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    agent: str | None = None
+    preset: str | None = None
+    config: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("config")
+    @classmethod
+    def _no_axes(cls, value):
+        return _without_axes(value)
+
+
+class SweepFile(BaseModel):
+    """The sweep file, validated; `trials()` expands it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    out: Path
+    steps: int = Field(gt=0)
+    specs: list[Annotated[Path, AfterValidator(_exists)]] = Field(min_length=1)
+    families: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    variants: dict[str, Variant] = Field(default_factory=lambda: {"default": Variant()}, min_length=1)
+    seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    overrides: dict[str, list[Any]] = Field(default_factory=dict)
+    config: dict[str, Any] = Field(default_factory=dict)
+    cpus_per_trial: float | None = Field(None, gt=0)
+    gpus_per_trial: float = Field(0, ge=0)
+
+    @field_validator("specs")
+    @classmethod
+    def _spec_names(cls, value):
+        names = [_spec_name(p) for p in value]
+        if len(set(names)) < len(names):
+            raise ValueError(f"two specs share a name ({', '.join(names)}); trials are named after them")
+        return value
+
+    @field_validator("families", "seeds")
+    @classmethod
+    def _distinct(cls, value):
+        if len(set(value)) < len(value):
+            raise ValueError("values repeat")
+        return value
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, value):
+        if any(s < 0 for s in value):
+            raise ValueError("seeds are nonnegative")
+        return value
+
+    @field_validator("families")
+    @classmethod
+    def _family_names(cls, value):
+        for name in value:
+            if name is not None and not NAME.fullmatch(name):
+                raise ValueError(f"'{name}' is not a family name (null is the baseline)")
+        return value
+
+    @field_validator("variants")
+    @classmethod
+    def _variant_names(cls, value):
+        for name in value:
+            if not NAME.fullmatch(name):
+                raise ValueError(f"variant name '{name}': use letters, digits, '_', '.' or '+' (it names "
+                                 f"run directories)")
+        return value
+
+    @field_validator("overrides")
+    @classmethod
+    def _grid(cls, value):
+        _without_axes(value)
+        for key, values in value.items():
+            if not values:
+                raise ValueError(f"{key}: give at least one value")
+        return value
+
+    @field_validator("config")
+    @classmethod
+    def _no_axes(cls, value):
+        return _without_axes(value)
+
+    @model_validator(mode="after")
+    def _names_distinct(self):
+        names = [t.name for t in self.trials()]
+        if len(set(names)) < len(names):
+            raise ValueError("two trials get the same name: grid values that read the same "
+                             "(e.g. 1 and '1') cannot be told apart")
+        return self
+
+    def trials(self) -> list["Trial"]:
+        """Every trial, in a stable order (spec, variant, family, grid point, seed)."""
+        from rcrl_backend.config import merge
+
+        keys = list(self.overrides)
+        out = []
+        for spec, (vname, variant), family, point, seed in itertools.product(
+                self.specs, self.variants.items(), self.families,
+                itertools.product(*self.overrides.values()), self.seeds):
+            grid = dict(zip(keys, point))
+            name = "-".join([_spec_name(spec), vname, family or "baseline", f"s{seed}",
+                             *(f"{k}={_slug(v)}" for k, v in grid.items())])
+            out.append(Trial(name=name, spec=str(spec.resolve()), variant=vname, agent=variant.agent,
+                             preset=variant.preset, config=merge(self.config, variant.config),
+                             family=family, seed=seed, overrides=grid, steps=self.steps,
+                             run=str((self.out / name).resolve())))
+        return out
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One run of a sweep: what `rcrl_backend.train` is called with, and where it writes."""
+
+    name: str
+    spec: str
+    variant: str
+    agent: str | None
+    preset: str | None
+    config: dict
+    family: str | None
+    seed: int
+    overrides: dict
+    steps: int
+    run: str  # its run directory (absolute)
+
+    @property
+    def log(self) -> Path:
+        return Path(self.run) / LOG
+
+
+def load(path: Path | str) -> SweepFile:
+    """A sweep file; a bad one is a UsageError that names the field (`variants.prc.preset: ...`)."""
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise UsageError(f"{path}: {err.strerror or err}") from None
+    except yaml.YAMLError as err:
+        raise UsageError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: expected a mapping (out, steps, specs, families, variants, seeds, ...)")
+    data.setdefault("out", str(Path("runs") / path.stem))
+    try:
+        return SweepFile.model_validate(data)
+    except ValidationError as err:
+        lines = [f"  {_where(e['loc'])}: {e['msg'].removeprefix('Value error, ')}" for e in err.errors()]
+        raise UsageError(f"{path}: bad sweep file\n" + "\n".join(lines)) from None
+
+
+def state(trial: Trial) -> tuple[str, int]:
+    """(what a run would do, env steps so far): "new", "resume" (a checkpoint short of the
+    trial's steps) or "finished"."""
+    meta = _newest_checkpoint(trial)
+    if meta is None:
+        return "new", 0
+    return ("finished" if meta["env_steps"] >= trial.steps else "resume"), meta["env_steps"]
+
+
+def _newest_checkpoint(trial: Trial) -> dict | None:
+    """The counters of the trial's newest complete checkpoint (None: nothing to resume)."""
+    from rcrl_backend import checkpoint
+
+    last = checkpoint.latest(Path(trial.run) / "checkpoints")
+    if last is None or not (Path(trial.run) / "config.json").exists():
+        return None
+    return json.loads((last / "meta.json").read_text())
+
+
+def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
+    """Train, resume or skip one trial (in a Ray worker); never raises: a failure is an outcome
+    whose log holds the traceback or the diagnostics."""
+    from rcrl_backend import api
+    from rcrl_backend.errors import Interrupted
+    from rewardlang.diagnostics import SpecError, print_diagnostics
+
+    Path(trial.run).mkdir(parents=True, exist_ok=True)
+    todo, steps = state(trial)
+    error = None
+    with trial.log.open("a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        print(f"== {trial.name}: {'starts' if todo == 'new' else f'{todo} at env step {steps}'}", flush=True)
+        try:
+            if todo == "resume":
+                api.Run(trial.run).resume(trial.steps, stop=stop)
+            elif todo == "new":  # `force`: no checkpoint here, only this log or a run that died early
+                api.train(trial.spec, family=trial.family, agent=trial.agent, preset=trial.preset,
+                          steps=trial.steps, seed=trial.seed, out=trial.run, config=trial.config, force=True,
+                          stop=stop, **trial.overrides)
+            status = {"new": "done", "resume": "resumed", "finished": "skipped"}[todo]
+        except (Interrupted, KeyboardInterrupt) as err:
+            print(f"interrupted: {err}", flush=True)
+            status = "interrupted"
+        except SpecError as err:
+            print_diagnostics(err.diagnostics, err.source)
+            status, error = "failed", err.diagnostics[0].message if err.diagnostics else str(err)
+        except Exception as err:  # a trial's failure is reported, and the others go on
+            traceback.print_exc()
+            status, error = "failed", f"{type(err).__name__}: {err}"
+    return outcome(trial, status, error)
+
+
+def outcome(trial: Trial, status: str, error: str | None = None) -> dict:
+    """A trial's entry in the summary and in sweep.json: its status and its newest checkpoint."""
+    meta = _newest_checkpoint(trial) or {"env_steps": 0, "last_eval": None}
+    return {"name": trial.name, "status": status, "env_steps": meta["env_steps"],
+            "last_eval": _finite(meta["last_eval"]),
+            "run": trial.run, "log": str(trial.log), "error": error}
+
+
+def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float | None = None,
+        stop: threading.Event | None = None, trial_fn: Callable[[Trial], dict] = run_trial,
+        progress: bool = True) -> list[dict]:
+    """Run every trial as a Ray task; -> their outcomes, in the sweep's order.
+
+    Starts a local Ray instance unless `address` names a cluster (or Ray is already initialized,
+    which it then keeps). When `stop` is set, the queued trials are cancelled and the running ones
+    are interrupted (`trial_fn` decides what that does: the command line's saves a checkpoint).
+    """
+    import ray
+
+    trials = sweep.trials()
+    root = sweep.out.resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    started = not ray.is_initialized()
+    if started:
+        local = {} if address else {"include_dashboard": False}
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, **local)
+    pending = []
+    try:
+        cpus = cpus_per_trial or sweep.cpus_per_trial or _node_cpus(max)
+        if cpus > _node_cpus(max):
+            raise UsageError(f"{cpus:g} CPUs per trial, but the largest Ray node has {_node_cpus(max):g}")
+        results = {t.name: outcome(t, "skipped") for t in trials if state(t)[0] == "finished"}
+        task = ray.remote(trial_fn)
+        by_ref = {task.options(num_cpus=cpus, num_gpus=sweep.gpus_per_trial, max_retries=0, name=t.name)
+                  .remote(t): t for t in trials if t.name not in results}
+        pending = list(by_ref)
+        if progress:
+            for i, r in enumerate(results.values()):
+                _report(i + 1, len(trials), r)
+        _write_index(root, trials, results)
+        cancelled = False
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+            for ref in done:
+                trial = by_ref[ref]
+                results[trial.name] = _collect(ray, ref, trial)
+                if progress:
+                    _report(len(results), len(trials), results[trial.name])
+            if stop is not None and stop.is_set() and not cancelled:
+                for ref in pending:
+                    ray.cancel(ref)
+                cancelled = True
+        _write_index(root, trials, results)
+        return [results[t.name] for t in trials]
+    except BaseException:  # a second Ctrl-C, or a lost cluster: no trial goes on without us
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _collect(ray, ref, trial: Trial) -> dict:
+    try:
+        return ray.get(ref)
+    except ray.exceptions.TaskCancelledError:
+        return outcome(trial, "cancelled")
+    except ray.exceptions.RayError as err:  # the worker died (out of memory, a crash)
+        return outcome(trial, "failed", str(err).strip().splitlines()[-1] if str(err).strip() else repr(err))
+
+
+def _node_cpus(pick) -> float:
+    import ray
+
+    cpus = [n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n["Alive"]]
+    cpus = [c for c in cpus if c > 0] or [1.0]
+    return pick(cpus)
+
+
+def _report(i: int, n: int, result: dict) -> None:
+    from rich.console import Console
+
+    ev = "-" if result["last_eval"] is None else f"{result['last_eval']:.1f}"
+    line = f"[{i}/{n}] {result['name']}: {result['status']}, {result['env_steps']} env steps, last eval {ev}"
+    if result["status"] == "failed":
+        line += f" ({result['error']}; log {result['log']})"
+    Console(stderr=True).print(line, markup=False, highlight=False, soft_wrap=True)
+
+
+def _write_index(root: Path, trials: list[Trial], results: dict[str, dict]) -> None:
+    """sweep.json: every trial, its run directory (relative to the root) and its last outcome."""
+    entries = []
+    for t in trials:
+        r = results.get(t.name, {})
+        entry = {k: v for k, v in asdict(t).items() if k not in ("run", "spec")}
+        entries.append({**entry, "spec": t.spec, "run": Path(t.run).name, "status": r.get("status", "pending"),
+                        "env_steps": r.get("env_steps"), "last_eval": r.get("last_eval"),
+                        "log": str(Path(t.run).name) + "/" + LOG, "error": r.get("error")})
+    tmp = root / (INDEX + ".tmp")
+    tmp.write_text(json.dumps({"trials": entries}, indent=2))
+    tmp.replace(root / INDEX)
+
+
+def _finite(x):
+    import math
+
+    return x if x is None or math.isfinite(x) else None
+
+
+def _spec_name(path: Path) -> str:
+    return path.stem if path.suffix == ".rew" else path.name
+
+
+def _slug(value) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+]+", "_", str(value)).strip("_") or "_"
+
+
+def _without_axes(mapping: dict) -> dict:
+    for key in AXES:
+        if key in mapping:
+            raise ValueError(f"'{key}' is an axis of the sweep: set it with the sweep's '{key}"
+                             f"{'s' if key != 'steps' else ''}' field")
+    return mapping
+
+
+def _where(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
