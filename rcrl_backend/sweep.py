@@ -39,7 +39,7 @@ from rcrl_backend.errors import UsageError
 
 LOG = "trial.log"
 INDEX = "sweep.json"
-AXES = ("family", "seed", "steps")  # set by the sweep's own axes, never by a config or a grid field
+AXES = {"family": "families", "seed": "seeds", "steps": "steps"}  # key: the sweep's field that sets it
 NAME = re.compile(r"[A-Za-z0-9_.+]+")
 
 
@@ -372,10 +372,9 @@ def _slug(value) -> str:
 
 
 def _without_axes(mapping: dict) -> dict:
-    for key in AXES:
+    for key, field in AXES.items():
         if key in mapping:
-            raise ValueError(f"'{key}' is an axis of the sweep: set it with the sweep's '{key}"
-                             f"{'s' if key != 'steps' else ''}' field")
+            raise ValueError(f"'{key}' is an axis of the sweep: set it with the sweep's '{field}' field")
     return mapping
 
 
