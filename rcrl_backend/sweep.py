@@ -3,7 +3,9 @@ trained through `rcrl_backend.train` inside a Ray task.
 
     out: runs/sweeps/prc              # the sweep's root: one run directory per trial, and sweep.json
     steps: 20000                      # env steps of every trial
-    specs: [specs/dmc/cheetah_run.rew, specs/dmc/walker_walk.rew]
+    specs:                            # a path, or a path with families of its own
+      - specs/dmc/cheetah_run.rew
+      - {spec: specs/dmc/hopper_stand.rew, families: [null, height]}
     families: [null, prc]             # null: the baseline
     variants:                         # named override sets (default: one named "default")
       simbav2: {agent: simbav2, preset: cpu-small, config: {eval_every: 5000}}
@@ -64,6 +66,27 @@ class Variant(BaseModel):
         return _without_axes(value)
 
 
+def _families(value: list) -> list:
+    if len(set(value)) < len(value):
+        raise ValueError("values repeat")
+    for name in value:
+        if name is not None and not NAME.fullmatch(name):
+            raise ValueError(f"'{name}' is not a family name (null is the baseline)")
+    return value
+
+
+Families = Annotated[list[str | None], AfterValidator(_families)]
+
+
+class Spec(BaseModel):
+    """A spec of the sweep: a path, or `{spec: PATH, families: [...]}` for families of its own."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    spec: Annotated[Path, AfterValidator(_exists)]
+    families: Families | None = Field(None, min_length=1)
+
+
 class SweepFile(BaseModel):
     """The sweep file, validated; `trials()` expands it."""
 
@@ -71,8 +94,8 @@ class SweepFile(BaseModel):
 
     out: Path
     steps: int = Field(gt=0)
-    specs: list[Annotated[Path, AfterValidator(_exists)]] = Field(min_length=1)
-    families: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    specs: list[Spec] = Field(min_length=1)
+    families: Families = Field(default_factory=lambda: [None], min_length=1)
     variants: dict[str, Variant] = Field(default_factory=lambda: {"default": Variant()}, min_length=1)
     seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
     overrides: dict[str, list[Any]] = Field(default_factory=dict)
@@ -80,34 +103,26 @@ class SweepFile(BaseModel):
     cpus_per_trial: float | None = Field(None, gt=0)
     gpus_per_trial: float = Field(0, ge=0)
 
+    @field_validator("specs", mode="before")
+    @classmethod
+    def _paths(cls, value):
+        return [{"spec": v} if isinstance(v, str) else v for v in value] if isinstance(value, list) else value
+
     @field_validator("specs")
     @classmethod
     def _spec_names(cls, value):
-        names = [_spec_name(p) for p in value]
+        names = [_spec_name(s.spec) for s in value]
         if len(set(names)) < len(names):
             raise ValueError(f"two specs share a name ({', '.join(names)}); trials are named after them")
-        return value
-
-    @field_validator("families", "seeds")
-    @classmethod
-    def _distinct(cls, value):
-        if len(set(value)) < len(value):
-            raise ValueError("values repeat")
         return value
 
     @field_validator("seeds")
     @classmethod
     def _seeds(cls, value):
+        if len(set(value)) < len(value):
+            raise ValueError("values repeat")
         if any(s < 0 for s in value):
             raise ValueError("seeds are nonnegative")
-        return value
-
-    @field_validator("families")
-    @classmethod
-    def _family_names(cls, value):
-        for name in value:
-            if name is not None and not NAME.fullmatch(name):
-                raise ValueError(f"'{name}' is not a family name (null is the baseline)")
         return value
 
     @field_validator("variants")
@@ -147,16 +162,17 @@ class SweepFile(BaseModel):
 
         keys = list(self.overrides)
         out = []
-        for spec, (vname, variant), family, point, seed in itertools.product(
-                self.specs, self.variants.items(), self.families,
-                itertools.product(*self.overrides.values()), self.seeds):
-            grid = dict(zip(keys, point))
-            name = "-".join([_spec_name(spec), vname, family or "baseline", f"s{seed}",
-                             *(f"{k}={_slug(v)}" for k, v in grid.items())])
-            out.append(Trial(name=name, spec=str(spec.resolve()), variant=vname, agent=variant.agent,
-                             preset=variant.preset, config=merge(self.config, variant.config),
-                             family=family, seed=seed, overrides=grid, steps=self.steps,
-                             run=str((self.out / name).resolve())))
+        for entry, (vname, variant) in itertools.product(self.specs, self.variants.items()):
+            spec = entry.spec
+            for family, point, seed in itertools.product(entry.families or self.families,
+                                                         itertools.product(*self.overrides.values()), self.seeds):
+                grid = dict(zip(keys, point))
+                name = "-".join([_spec_name(spec), vname, family or "baseline", f"s{seed}",
+                                 *(f"{k}={_slug(v)}" for k, v in grid.items())])
+                out.append(Trial(name=name, spec=str(spec.resolve()), variant=vname, agent=variant.agent,
+                                 preset=variant.preset, config=merge(self.config, variant.config),
+                                 family=family, seed=seed, overrides=grid, steps=self.steps,
+                                 run=str((self.out / name).resolve())))
         return out
 
 

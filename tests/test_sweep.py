@@ -143,7 +143,7 @@ def test_an_interrupted_sweep_resumes_its_unfinished_trial_and_skips_the_finishe
 
 @pytest.mark.parametrize("change, message", [
     ({"seed": [0, 1]}, "seed: Extra inputs are not permitted"),
-    ({"specs": [CHEETAH, "specs/dmc/nope.rew"]}, "specs[1]: no such file or directory: specs/dmc/nope.rew"),
+    ({"specs": [CHEETAH, "specs/dmc/nope.rew"]}, "specs[1].spec: no such file or directory: specs/dmc/nope.rew"),
     ({"steps": 0}, "steps: Input should be greater than 0"),
     ({"variants": {"tiny": {"preset": "cpu-small", "config": {"family": "prc"}}}},
      "variants.tiny.config: 'family' is an axis of the sweep: set it with the sweep's 'families' field"),
@@ -163,3 +163,31 @@ def test_a_sweep_file_that_is_not_yaml_is_a_usage_error(tmp_path):
     path.write_text("steps: [1, 2\n")
     result = _sweep(path)
     assert result.exit_code == 2 and "not valid YAML" in result.output and "line 2" in result.output
+
+
+def test_trials_are_the_product_of_the_axes_with_stable_names(tmp_path):
+    from rcrl_backend import sweep
+
+    hopper = str(ROOT / "specs/dmc/hopper_stand.rew")
+    plan = sweep.load(_sweep_file(tmp_path, specs=[{"spec": CHEETAH, "families": ["target_speed"]}, hopper],
+                                  families=[None], seeds=[0, 1], overrides={"critic_width": [32, 64]}))
+    names = [t.name for t in plan.trials()]
+    assert names == [f"{spec}-tiny-{family}-s{seed}-critic_width={w}"
+                     for spec, family in (("cheetah_run", "target_speed"), ("hopper_stand", "baseline"))
+                     for w in (32, 64) for seed in (0, 1)]
+    trial = plan.trials()[1]
+    assert (trial.family, trial.seed, trial.overrides, Path(trial.run)) == (
+        "target_speed", 1, {"critic_width": 32}, tmp_path / "out" / names[1])
+    assert trial.config == {**TINY} and trial.preset == "cpu-small"
+
+
+@pytest.mark.parametrize("name", ["simbav2_prc.yaml", "zero_shot.yaml", "tiny.yaml"])
+def test_the_shipped_sweep_files_name_families_their_specs_have(name, monkeypatch):
+    import rewardlang
+    from rcrl_backend import sweep
+
+    monkeypatch.chdir(ROOT)  # their paths are relative to the repository root
+    trials = sweep.load(ROOT / "benchmarks" / "sweeps" / name).trials()
+    families = {spec: set(rewardlang.compile(rewardlang.load(spec)).families) for spec in {t.spec for t in trials}}
+    assert trials and all(t.family is None or t.family in families[t.spec] for t in trials)
+    assert len({t.seed for t in trials}) == (1 if name == "tiny.yaml" else 3)
