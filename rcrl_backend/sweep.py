@@ -13,8 +13,9 @@ trained through `rcrl_backend.train` inside a Ray task.
     overrides: {critic_width: [128, 256]}   # a grid of config fields, as `train(**overrides)` takes them
     config: {eval_episodes: 5}        # overrides shared by every trial (a `--config` mapping)
     cpus_per_trial: 2                 # default: every core of a node, as JAX uses them all
+    gpus_per_trial: 1                 # default 0 (then JAX in a trial sees every GPU of its node)
 
-Paths are relative to the working directory. A trial is named `<spec>-<variant>-<family>-s<seed>`
+Paths are relative to the working directory (`out` defaults to runs/<sweep file name>). A trial is named `<spec>-<variant>-<family>-s<seed>`
 (then `-<field>=<value>` per grid field); the name is its run directory under `out`, so a rerun
 finds it: a finished trial is skipped, one with a checkpoint resumes from it, any other starts over.
 Each trial writes what it prints (and its traceback, if it fails) to `trial.log` in its directory.
@@ -137,8 +138,15 @@ class SweepFile(BaseModel):
     @field_validator("overrides")
     @classmethod
     def _grid(cls, value):
+        import inspect
+
+        from rcrl_backend import api
+
         _without_axes(value)
+        own = [p.name for p in inspect.signature(api.train).parameters.values() if p.kind != p.VAR_KEYWORD]
         for key, values in value.items():
+            if key in own:
+                raise ValueError(f"'{key}' is not a config field (set agent and preset in a variant)")
             if not values:
                 raise ValueError(f"{key}: give at least one value")
         return value

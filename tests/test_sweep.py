@@ -149,6 +149,7 @@ def test_an_interrupted_sweep_resumes_its_unfinished_trial_and_skips_the_finishe
      "variants.tiny.config: 'family' is an axis of the sweep: set it with the sweep's 'families' field"),
     ({"variants": {"a/b": {}}}, "variant name 'a/b'"),
     ({"overrides": {"critic_width": []}}, "overrides: critic_width: give at least one value"),
+    ({"overrides": {"preset": ["cpu-small"]}}, "overrides: 'preset' is not a config field"),
     ({"seeds": [0, 0]}, "seeds: values repeat"),
 ])
 def test_a_bad_sweep_file_is_a_usage_error_that_names_the_field(tmp_path, change, message):
