@@ -300,9 +300,9 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
     root = sweep.out.resolve()
     root.mkdir(parents=True, exist_ok=True)
     started = not ray.is_initialized()
-    if started:
+    if started:  # "local": a new instance, even where `ray start` left one running
         local = {} if address else {"include_dashboard": False}
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, **local)
+        ray.init(address=address or "local", log_to_driver=False, logging_level=logging.WARNING, **local)
     pending = []
     try:
         cpus = cpus_per_trial or sweep.cpus_per_trial or _node_cpus(max)

@@ -56,7 +56,7 @@ def ray_local():
     """One local Ray for the module (its startup costs seconds); `sweep` reuses an initialized Ray."""
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     yield
     ray.shutdown()
 
