@@ -249,7 +249,7 @@ def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
     """Train, resume or skip one trial (in a Ray worker); never raises: a failure is an outcome
     whose log holds the traceback or the diagnostics."""
     from rcrl_backend import api
-    from rcrl_backend.errors import Interrupted
+    from rcrl_backend.errors import Diverged, Interrupted
     from rewardlang.diagnostics import SpecError, print_diagnostics
 
     Path(trial.run).mkdir(parents=True, exist_ok=True)
@@ -271,6 +271,9 @@ def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
         except SpecError as err:
             print_diagnostics(err.diagnostics, err.source)
             status, error = "failed", err.diagnostics[0].message if err.diagnostics else str(err)
+        except (UsageError, Diverged) as err:  # typed: the message says it all
+            print(f"error: {err}", flush=True)
+            status, error = "failed", str(err)
         except Exception as err:  # a trial's failure is reported, and the others go on
             traceback.print_exc()
             status, error = "failed", f"{type(err).__name__}: {err}"

@@ -63,11 +63,14 @@ def ray_local():
 
 @pytest.fixture(scope="module")
 def swept(ray_local, tmp_path_factory):
-    """cheetah-run baseline and RCRL-PRC, plus a spec with an error (its trial fails)."""
+    """cheetah-run baseline and RCRL-PRC; the trials of a spec with an error and of a variant with a
+    misspelt config field fail."""
     tmp = tmp_path_factory.mktemp("sweep")
     broken = tmp / "broken.rew"
     broken.write_text(Path(CHEETAH).read_text().replace("nominal ", "nominal missing_"))
-    path = _sweep_file(tmp, specs=[CHEETAH, str(broken)], families=[None, "prc"])
+    variants = {"tiny": {"preset": "cpu-small", "config": TINY},
+                "typo": {"preset": "cpu-small", "config": {"agent": {"critic_widht": 8}}}}
+    path = _sweep_file(tmp, specs=[{"spec": CHEETAH, "families": [None, "prc"]}, str(broken)], variants=variants)
     return path, tmp / "out", _sweep(path)
 
 
@@ -88,12 +91,16 @@ def test_a_failing_trial_is_reported_with_its_log_and_the_others_finish(swept):
     _, root, result = swept
     assert result.exit_code == 1, result.output
     index = _index(root)
-    for family in ("baseline", "prc"):
-        name = f"broken-tiny-{family}-s0"
-        assert index[name]["status"] == "failed" and "missing_run" in index[name]["error"]
+    failures = {"broken-tiny-baseline-s0": ("unknown reward 'missing_run'", "broken.rew:14:9: error[E"),
+                "cheetah_run-typo-prc-s0": ("critic_widht", "error: bad configuration")}
+    for name, (error, logged) in failures.items():
+        assert index[name]["status"] == "failed" and error in index[name]["error"]
         log = root / name / "trial.log"
-        assert "broken.rew:" in log.read_text() and "error[" in log.read_text()
+        assert logged in log.read_text() and "Traceback" not in log.read_text()
         assert f"failed: {name}" in result.output and str(log) in result.output.replace("\n", "")
+    assert {n for n, t in index.items() if t["status"] == "failed"} == {
+        "broken-tiny-baseline-s0", "broken-typo-baseline-s0", "cheetah_run-typo-baseline-s0",
+        "cheetah_run-typo-prc-s0"}
     assert index["cheetah_run-tiny-prc-s0"]["status"] == "done"
 
 
@@ -103,7 +110,8 @@ def test_the_dry_run_lists_every_trial_and_what_a_run_would_do(swept):
     result = _sweep(path, "--dry-run")
     assert result.exit_code == 0, result.output
     assert _rows(result.output) == {"cheetah_run-tiny-baseline-s0": ["skip"], "cheetah_run-tiny-prc-s0": ["skip"],
-                                    "broken-tiny-baseline-s0": ["start"], "broken-tiny-prc-s0": ["start"]}
+                                    "cheetah_run-typo-baseline-s0": ["start"], "cheetah_run-typo-prc-s0": ["start"],
+                                    "broken-tiny-baseline-s0": ["start"], "broken-typo-baseline-s0": ["start"]}
     assert sorted(p.name for p in root.rglob("*")) == before
 
 
@@ -189,6 +197,6 @@ def test_the_shipped_sweep_files_name_families_their_specs_have(name, monkeypatc
 
     monkeypatch.chdir(ROOT)  # their paths are relative to the repository root
     trials = sweep.load(ROOT / "benchmarks" / "sweeps" / name).trials()
-    families = {spec: set(rewardlang.compile(rewardlang.load(spec)).families) for spec in {t.spec for t in trials}}
+    families = {spec: set(rewardlang.load(spec).families) for spec in {t.spec for t in trials}}
     assert trials and all(t.family is None or t.family in families[t.spec] for t in trials)
     assert len({t.seed for t in trials}) == (1 if name == "tiny.yaml" else 3)
