@@ -308,9 +308,11 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
         ray.init(address=address or "local", log_to_driver=False, logging_level=logging.WARNING, **local)
     pending = []
     try:
-        cpus = cpus_per_trial or sweep.cpus_per_trial or _node_cpus(max)
-        if cpus > _node_cpus(max):
-            raise UsageError(f"{cpus:g} CPUs per trial, but the largest Ray node has {_node_cpus(max):g}")
+        cpus = cpus_per_trial or sweep.cpus_per_trial or _largest_node("CPU")
+        for need, resource in ((cpus, "CPU"), (sweep.gpus_per_trial, "GPU")):
+            if need > _largest_node(resource):  # Ray would wait for such a node forever
+                raise UsageError(f"{need:g} {resource}s per trial, but the largest Ray node has "
+                                 f"{_largest_node(resource):g}")
         results = {t.name: outcome(t, "skipped") for t in trials if state(t)[0] == "finished"}
         task = ray.remote(trial_fn)
         by_ref = {task.options(num_cpus=cpus, num_gpus=sweep.gpus_per_trial, max_retries=0, name=t.name)
@@ -326,13 +328,13 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
             for ref in done:
                 trial = by_ref[ref]
                 results[trial.name] = _collect(ray, ref, trial)
+                _write_index(root, trials, results)
                 if progress:
                     _report(len(results), len(trials), results[trial.name])
             if stop is not None and stop.is_set() and not cancelled:
                 for ref in pending:
                     ray.cancel(ref)
                 cancelled = True
-        _write_index(root, trials, results)
         return [results[t.name] for t in trials]
     except BaseException:  # a second Ctrl-C, or a lost cluster: no trial goes on without us
         for ref in pending:
@@ -352,12 +354,11 @@ def _collect(ray, ref, trial: Trial) -> dict:
         return outcome(trial, "failed", str(err).strip().splitlines()[-1] if str(err).strip() else repr(err))
 
 
-def _node_cpus(pick) -> float:
+def _largest_node(resource: str) -> float:
+    """How much of `resource` ("CPU", "GPU") the largest live Ray node has."""
     import ray
 
-    cpus = [n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n["Alive"]]
-    cpus = [c for c in cpus if c > 0] or [1.0]
-    return pick(cpus)
+    return max([n["Resources"].get(resource, 0.0) for n in ray.nodes() if n["Alive"]], default=0.0)
 
 
 def _report(i: int, n: int, result: dict) -> None:
@@ -371,7 +372,7 @@ def _report(i: int, n: int, result: dict) -> None:
 
 
 def _write_index(root: Path, trials: list[Trial], results: dict[str, dict]) -> None:
-    """sweep.json: every trial, its run directory (relative to the root) and its last outcome."""
+    """sweep.json: every trial, its run directory (relative to the root) and its outcome so far."""
     entries = []
     for t in trials:
         r = results.get(t.name, {})

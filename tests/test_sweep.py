@@ -56,7 +56,7 @@ def ray_local():
     """One local Ray for the module (its startup costs seconds); `sweep` reuses an initialized Ray."""
     import ray
 
-    ray.init("local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    ray.init("local", num_cpus=2, num_gpus=0, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     yield
     ray.shutdown()
 
@@ -200,3 +200,14 @@ def test_the_shipped_sweep_files_name_families_their_specs_have(name, monkeypatc
     families = {spec: set(rewardlang.load(spec).families) for spec in {t.spec for t in trials}}
     assert trials and all(t.family is None or t.family in families[t.spec] for t in trials)
     assert len({t.seed for t in trials}) == (1 if name == "tiny.yaml" else 3)
+
+
+def test_a_trial_larger_than_every_ray_node_is_a_usage_error_not_a_wait(ray_local, tmp_path):
+    from rcrl_backend import sweep
+    from rcrl_backend.errors import UsageError
+
+    with pytest.raises(UsageError, match="3 CPUs per trial, but the largest Ray node has 2"):
+        sweep.run(sweep.load(_sweep_file(tmp_path)), cpus_per_trial=3, progress=False)
+    with pytest.raises(UsageError, match="1 GPUs per trial, but the largest Ray node has 0"):
+        sweep.run(sweep.load(_sweep_file(tmp_path, gpus_per_trial=1)), progress=False)
+    assert not list((tmp_path / "out").iterdir())
