@@ -208,7 +208,8 @@ def _print_trials(plan, sweeps) -> None:
     view.add_column("a run would", no_wrap=True)
     for t in plan.trials():
         todo, steps = sweeps.state(t)
-        view.add_row(t.name, {"new": "start", "resume": f"resume at {steps}", "finished": "skip"}[todo])
+        view.add_row(t.name, {"new": "start", "resume": f"resume at {steps}", "finished": "skip",
+                                  "changed": "fail: settings changed"}[todo])
     Console().print(view)
 
 

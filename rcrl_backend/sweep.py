@@ -17,7 +17,8 @@ trained through `rcrl_backend.train` inside a Ray task.
 
 Paths are relative to the working directory (`out` defaults to runs/<sweep file name>). A trial is named `<spec>-<variant>-<family>-s<seed>`
 (then `-<field>=<value>` per grid field); the name is its run directory under `out`, so a rerun
-finds it: a finished trial is skipped, one with a checkpoint resumes from it, any other starts over.
+finds it: a finished trial is skipped, one with a checkpoint resumes from it, any other starts over,
+and one whose run was started with other settings (`trial.json` says which) fails, untouched.
 Each trial writes what it prints (and its traceback, if it fails) to `trial.log` in its directory.
 On a cluster (`address`), `out` must be on a filesystem that every node shares.
 """
@@ -41,6 +42,7 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationEr
 from rcrl_backend.errors import UsageError
 
 LOG = "trial.log"
+TRIAL = "trial.json"  # in a trial's run directory: the settings it was started with
 INDEX = "sweep.json"
 AXES = {"family": "families", "seed": "seeds", "steps": "steps"}  # key: the sweep's field that sets it
 NAME = re.compile(r"[A-Za-z0-9_.+]+")
@@ -228,11 +230,39 @@ def load(path: Path | str) -> SweepFile:
 
 def state(trial: Trial) -> tuple[str, int]:
     """(what a run would do, env steps so far): "new", "resume" (a checkpoint short of the
-    trial's steps) or "finished"."""
+    trial's steps), "finished", or "changed" (its run was started with other settings)."""
     meta = _newest_checkpoint(trial)
     if meta is None:
         return "new", 0
+    if changes(trial):
+        return "changed", meta["env_steps"]
     return ("finished" if meta["env_steps"] >= trial.steps else "resume"), meta["env_steps"]
+
+
+def _settings(trial: Trial) -> dict:
+    """What makes a trial's run: everything but where it lives and how long it runs."""
+    return json.loads(json.dumps({k: v for k, v in asdict(trial).items() if k not in ("spec", "run", "steps")}))
+
+
+def changes(trial: Trial) -> list[str]:
+    """The settings in which the trial differs from the one its run directory was started for."""
+    path = Path(trial.run) / TRIAL
+    if not path.exists():
+        return []
+    then, now = _flat(json.loads(path.read_text())), _flat(_settings(trial))
+    keys = sorted(k for k in set(then) | set(now) if k not in then or k not in now or then[k] != now[k])
+    return [f"{k}: {then.get(k, '(unset)')} -> {now.get(k, '(unset)')}" for k in keys]
+
+
+def _flat(mapping: dict, prefix: str = "") -> dict:
+    """{"config": {"agent": {"x": 1}}} -> {"config.agent.x": 1}"""
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict) and value:
+            out |= _flat(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def _newest_checkpoint(trial: Trial) -> dict | None:
@@ -261,9 +291,12 @@ def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
             if todo == "resume":
                 api.Run(trial.run).resume(trial.steps, stop=stop)
             elif todo == "new":  # `force`: no checkpoint here, only this log or a run that died early
+                (Path(trial.run) / TRIAL).write_text(json.dumps(_settings(trial), indent=2))
                 api.train(trial.spec, family=trial.family, agent=trial.agent, preset=trial.preset,
                           steps=trial.steps, seed=trial.seed, out=trial.run, config=trial.config, force=True,
                           stop=stop, **trial.overrides)
+            elif todo == "changed":
+                raise UsageError(_changed_message(trial))
             status = {"new": "done", "resume": "resumed", "finished": "skipped"}[todo]
         except (Interrupted, KeyboardInterrupt) as err:
             print(f"interrupted: {err}", flush=True)
@@ -313,7 +346,9 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
             if need > _largest_node(resource):  # Ray would wait for such a node forever
                 raise UsageError(f"{need:g} {resource}s per trial, but the largest Ray node has "
                                  f"{_largest_node(resource):g}")
-        results = {t.name: outcome(t, "skipped") for t in trials if state(t)[0] == "finished"}
+        todo = {t.name: state(t)[0] for t in trials}
+        results = {t.name: outcome(t, "skipped") for t in trials if todo[t.name] == "finished"}
+        results |= {t.name: outcome(t, "failed", _changed_message(t)) for t in trials if todo[t.name] == "changed"}
         task = ray.remote(trial_fn)
         by_ref = {task.options(num_cpus=cpus, num_gpus=sweep.gpus_per_trial, max_retries=0, name=t.name)
                   .remote(t): t for t in trials if t.name not in results}
@@ -352,6 +387,11 @@ def _collect(ray, ref, trial: Trial) -> dict:
         return outcome(trial, "cancelled")
     except ray.exceptions.RayError as err:  # the worker died (out of memory, a crash)
         return outcome(trial, "failed", str(err).strip().splitlines()[-1] if str(err).strip() else repr(err))
+
+
+def _changed_message(trial: Trial) -> str:
+    return (f"{trial.run} was started with other settings ({'; '.join(changes(trial))}); give the sweep "
+            f"a new `out` or remove that run directory")
 
 
 def _largest_node(resource: str) -> float:

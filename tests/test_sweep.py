@@ -211,3 +211,17 @@ def test_a_trial_larger_than_every_ray_node_is_a_usage_error_not_a_wait(ray_loca
     with pytest.raises(UsageError, match="1 GPUs per trial, but the largest Ray node has 0"):
         sweep.run(sweep.load(_sweep_file(tmp_path, gpus_per_trial=1)), progress=False)
     assert not list((tmp_path / "out").iterdir())
+
+
+def test_a_trial_whose_settings_changed_since_its_run_started_fails_and_keeps_its_run(swept, tmp_path):
+    _, root, _ = swept
+    run = root / "cheetah_run-tiny-baseline-s0"
+    kept = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    edited = _sweep_file(tmp_path, out=str(root), variants={"tiny": {"preset": "cpu-small",
+                                                                     "config": {**TINY, "eval_episodes": 2}}})
+    assert _rows(_sweep(edited, "--dry-run").output)["cheetah_run-tiny-baseline-s0"] == ["fail: settings changed"]
+    result = _sweep(edited)
+    assert result.exit_code == 1
+    assert _rows(result.output)["cheetah_run-tiny-baseline-s0"][0] == "failed"
+    assert "(config.eval_episodes: 1 -> 2)" in result.output.replace("\n", "")
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == kept
