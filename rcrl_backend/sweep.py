@@ -81,7 +81,7 @@ def _families(value: list) -> list:
 Families = Annotated[list[str | None], AfterValidator(_families)]
 
 
-class Spec(BaseModel):
+class SweepSpec(BaseModel):
     """A spec of the sweep: a path, or `{spec: PATH, families: [...]}` for families of its own."""
 
     model_config = ConfigDict(extra="forbid")
@@ -97,7 +97,7 @@ class SweepFile(BaseModel):
 
     out: Path
     steps: int = Field(gt=0)
-    specs: list[Spec] = Field(min_length=1)
+    specs: list[SweepSpec] = Field(min_length=1)
     families: Families = Field(default_factory=lambda: [None], min_length=1)
     variants: dict[str, Variant] = Field(default_factory=lambda: {"default": Variant()}, min_length=1)
     seeds: list[int] = Field(default_factory=lambda: [0], min_length=1)
