@@ -80,6 +80,25 @@ def register(app: typer.Typer, run, existing) -> None:
     """Add the backend's commands; `run` maps spec errors (exit 1) and its own usage errors."""
 
     @app.command()
+    def report(
+        runs: list[Path] = typer.Argument(..., help="Run directories written by `rewardlang train` (e.g. runs/*)."),
+        out: Path = typer.Option(..., "-o", "--out", help="Directory for report.md, report.json and the figures."),
+        signal: Optional[str] = typer.Option(None, "--signal", help="The behaviour on the steering plots' y axis (a scalar signal; default: the one the family's parameter shares units with, else the one most rank-correlated with it)."),
+        reps: int = typer.Option(2000, "--reps", min=100, help="Bootstrap resamples for every interval."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap."),
+    ) -> None:
+        """Normalized scores, IQM/mean/median/optimality gap with bootstrap intervals, learning curves and steering plots."""
+
+        def body():
+            from rcrl_backend.report import build
+
+            doc = build(runs, out, signal=signal, reps=reps, seed=seed)
+            typer.echo(f"{len(doc['runs'])} runs, {len(doc['tasks'])} tasks, {len(doc['variants'])} variants, "
+                       f"{len(doc['steering'])} steering plots; wrote {out / 'report.md'}")
+
+        run(lambda: _command(body))
+
+    @app.command()
     def train(
         spec: Path = typer.Argument(..., help="A .rew file or a compiled artifact directory."),
         family: Optional[str] = typer.Option(None, "--family", help="Family to condition on (RCRL); none = baseline."),

@@ -1,0 +1,115 @@
+"""The report's figures, one PNG each (matplotlib's Agg backend: no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _colors(variants: list[str]) -> dict[str, object]:
+    cmap = _plt().get_cmap("tab10")
+    return {v: cmap(i % 10) for i, v in enumerate(variants)}
+
+
+def curves(tasks: dict, variants: list[str], path: Path) -> None:
+    """Per task: each variant's mean (normalized, where the task has references) evaluation return
+    over env steps, with its 95% bootstrap band over seeds."""
+    plt = _plt()
+    color = _colors(variants)
+    n = len(tasks)
+    cols = min(n, 3)
+    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(5 * cols, 3.6 * ((n + cols - 1) // cols)),
+                             squeeze=False)
+    for ax, (task, doc) in zip(axes.flat, tasks.items()):
+        for v, c in doc["curves"].items():
+            steps = np.array(c["steps"])
+            ax.plot(steps, c["mean"], "o-", ms=3, color=color[v], label=f"{v} (n={c['seeds']})")
+            if c["low"] is not None:
+                ax.fill_between(steps, c["low"], c["high"], color=color[v], alpha=0.2, lw=0)
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("normalized return" if doc["reference"] else "return")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    _save(fig, path)
+
+
+def profile(profiles: dict, taus: np.ndarray, variants: list[str], path: Path, kind: str) -> None:
+    """Fraction of runs with a normalized score above tau, per variant, with 95% bands."""
+    plt = _plt()
+    color = _colors(variants)
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for v, p in profiles.items():
+        ax.plot(taus, p["fraction"], color=color[v], label=v)
+        if p["low"] is not None:
+            ax.fill_between(taus, p["low"], p["high"], color=color[v], alpha=0.2, lw=0)
+    ax.set_xlabel(f"normalized {kind} score tau")
+    ax.set_ylabel("fraction of runs with score > tau")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    _save(fig, path)
+
+
+def intervals(aggregates: dict, variants: list[str], path: Path) -> None:
+    """rliable's interval plot: each aggregate's point estimate and 95% interval per variant."""
+    plt = _plt()
+    color = _colors(variants)
+    kinds = list(aggregates)
+    metrics = list(next(iter(next(iter(aggregates.values())).values()))["metrics"])
+    fig, axes = plt.subplots(len(kinds), len(metrics), figsize=(3.2 * len(metrics), 0.5 + 0.45 * len(variants) * len(kinds) + 1),
+                             squeeze=False)
+    for row, kind in enumerate(kinds):
+        names = list(aggregates[kind])
+        for col, metric in enumerate(metrics):
+            ax = axes[row, col]
+            for y, v in enumerate(names):
+                m = aggregates[kind][v]["metrics"][metric]
+                lo, hi = m["ci95"] if m["ci95"] else (m["point"], m["point"])
+                ax.errorbar([m["point"]], [y], xerr=[[m["point"] - lo], [hi - m["point"]]], fmt="o",
+                            color=color[v], capsize=4, lw=2)
+            ax.set_ylim(-0.6, len(names) - 0.4)
+            ax.margins(x=0.15)
+            ax.set_yticks(range(len(names)), names if col == 0 else [""] * len(names), fontsize=7)
+            ax.set_title(f"{metric} ({kind})", fontsize=9)
+    _save(fig, path)
+
+
+def steering(entry: dict, variants: list[str], path: Path) -> None:
+    """The achieved behaviour and the return under each member's reward, over the member's parameter."""
+    plt = _plt()
+    color = _colors(variants)
+    fig, axes = plt.subplots(1, 2 if entry["signal"] else 1, figsize=(11 if entry["signal"] else 5.5, 4), squeeze=False)
+    panels = ([("signal", f"mean {entry['signal']} per env step")] if entry["signal"] else []) + \
+        [("returns", "return under the member's reward")]
+    for ax, (key, label) in zip(axes[0], panels):
+        for v, doc in entry["variants"].items():
+            for i, r in enumerate(doc["runs"]):
+                ax.plot(r["x"], r[key], "o-", ms=3, lw=1, alpha=0.35 if len(doc["runs"]) > 1 else 1.0, color=color[v],
+                        label=None if len(doc["runs"]) > 1 or i else v)
+            if len(doc["runs"]) > 1:
+                ax.plot(doc["x"], doc[f"mean_{key}"], "o-", lw=2, color=color[v], label=f"{v} (mean of {len(doc['runs'])})")
+        if key == "signal" and entry["shares_units"]:
+            lo, hi = min(min(d["x"]) for d in entry["variants"].values()), max(max(d["x"]) for d in entry["variants"].values())
+            ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="y = x")
+        ax.set_xlabel(entry["param"])
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{entry['task']}: family '{entry['family']}'", fontsize=10)
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)

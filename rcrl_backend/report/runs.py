@@ -1,0 +1,136 @@
+"""The runs a report reads: each run's tasks, its variant, its evaluation curves and its eval sweeps.
+
+A task is what a score is about: the spec (by its file's stem) with its nominal reward, so a finetuned
+run's task is `<spec>:<target reward>` and each task of a multi-task run is `<spec>:<task>` (its
+`return/<task>` evaluation field). A variant is what a run was trained with, seeds aside: the agent,
+the family it was conditioned on (or `baseline`), the multi-task family, whether it was finetuned,
+and every config field whose value differs between runs that share a task and those four: e.g.
+`simbav2 baseline` vs `simbav2 rcrl:prc`, or `simbav2 rcrl:prc agent.alpha=0.3` in an alpha sweep.
+Seeds are the replicates.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydantic import ValidationError
+
+from rcrl_backend.errors import UsageError
+from rcrl_backend.metrics import read_jsonl
+from rcrl_backend.run import RunDir
+
+REPLICATE_FIELDS = ("seed",)  # config fields that tell replicates apart, never variants
+
+
+@dataclass
+class Run:
+    """One run directory as the report sees it."""
+
+    dir: RunDir
+    seed: int
+    env: tuple[str, ...]  # ("dmc", "cheetah", "run") or ("gym", "HalfCheetah-v5")
+    base: str  # the variant's name before the fields that vary: agent, family, tasks, finetuned
+    config: dict[str, object]  # the flattened config, "agent.alpha" -> 0.5
+    curves: dict[str, tuple[np.ndarray, np.ndarray]]  # task -> (eval steps, nominal returns)
+    own_reward: dict[str, bool]  # task -> its reward is the env's own (the spec's nominal, unchanged)
+    sweeps: list[dict] = field(default_factory=list)  # the RUN/eval/sweep-*.json documents
+    variant: str = ""
+
+    @property
+    def path(self) -> Path:
+        return self.dir.path
+
+    @property
+    def tasks(self) -> list[str]:
+        return list(self.curves) if self.curves else [self.home]
+
+    @property
+    def home(self) -> str:
+        """The task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned."""
+        info = self.dir.info
+        stem = Path(info["spec"]).stem
+        return f"{stem}:{info['reward']}" if "reward" in info else stem
+
+
+def is_run(path: Path) -> bool:
+    return (path / "config.json").is_file() and (path / "run.json").is_file() and (path / "spec.rew").is_file()
+
+
+def load(paths: list[Path]) -> list[Run]:
+    """The runs at `paths` (variants not yet named: `assign_variants`); UsageError naming every path that is not a run."""
+    missing = [str(p) for p in paths if not Path(p).exists()]
+    if missing:
+        raise UsageError(f"no such file or directory: {', '.join(missing)}")
+    bad = [str(p) for p in paths if not is_run(Path(p))]
+    if bad:
+        raise UsageError(f"not run directories (no config.json, run.json and spec.rew from `rewardlang "
+                         f"train`): {', '.join(bad)}")
+    if not paths:
+        raise UsageError("no run directories given")
+    return [_read(RunDir(Path(p))) for p in dict.fromkeys(Path(p) for p in paths)]
+
+
+def _read(run: RunDir) -> Run:
+    try:
+        cfg = run.config
+    except (ValidationError, ValueError) as err:
+        raise UsageError(f"{run.path}: config.json does not read as a training config: {err}") from None
+    info = run.info
+    ref = spec_of((run.path / "spec.rew").read_text(), info["spec"]).env
+    metrics = run.path / "metrics.jsonl"
+    evals = sorted((r for r in read_jsonl(metrics) if r["kind"] == "eval"), key=lambda r: r["step"]) \
+        if metrics.exists() else []
+    stem = Path(info["spec"]).stem
+    finetuned = "reward" in info
+    if cfg.tasks is not None:  # multi-task: each task its own curve
+        names = [k.split("/", 1)[1] for k in (evals[0] if evals else {}) if k.startswith("return/")]
+        curves = {f"{stem}:{n}": _curve(evals, f"return/{n}") for n in names}
+        own = dict.fromkeys(curves, False)
+    else:
+        home = f"{stem}:{info['reward']}" if finetuned else stem
+        curves = {home: _curve(evals, "return")} if evals else {}
+        own = dict.fromkeys(curves, not finetuned)
+    base = " ".join([cfg.agent.name, f"rcrl:{cfg.family}" if cfg.family else "baseline"]
+                    + ([f"tasks:{cfg.tasks}"] if cfg.tasks else []) + (["finetuned"] if finetuned else []))
+    sweeps = [json.loads(p.read_text()) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
+    return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")), curves, own, sweeps)
+
+
+@functools.lru_cache(maxsize=None)
+def spec_of(source: str, path: str):
+    """The checked spec of a run's `spec.rew` (runs of one spec share it)."""
+    import rewardlang
+
+    return rewardlang.loads(source, path)
+
+
+def _curve(evals: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
+    rows = [r for r in evals if key in r]
+    return np.array([r["step"] for r in rows], np.int64), np.array([r[key] for r in rows], np.float64)
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, object]:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = json.dumps(value) if isinstance(value, (list, tuple)) else value
+    return out
+
+
+def assign_variants(runs: list[Run]) -> list[str]:
+    """Name every run's variant; returns the config fields that took part (see the module doc)."""
+    groups: dict[tuple, list[Run]] = {}
+    for run in runs:
+        for task in run.tasks:
+            groups.setdefault((task, run.base), []).append(run)
+    varying = sorted({k for members in groups.values() for k in {k for r in members for k in r.config}
+                      if k not in REPLICATE_FIELDS and len({repr(r.config.get(k)) for r in members}) > 1})
+    for run in runs:
+        run.variant = " ".join([run.base] + [f"{k}={run.config[k]}" for k in varying if k in run.config])
+    return varying
