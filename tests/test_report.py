@@ -225,3 +225,22 @@ def test_paths_that_are_not_runs_are_a_usage_error_naming_them(tmp_path, hand_ru
     (tmp_path / "file").write_text("")
     result = CliRunner().invoke(app, ["report", str(hand_runs[0]), "-o", str(tmp_path / "file")])
     assert result.exit_code == 2 and "not a directory" in result.output
+
+
+def test_the_steering_signal_is_the_one_a_user_names(tmp_path, compiled):
+    run = _write_run(tmp_path / "stand", compiled["hopper_stand"], [(0, {"return": 1.0})], family="height")
+    heights, speeds = [0.2, 0.3, 0.25, 0.5], [0.4, 0.3, 0.2, 0.1]
+    _sweep(run, "height", [{"member": i + 1, "label": f"stand_at(h={0.3 + 0.05 * i:g})", "return": 10.0,
+                            "signal_mean/height": h, "signal_mean/speed": v}
+                           for i, (h, v) in enumerate(zip(heights, speeds))])
+    _sweep(run, "tasks", [{"member": i, "label": name, "return": 5.0} for i, name in enumerate(("nominal", "stand", "hop"))])
+    (auto,) = build([run], tmp_path / "a", reps=100)["steering"]
+    assert (auto["param"], auto["signal"], auto["shares_units"]) == ("h", "height", True)
+    assert auto["variants"]["simbav2 rcrl:height"]["runs"][0]["rho"] == pytest.approx(0.8)  # ranks 1, 3, 2, 4
+    doc = build([run], tmp_path / "b", signal="speed", reps=100)
+    (named,) = doc["steering"]
+    assert (named["signal"], named["shares_units"]) == ("speed", False)
+    assert named["variants"]["simbav2 rcrl:height"]["runs"][0]["rho"] == pytest.approx(-1.0)
+    assert doc["steering_skipped"] == [{"path": str(run), "family": "tasks"}]  # a set family: no numeric axis
+    result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "c"), "--signal", "torque"])
+    assert result.exit_code == 2 and "torque" in result.output

@@ -35,7 +35,8 @@ def build(paths: list[Path], out: Path, *, signal: str | None = None, reps: int 
            "bootstrap": {"reps": reps, "seed": seed, "confidence": 0.95}, "tasks": tasks}
     doc["aggregates"] = {k: _aggregates(tasks, k, reps, seed) for k in KINDS}
     doc["profiles"] = _profiles(tasks, reps, seed)
-    doc["steering"] = _steering(runs, signal, reps, seed)
+    doc["steering_skipped"] = []
+    doc["steering"] = _steering(runs, signal, reps, seed, doc["steering_skipped"])
     if signal is not None and doc["steering"] and not any(e["signal"] == signal for e in doc["steering"]):
         recorded = sorted({s for e in doc["steering"] for s in e["signals"]})
         raise UsageError(f"--signal {signal}: no eval sweep of these runs records it (signals: "
@@ -133,21 +134,33 @@ def _profiles(tasks: dict, reps: int, seed: int) -> dict:
     return out
 
 
-@functools.lru_cache(maxsize=None)
-def _compiled(path: str):
-    from rcrl_backend.run import RunDir
+def _compiler():
+    """The compiled spec of a run, compiled once per (spec, seed, nominal) among the runs."""
+    cache = {}
 
-    return RunDir(Path(path)).compiled()
+    def compiled(run):
+        info = run.dir.info
+        key = (info["spec_hash"], info.get("compile_seed"), info.get("reward"))
+        if key not in cache:
+            cache[key] = run.dir.compiled()
+        return cache[key]
+
+    return compiled
 
 
-def _steering(runs, signal: str | None, reps: int, seed: int) -> list[dict]:
-    """Every eval sweep, grouped by (task, family, parameter), with the behaviour, returns and rho."""
+def _steering(runs, signal: str | None, reps: int, seed: int, skipped: list) -> list[dict]:
+    """Every eval sweep, grouped by (task, family, parameter), with the behaviour, returns and rho;
+    sweeps whose members have no numeric parameter that varies (a `set` family) go to `skipped`."""
     groups: dict[tuple, list] = {}
+    compiled_of = _compiler()
     for run in runs:
         for sweep_doc in run.sweeps:
-            compiled = _compiled(str(run.path))
-            for s in steering.sweeps_of(run, compiled, sweep_doc):
+            compiled = compiled_of(run)
+            found = steering.sweeps_of(run, compiled, sweep_doc)
+            for s in found:
                 groups.setdefault((run.home, s.family, s.param), []).append((s, compiled.spec))
+            if not found:
+                skipped.append({"path": str(run.path), "family": sweep_doc["family"]})
     out = []
     for (task, family, param), members in sorted(groups.items()):
         sweeps = [s for s, _ in members]

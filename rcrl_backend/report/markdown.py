@@ -95,6 +95,9 @@ def _aggregates(doc: dict) -> list[str]:
 
 def _steering(doc: dict) -> list[str]:
     out = ["## Steering (eval sweeps)", ""]
+    for s in doc["steering_skipped"]:
+        out += [f"The sweep of family `{s['family']}` in `{s['path']}` has no numeric parameter that varies "
+                "across its members: not plotted.", ""]
     if not doc["steering"]:
         return out + ["No run has an eval sweep with a numeric parameter (`rewardlang eval RUN --family F`).", ""]
     out += ["x: each member's parameter value; behaviour: the per-step mean of the signal named, over the "

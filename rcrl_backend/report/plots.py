@@ -100,7 +100,8 @@ def steering(entry: dict, variants: list[str], path: Path) -> None:
             if len(doc["runs"]) > 1:
                 ax.plot(doc["x"], doc[f"mean_{key}"], "o-", lw=2, color=color[v], label=f"{v} (mean of {len(doc['runs'])})")
         if key == "signal" and entry["shares_units"]:
-            lo, hi = min(min(d["x"]) for d in entry["variants"].values()), max(max(d["x"]) for d in entry["variants"].values())
+            xs = [x for d in entry["variants"].values() for r in d["runs"] for x in r["x"]]
+            lo, hi = min(xs), max(xs)
             ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="y = x")
         ax.set_xlabel(entry["param"])
         ax.set_ylabel(label)

@@ -96,8 +96,19 @@ def _read(run: RunDir) -> Run:
         own = dict.fromkeys(curves, not finetuned)
     base = " ".join([cfg.agent.name, f"rcrl:{cfg.family}" if cfg.family else "baseline"]
                     + ([f"tasks:{cfg.tasks}"] if cfg.tasks else []) + (["finetuned"] if finetuned else []))
-    sweeps = [json.loads(p.read_text()) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
+    sweeps = [_sweep(p) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
     return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")), curves, own, sweeps)
+
+
+def _sweep(path: Path) -> dict:
+    """An eval sweep document (`rcrl_backend.evaluate.sweep`); fields it does not know are kept."""
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{path}: not an eval sweep file ({err})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("family"), str) or not isinstance(doc.get("members"), list):
+        raise UsageError(f"{path}: not an eval sweep file (needs 'family' and 'members')")
+    return doc
 
 
 @functools.lru_cache(maxsize=None)

@@ -84,7 +84,7 @@ def mean_band(values: np.ndarray, reps: int, seed: int = 0):
     low/high None with fewer than two replicates."""
     values = np.asarray(values, np.float64)
     point = values.mean(axis=0)
-    if values.shape[0] < 2:
+    if values.shape[0] < 2 or values.size == 0:
         return point, None, None
     result = stats.bootstrap((values,), np.mean, n_resamples=reps, axis=0, method="percentile",
                              rng=np.random.default_rng(seed))

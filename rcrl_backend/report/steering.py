@@ -45,8 +45,11 @@ def member_values(compiled, family: str, entry: dict) -> dict[str, float]:
     """The numeric parameter values of one sweep entry (see the module doc)."""
     if isinstance(entry.get("psi"), dict):
         return {k: float(v) for k, v in entry["psi"].items() if isinstance(v, (int, float))}
-    fam = compiled.family(family)
-    psi = fam.members[entry["member"]]
+    fam = compiled.family(family) if family in compiled.families else None
+    row = entry.get("member")
+    if fam is None or fam.members is None or not isinstance(row, int) or not 0 <= row < len(fam.members):
+        return {}
+    psi = fam.members[row]
     reward = compiled.analysis.rewards[int(psi[0])]
     reads = set(compiled.analysis.reads(reward))
     out = {}
@@ -69,8 +72,8 @@ def sweeps_of(run, compiled, doc: dict) -> list[Sweep]:
             continue
         entries = [doc["members"][i] for i in keep]
         signals = sorted({k[len(SIGNAL):] for e in entries for k in e if k.startswith(SIGNAL)})
-        out.append(Sweep(run, family, doc.get("conditioning", ""), name, x, [e["label"] for e in entries],
-                         np.array([e["return"] for e in entries]),
+        out.append(Sweep(run, family, doc.get("conditioning", ""), name, x, [str(e.get("label", i)) for i, e in zip(keep, entries)],
+                         np.array([e.get("return", np.nan) for e in entries], np.float64),
                          {s: np.array([e.get(SIGNAL + s, np.nan) for e in entries]) for s in signals}))
     return out
 
