@@ -6,8 +6,8 @@ benchmark continues where it stopped). Scores are the
 nominal evaluation returns (deterministic episodes) normalized per task by (random, optimal)
 reference returns: `final` is the last evaluation, `auc` the mean over all evaluations (the
 normalized area under the learning curve). Aggregates are rliable's IQM over runs x tasks with 95%
-percentile intervals of a stratified bootstrap (runs resampled within each task, as rliable's
-`get_interval_estimates` does; that module needs `arch`, which does not import with pandas 3).
+percentile intervals of a stratified bootstrap (runs resampled within each task). References,
+scores and intervals are `rcrl_backend.report.scores`, the definitions `rewardlang report` uses.
 
     python benchmarks/learning.py --tasks cheetah_run,hopper --seeds 0,1 --steps 100000 --preset cpu-small
 
@@ -21,17 +21,18 @@ percentile intervals of a stratified bootstrap (runs resampled within each task,
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
 import numpy as np
 
-TASKS = {  # spec, (random, optimal) return used to normalize
-    "cheetah_run": ("specs/dmc/cheetah_run.rew", (0.0, 1000.0)),
-    "walker_walk": ("specs/dmc/walker_walk.rew", (0.0, 1000.0)),
-    "hopper_hop": ("specs/dmc/hopper_hop.rew", (0.0, 1000.0)),
-    "half_cheetah": ("specs/gym/half_cheetah.rew", (-289.415, 10574.0)),  # the paper's v4 scores
-    "hopper": ("specs/gym/hopper.rew", (18.791, 3226.0)),
+TASKS = {  # name -> spec; normalized by the reference returns of its env (the paper's appendix F)
+    "cheetah_run": "specs/dmc/cheetah_run.rew",
+    "walker_walk": "specs/dmc/walker_walk.rew",
+    "hopper_hop": "specs/dmc/hopper_hop.rew",
+    "half_cheetah": "specs/gym/half_cheetah.rew",
+    "hopper": "specs/gym/hopper.rew",
 }
 VARIANTS = {"baseline": {"family": None}, "rcrl-prc": {"family": "prc"}}
 SUITES = {  # suite -> (default preset, variants)
@@ -57,24 +58,27 @@ def run_one(task: str, variant: str, seed: int, args) -> list[dict]:
                  "eval_at_start": True}  # step 0: the untrained policy, the curve's first point
     if args.warmup is not None:
         overrides["warmup_steps"] = args.warmup
-    run = rcrl_backend.train(TASKS[task][0], preset=args.preset, seed=seed, steps=args.steps, out=out,
+    run = rcrl_backend.train(TASKS[task], preset=args.preset, seed=seed, steps=args.steps, out=out,
                              force=True, progress=False, **SUITES[args.suite][1][variant], **overrides)
     return run.metrics("eval")
 
 
-def stratified_bootstrap(scores: np.ndarray, stat, reps: int, seed: int = 0) -> tuple[float, float, float]:
-    """(point, low, high): `stat` of (runs, tasks) scores and its 95% percentile interval."""
-    rng = np.random.default_rng(seed)
-    n = scores.shape[0]
-    draws = [stat(np.take_along_axis(scores, rng.integers(0, n, size=scores.shape), axis=0)) for _ in range(reps)]
-    low, high = np.percentile(draws, [2.5, 97.5])
-    return float(stat(scores)), float(low), float(high)
+@functools.lru_cache(maxsize=None)
+def reference(task: str) -> tuple[float, float]:
+    """(random, optimal) return of the task's env for its own reward."""
+    import rewardlang
+    from rcrl_backend.report import scores as report_scores
+
+    env = rewardlang.load(TASKS[task]).env
+    return report_scores.reference((env.kind, *env.args), own_reward=True)
 
 
 def scores(evals: list[dict], task: str) -> tuple[float, float]:
-    lo, hi = TASKS[task][1]
-    returns = (np.array([r["return"] for r in sorted(evals, key=lambda r: r["step"])]) - lo) / (hi - lo)
-    return float(returns[-1]), float(returns.mean())
+    """(final, auc) normalized scores of one run's eval records."""
+    from rcrl_backend.report import scores as report_scores
+
+    returns = [r["return"] for r in sorted(evals, key=lambda r: r["step"])]
+    return report_scores.final_and_auc(report_scores.normalize(returns, reference(task)))
 
 
 def main() -> None:
@@ -96,6 +100,7 @@ def main() -> None:
     from rliable import metrics as rly_metrics
 
     from rcrl_backend.cli import use_compilation_cache
+    from rcrl_backend.report import scores as report_scores
 
     use_compilation_cache()
     tasks = args.tasks.split(",")
@@ -114,8 +119,9 @@ def main() -> None:
     for kind in ("final", "auc"):
         summary[kind] = {}
         for v in variants:
-            point, low, high = stratified_bootstrap(table[v][kind], rly_metrics.aggregate_iqm, args.reps)
-            summary[kind][v] = {"iqm": point, "ci95": [low, high]}
+            point, low, high = report_scores.interval(table[v][kind], rly_metrics.aggregate_iqm, args.reps)
+            low, high = (point, point) if low is None else (low, high)  # one seed: nothing to resample
+            summary[kind][v] = {"iqm": float(point), "ci95": [float(low), float(high)]}
     print(f"tasks {tasks}, seeds {seeds}, {args.steps} env steps, preset {args.preset}, "
           f"{args.eval_episodes} eval episodes every {args.eval_every}")
     print("| variant | final IQM [95% CI] | AUC IQM [95% CI] |")
