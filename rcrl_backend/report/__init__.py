@@ -86,9 +86,8 @@ def _mean_curve(curves: list, reps: int, seed: int) -> dict:
     steps = functools.reduce(np.intersect1d, [s for s, _ in curves])
     values = np.stack([y[np.searchsorted(s, steps)] for s, y in curves])
     mean, low, high = scores.mean_band(values, reps, seed)
-    listed = lambda a: None if a is None else [float(x) for x in a]  # noqa: E731
-    return {"steps": [int(s) for s in steps], "seeds": len(curves), "mean": listed(mean), "low": listed(low),
-            "high": listed(high)}
+    return {"steps": [int(s) for s in steps], "seeds": len(curves), "mean": _listed(mean),
+            "low": None if low is None else _listed(low), "high": None if high is None else _listed(high)}
 
 
 def _matrix(tasks: dict, variant: str, kind: str) -> tuple[np.ndarray, list[str], int]:
@@ -173,8 +172,8 @@ def _steering(runs, signal: str | None, reps: int, seed: int, skipped: list) -> 
             v["runs"].append({"path": str(s.run.path), "seed": s.run.seed, "conditioning": s.conditioning,
                               "x": s.x[order].tolist(), "labels": [s.labels[i] for i in order],
                               "returns": s.returns[order].tolist(),
-                              "signal": s.signals[name][order].tolist() if name else None,
-                              "rho": steering.rho(s.x, s.signals[name]) if name else None})
+                              "signal": _listed(s.signals[name][order]) if name else None,
+                              "rho": _listed([steering.rho(s.x, s.signals[name])])[0] if name else None})
         for v in entry["variants"].values():
             _steering_summary(v, name, reps, seed)
         out.append(entry)
@@ -186,9 +185,9 @@ def _steering_summary(v: dict, signal: str | None, reps: int, seed: int) -> None
     xs = functools.reduce(np.intersect1d, [np.array(r["x"]) for r in v["runs"]])
     v["x"] = xs.tolist()
     for key in ("returns", "signal") if signal else ("returns",):
-        rows = [np.array(r[key])[np.searchsorted(np.array(r["x"]), xs)] for r in v["runs"]]
-        v[f"mean_{key}"] = np.mean(rows, axis=0).tolist()
-    rhos = np.array([r["rho"] for r in v["runs"] if r["rho"] is not None and np.isfinite(r["rho"])])
+        rows = [np.array(r[key], np.float64)[np.searchsorted(np.array(r["x"]), xs)] for r in v["runs"]]
+        v[f"mean_{key}"] = _listed(np.mean(rows, axis=0))
+    rhos = np.array([r["rho"] for r in v["runs"] if r["rho"] is not None])
     v["rho_mean"] = float(rhos.mean()) if len(rhos) else None
     _, low, high = scores.mean_band(rhos[:, None], reps, seed) if len(rhos) else (None, None, None)
     v["rho_ci95"] = None if low is None else [float(low[0]), float(high[0])]
@@ -211,6 +210,11 @@ def _figures(doc: dict, out: Path) -> dict:
         plots.steering(entry, doc["variants"], out / name)
         entry["figure"] = name
     return figures
+
+
+def _listed(values) -> list:
+    """Floats for JSON, None where a value is missing or not finite."""
+    return [float(x) if x is not None and np.isfinite(x) else None for x in values]
 
 
 def _slug(text: str) -> str:

@@ -33,7 +33,7 @@ def curves(tasks: dict, variants: list[str], path: Path) -> None:
     for ax, (task, doc) in zip(axes.flat, tasks.items()):
         for v, c in doc["curves"].items():
             steps = np.array(c["steps"])
-            ax.plot(steps, c["mean"], "o-", ms=3, color=color[v], label=f"{v} (n={c['seeds']})")
+            ax.plot(steps, np.array(c["mean"], np.float64), "o-", ms=3, color=color[v], label=f"{v} (n={c['seeds']})")
             if c["low"] is not None:
                 ax.fill_between(steps, c["low"], c["high"], color=color[v], alpha=0.2, lw=0)
         ax.set_title(task, fontsize=9)
@@ -95,10 +95,10 @@ def steering(entry: dict, variants: list[str], path: Path) -> None:
     for ax, (key, label) in zip(axes[0], panels):
         for v, doc in entry["variants"].items():
             for i, r in enumerate(doc["runs"]):
-                ax.plot(r["x"], r[key], "o-", ms=3, lw=1, alpha=0.35 if len(doc["runs"]) > 1 else 1.0, color=color[v],
+                ax.plot(r["x"], np.array(r[key], np.float64), "o-", ms=3, lw=1, alpha=0.35 if len(doc["runs"]) > 1 else 1.0, color=color[v],
                         label=None if len(doc["runs"]) > 1 or i else v)
             if len(doc["runs"]) > 1:
-                ax.plot(doc["x"], doc[f"mean_{key}"], "o-", lw=2, color=color[v], label=f"{v} (mean of {len(doc['runs'])})")
+                ax.plot(doc["x"], np.array(doc[f"mean_{key}"], np.float64), "o-", lw=2, color=color[v], label=f"{v} (mean of {len(doc['runs'])})")
         if key == "signal" and entry["shares_units"]:
             xs = [x for d in entry["variants"].values() for r in d["runs"] for x in r["x"]]
             lo, hi = min(xs), max(xs)

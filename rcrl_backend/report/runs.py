@@ -37,6 +37,7 @@ class Run:
     config: dict[str, object]  # the flattened config, "agent.alpha" -> 0.5
     curves: dict[str, tuple[np.ndarray, np.ndarray]]  # task -> (eval steps, nominal returns)
     own_reward: dict[str, bool]  # task -> its reward is the env's own (the spec's nominal, unchanged)
+    home: str  # the task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned
     sweeps: list[dict] = field(default_factory=list)  # the RUN/eval/sweep-*.json documents
     variant: str = ""
 
@@ -47,13 +48,6 @@ class Run:
     @property
     def tasks(self) -> list[str]:
         return list(self.curves) if self.curves else [self.home]
-
-    @property
-    def home(self) -> str:
-        """The task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned."""
-        info = self.dir.info
-        stem = Path(info["spec"]).stem
-        return f"{stem}:{info['reward']}" if "reward" in info else stem
 
 
 def is_run(path: Path) -> bool:
@@ -79,25 +73,30 @@ def _read(run: RunDir) -> Run:
         cfg = run.config
     except (ValidationError, ValueError) as err:
         raise UsageError(f"{run.path}: config.json does not read as a training config: {err}") from None
-    info = run.info
-    ref = spec_of((run.path / "spec.rew").read_text(), info["spec"]).env
+    try:
+        info = run.info
+        spec_path = info["spec"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise UsageError(f"{run.path}: run.json does not name the run's spec") from None
+    ref = spec_of((run.path / "spec.rew").read_text(), spec_path).env
     metrics = run.path / "metrics.jsonl"
     evals = sorted((r for r in read_jsonl(metrics) if r["kind"] == "eval"), key=lambda r: r["step"]) \
         if metrics.exists() else []
-    stem = Path(info["spec"]).stem
+    stem = Path(spec_path).stem
     finetuned = "reward" in info
+    home = f"{stem}:{info['reward']}" if finetuned else stem
     if cfg.tasks is not None:  # multi-task: each task its own curve
         names = [k.split("/", 1)[1] for k in (evals[0] if evals else {}) if k.startswith("return/")]
         curves = {f"{stem}:{n}": _curve(evals, f"return/{n}") for n in names}
         own = dict.fromkeys(curves, False)
     else:
-        home = f"{stem}:{info['reward']}" if finetuned else stem
         curves = {home: _curve(evals, "return")} if evals else {}
         own = dict.fromkeys(curves, not finetuned)
     base = " ".join([cfg.agent.name, f"rcrl:{cfg.family}" if cfg.family else "baseline"]
                     + ([f"tasks:{cfg.tasks}"] if cfg.tasks else []) + (["finetuned"] if finetuned else []))
     sweeps = [_sweep(p) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
-    return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")), curves, own, sweeps)
+    return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")),
+               curves, own, home, sweeps)
 
 
 def _sweep(path: Path) -> dict:
