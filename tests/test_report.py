@@ -244,3 +244,27 @@ def test_the_steering_signal_is_the_one_a_user_names(tmp_path, compiled):
     assert doc["steering_skipped"] == [{"path": str(run), "family": "tasks"}]  # a set family: no numeric axis
     result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "c"), "--signal", "torque"])
     assert result.exit_code == 2 and "torque" in result.output
+
+
+def test_a_finetuned_run_is_scored_on_its_target_reward(tmp_path, compiled):
+    evals = [(0, {"return": 100.0}), (500, {"return": 300.0})]
+    dmc = _write_run(tmp_path / "ft", compiled["cheetah"], evals, family="target_speed")
+    gym = _write_run(tmp_path / "gym-ft", compiled["hopper"], evals)
+    for run, reward in ((dmc, "run_at(v=3)"), (gym, "hop")):
+        info = json.loads((run / "run.json").read_text())
+        (run / "run.json").write_text(json.dumps({**info, "finetune_of": "src", "reward": reward}))
+    doc = build([dmc, gym], tmp_path / "report", reps=100)
+    assert doc["tasks"]["cheetah_run:run_at(v=3)"]["variants"]["simbav2 rcrl:target_speed finetuned"]["final"] == [pytest.approx(0.3)]
+    assert doc["tasks"]["hopper:hop"]["reference"] is None  # a gymnasium env's references are for its own reward
+    assert list(doc["aggregates"]["final"]) == ["simbav2 rcrl:target_speed finetuned"]
+
+
+def test_unequal_seed_counts_aggregate_the_seeds_every_task_has(tmp_path, compiled):
+    evals = lambda r: [(0, {"return": r})]  # noqa: E731
+    runs = [_write_run(tmp_path / f"c{s}", compiled["cheetah"], evals(100.0 * (s + 1)), seed=s) for s in (0, 1)]
+    runs.append(_write_run(tmp_path / "h0", compiled["hopper"], evals(1000.0), seed=0))
+    doc, out = build(runs, tmp_path / "report", reps=100), tmp_path / "report"
+    agg = doc["aggregates"]["final"]["simbav2 baseline"]
+    assert (agg["runs_per_task"], agg["runs_left_out"]) == (1, 1)
+    assert agg["metrics"]["mean"]["point"] == pytest.approx((0.1 + (1000 - 18.791) / (3226 - 18.791)) / 2)
+    assert agg["metrics"]["mean"]["ci95"] is None and "(no CI)" in (out / "report.md").read_text()
