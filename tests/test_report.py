@@ -190,10 +190,13 @@ def test_a_config_field_that_differs_between_runs_names_the_variant(tmp_path, co
 
 def test_a_run_without_eval_records_is_reported_as_such(tmp_path, compiled):
     run = _write_run(tmp_path / "empty", compiled["cheetah"], [])
+    (tmp_path / "report").mkdir()
+    (tmp_path / "report" / "curves.png").write_bytes(b"from an earlier report")
     result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "report")])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "report" / "report.md").read_text()
     assert "no eval records" in text and "nothing to aggregate" in text
+    assert not (tmp_path / "report" / "curves.png").exists()  # no stale figure beside the new report
 
 
 def test_report_on_a_real_run_writes_markdown_json_and_figures(real_run, tmp_path):

@@ -194,6 +194,9 @@ def _steering_summary(v: dict, signal: str | None, reps: int, seed: int) -> None
 
 
 def _figures(doc: dict, out: Path) -> dict:
+    """Draw every figure into `out`, first removing those a previous report left there."""
+    for old in [*out.glob("steering-*.png"), *(out / f"{n}.png" for n in ("curves", "aggregates", "profile"))]:
+        old.unlink(missing_ok=True)
     figures = {}
     if doc["tasks"]:
         plots.curves(doc["tasks"], doc["variants"], out / "curves.png")
