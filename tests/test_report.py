@@ -225,6 +225,8 @@ def test_paths_that_are_not_runs_are_a_usage_error_naming_them(tmp_path, hand_ru
     assert result.exit_code == 2 and "missing" in result.output
     result = CliRunner().invoke(app, ["report", str(hand_runs[0]), str(tmp_path / "notarun"), "-o", str(tmp_path / "r")])
     assert result.exit_code == 2 and "notarun" in result.output and "Traceback" not in result.output
+    result = CliRunner().invoke(app, ["report", str(hand_runs[0].parent), "-o", str(tmp_path / "r")])
+    assert result.exit_code == 2 and f"pass them ({hand_runs[0].parent / '*'})" in result.output
     (tmp_path / "file").write_text("")
     result = CliRunner().invoke(app, ["report", str(hand_runs[0]), "-o", str(tmp_path / "file")])
     assert result.exit_code == 2 and "not a directory" in result.output

@@ -59,10 +59,12 @@ def load(paths: list[Path]) -> list[Run]:
     missing = [str(p) for p in paths if not Path(p).exists()]
     if missing:
         raise UsageError(f"no such file or directory: {', '.join(missing)}")
-    bad = [str(p) for p in paths if not is_run(Path(p))]
+    bad = [Path(p) for p in paths if not is_run(Path(p))]
     if bad:
+        holders = [p for p in bad if p.is_dir() and any(is_run(c) for c in p.iterdir() if c.is_dir())]
+        hint = f"; {holders[0]} holds run directories: pass them ({holders[0] / '*'})" if holders else ""
         raise UsageError(f"not run directories (no config.json, run.json and spec.rew from `rewardlang "
-                         f"train`): {', '.join(bad)}")
+                         f"train`): {', '.join(map(str, bad))}{hint}")
     if not paths:
         raise UsageError("no run directories given")
     return [_read(RunDir(Path(p))) for p in dict.fromkeys(Path(p) for p in paths)]
