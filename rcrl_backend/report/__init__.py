@@ -58,27 +58,27 @@ def _run_row(run) -> dict:
 def _tasks(runs, reps: int, seed: int) -> dict:
     """Per task: its reference returns and, per variant, every seed's final/auc and the mean curve."""
     table = scores.references()
-    tasks: dict[str, dict] = {}
+    found: dict[str, list] = {}
     for run in sorted(runs, key=lambda r: (r.variant, r.seed, str(r.path))):
-        for task, (steps, returns) in run.curves.items():
-            ref = scores.reference(run.env, run.own_reward[task], table)
-            t = tasks.setdefault(task, {"env": list(run.env), "reference": ref, "variants": {}, "curves": {}})
-            if ref != t["reference"]:
-                t["reference"] = None  # runs of one task name on different envs: no common scale
+        for task, curve in run.curves.items():
+            found.setdefault(task, []).append((run, curve, scores.reference(run.env, run.own_reward[task], table)))
+    tasks = {}
+    for task, rows in sorted(found.items()):
+        refs = {ref for _, _, ref in rows}
+        ref = refs.pop() if len(refs) == 1 else None  # one task name on several envs: no common scale
+        t = tasks[task] = {"env": list(rows[0][0].env), "reference": ref, "variants": {}, "curves": {}}
+        curves: dict[str, list] = {}
+        for run, (steps, returns), _ in rows:
             v = t["variants"].setdefault(run.variant, {"runs": [], "seeds": [], "final_return": [],
-                                                       "final": [], "auc": [], "_curves": []})
+                                                       "final": [], "auc": []})
             norm = scores.normalize(returns, ref) if ref else None
-            v["runs"].append(str(run.path))
-            v["seeds"].append(run.seed)
-            v["final_return"].append(float(returns[-1]))
             final, auc = scores.final_and_auc(norm) if ref else (None, None)
-            v["final"].append(final)
-            v["auc"].append(auc)
-            v["_curves"].append((steps, norm if ref else returns))
-    for t in tasks.values():
-        for name, v in t["variants"].items():
-            t["curves"][name] = _mean_curve(v.pop("_curves"), reps, seed)
-    return dict(sorted(tasks.items()))
+            for key, value in (("runs", str(run.path)), ("seeds", run.seed), ("final_return", float(returns[-1])),
+                               ("final", final), ("auc", auc)):
+                v[key].append(value)
+            curves.setdefault(run.variant, []).append((steps, returns if norm is None else norm))
+        t["curves"] = {name: _mean_curve(c, reps, seed) for name, c in curves.items()}
+    return tasks
 
 
 def _mean_curve(curves: list, reps: int, seed: int) -> dict:
