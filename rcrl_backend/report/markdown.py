@@ -65,7 +65,8 @@ def _scores(doc: dict) -> list[str]:
     if not doc["tasks"]:
         out.append("| (no run has eval records) | | | | | | | |")
     if "curves" in doc["figures"]:
-        out += ["", "Learning curves (mean over seeds, 95% bootstrap band):", "", f"![learning curves]({doc['figures']['curves']})"]
+        out += ["", "Learning curves (mean over seeds, 95% bootstrap band):", "",
+                f"![learning curves]({doc['figures']['curves']})"]
     return out + [""]
 
 

@@ -65,10 +65,10 @@ def intervals(aggregates: dict, variants: list[str], path: Path) -> None:
     """rliable's interval plot: each aggregate's point estimate and 95% interval per variant."""
     plt = _plt()
     color = _colors(variants)
-    kinds = list(aggregates)
-    metrics = list(next(iter(next(iter(aggregates.values())).values()))["metrics"])
-    fig, axes = plt.subplots(len(kinds), len(metrics), figsize=(3.2 * len(metrics), 0.5 + 0.45 * len(variants) * len(kinds) + 1),
-                             squeeze=False)
+    kinds = [k for k, table in aggregates.items() if table]
+    metrics = list(next(iter(aggregates[kinds[0]].values()))["metrics"])
+    height = 1.5 + 0.45 * len(variants) * len(kinds)
+    fig, axes = plt.subplots(len(kinds), len(metrics), figsize=(3.2 * len(metrics), height), squeeze=False)
     for row, kind in enumerate(kinds):
         names = list(aggregates[kind])
         for col, metric in enumerate(metrics):
@@ -89,16 +89,18 @@ def steering(entry: dict, variants: list[str], path: Path) -> None:
     """The achieved behaviour and the return under each member's reward, over the member's parameter."""
     plt = _plt()
     color = _colors(variants)
-    fig, axes = plt.subplots(1, 2 if entry["signal"] else 1, figsize=(11 if entry["signal"] else 5.5, 4), squeeze=False)
     panels = ([("signal", f"mean {entry['signal']} per env step")] if entry["signal"] else []) + \
         [("returns", "return under the member's reward")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     for ax, (key, label) in zip(axes[0], panels):
         for v, doc in entry["variants"].items():
+            several = len(doc["runs"]) > 1  # then each run faint, their mean bold
             for i, r in enumerate(doc["runs"]):
-                ax.plot(r["x"], np.array(r[key], np.float64), "o-", ms=3, lw=1, alpha=0.35 if len(doc["runs"]) > 1 else 1.0, color=color[v],
-                        label=None if len(doc["runs"]) > 1 or i else v)
-            if len(doc["runs"]) > 1:
-                ax.plot(doc["x"], np.array(doc[f"mean_{key}"], np.float64), "o-", lw=2, color=color[v], label=f"{v} (mean of {len(doc['runs'])})")
+                ax.plot(r["x"], np.array(r[key], np.float64), "o-", ms=3, lw=1, alpha=0.35 if several else 1.0,
+                        color=color[v], label=None if several or i else v)
+            if several:
+                ax.plot(doc["x"], np.array(doc[f"mean_{key}"], np.float64), "o-", lw=2, color=color[v],
+                        label=f"{v} (mean of {len(doc['runs'])})")
         if key == "signal" and entry["shares_units"]:
             xs = [x for d in entry["variants"].values() for r in d["runs"] for x in r["x"]]
             lo, hi = min(xs), max(xs)

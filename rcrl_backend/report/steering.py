@@ -72,7 +72,8 @@ def sweeps_of(run, compiled, doc: dict) -> list[Sweep]:
             continue
         entries = [doc["members"][i] for i in keep]
         signals = sorted({k[len(SIGNAL):] for e in entries for k in e if k.startswith(SIGNAL)})
-        out.append(Sweep(run, family, doc.get("conditioning", ""), name, x, [str(e.get("label", i)) for i, e in zip(keep, entries)],
+        labels = [str(e.get("label", i)) for i, e in zip(keep, entries)]
+        out.append(Sweep(run, family, doc.get("conditioning", ""), name, x, labels,
                          np.array([e.get("return", np.nan) for e in entries], np.float64),
                          {s: np.array([e.get(SIGNAL + s, np.nan) for e in entries]) for s in signals}))
     return out
