@@ -273,3 +273,12 @@ def test_unequal_seed_counts_aggregate_the_seeds_every_task_has(tmp_path, compil
     assert (agg["runs_per_task"], agg["runs_left_out"]) == (1, 1)
     assert agg["metrics"]["mean"]["point"] == pytest.approx((0.1 + (1000 - 18.791) / (3226 - 18.791)) / 2)
     assert agg["metrics"]["mean"]["ci95"] is None and "(no CI)" in (out / "report.md").read_text()
+
+
+def test_gym_references_apply_only_where_the_return_is_the_envs_own(tmp_path, compiled):
+    own = _write_run(tmp_path / "own", compiled["hopper"], [(0, {"return": 500.0, "env_return": 500.0})])
+    other = _write_run(tmp_path / "other", compiled["hopper"], [(0, {"return": 80.0, "env_return": 500.0})], seed=1)
+    assert tuple(build([own], tmp_path / "a", reps=100)["tasks"]["hopper"]["reference"]) == HOPPER_REF
+    doc = build([own, other], tmp_path / "b", reps=100)
+    assert doc["tasks"]["hopper"]["reference"] is None  # a nominal that is not the env's reward: raw returns
+    assert doc["tasks"]["hopper"]["variants"]["simbav2 baseline"]["final_return"] == [500.0, 80.0]

@@ -36,7 +36,7 @@ class Run:
     base: str  # the variant's name before the fields that vary: agent, family, tasks, finetuned
     config: dict[str, object]  # the flattened config, "agent.alpha" -> 0.5
     curves: dict[str, tuple[np.ndarray, np.ndarray]]  # task -> (eval steps, nominal returns)
-    own_reward: dict[str, bool]  # task -> its reward is the env's own (the spec's nominal, unchanged)
+    own_reward: dict[str, bool]  # task -> its returns are the env's own (see `_env_reward`)
     home: str  # the task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned
     sweeps: list[dict] = field(default_factory=list)  # the RUN/eval/sweep-*.json documents
     variant: str = ""
@@ -93,7 +93,7 @@ def _read(run: RunDir) -> Run:
         own = dict.fromkeys(curves, False)
     else:
         curves = {home: _curve(evals, "return")} if evals else {}
-        own = dict.fromkeys(curves, not finetuned)
+        own = dict.fromkeys(curves, not finetuned and _env_reward(evals))
     base = " ".join([cfg.agent.name, f"rcrl:{cfg.family}" if cfg.family else "baseline"]
                     + ([f"tasks:{cfg.tasks}"] if cfg.tasks else []) + (["finetuned"] if finetuned else []))
     sweeps = [_sweep(p) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
@@ -118,6 +118,13 @@ def spec_of(source: str, path: str):
     import rewardlang
 
     return rewardlang.loads(source, path)
+
+
+def _env_reward(evals: list[dict]) -> bool:
+    """Whether the evaluated nominal return is the env's own return on the same episodes (the
+    shipped specs' nominal rewards are the envs' rewards; a spec with another nominal is not)."""
+    pairs = np.array([(r["return"], r["env_return"]) for r in evals if "env_return" in r], np.float64)
+    return not len(pairs) or bool(np.allclose(pairs[:, 0], pairs[:, 1], rtol=1e-4, atol=1e-3))
 
 
 def _curve(evals: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:

@@ -2,7 +2,8 @@
 
 A return is normalized per task by its reference returns, (return - random) / (optimal - random),
 from the paper's appendix F (`rcrl_backend/data/reference_scores.json`): every dm_control task is
-0..1000; a gymnasium env has the paper's figures for its own reward (the v4 figures, used for v5).
+0..1000; a gymnasium env has the paper's figures for its own reward (the v4 figures, used for v5),
+so they apply where a run's evaluated return is the env's own return on the same episodes.
 A run's `final` score is its last evaluation; its `auc` is the mean normalized return over all its
 evaluation points (the area under the normalized learning curve per evaluation interval, the
 curve's first point included).
