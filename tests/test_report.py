@@ -282,3 +282,11 @@ def test_gym_references_apply_only_where_the_return_is_the_envs_own(tmp_path, co
     doc = build([own, other], tmp_path / "b", reps=100)
     assert doc["tasks"]["hopper"]["reference"] is None  # a nominal that is not the env's reward: raw returns
     assert doc["tasks"]["hopper"]["variants"]["simbav2 baseline"]["final_return"] == [500.0, 80.0]
+
+
+def test_a_broken_sweep_file_is_a_usage_error_naming_it(tmp_path, compiled):
+    run = _write_run(tmp_path / "run", compiled["cheetah"], [(0, {"return": 1.0})])
+    (run / "eval").mkdir()
+    (run / "eval" / "sweep-target_speed.json").write_text('{"family": "target_speed", "members": [')
+    result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "r")])
+    assert result.exit_code == 2 and "sweep-target_speed.json: not an eval sweep file" in result.output

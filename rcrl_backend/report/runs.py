@@ -107,8 +107,10 @@ def _sweep(path: Path) -> dict:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as err:
         raise UsageError(f"{path}: not an eval sweep file ({err})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("family"), str) or not isinstance(doc.get("members"), list):
-        raise UsageError(f"{path}: not an eval sweep file (needs 'family' and 'members')")
+    members = doc.get("members") if isinstance(doc, dict) else None
+    if not isinstance(doc.get("family") if isinstance(doc, dict) else None, str) or not isinstance(members, list) \
+            or not all(isinstance(m, dict) for m in members):
+        raise UsageError(f"{path}: not an eval sweep file (needs 'family' and a list of 'members')")
     return doc
 
 
