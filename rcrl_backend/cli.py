@@ -95,6 +95,7 @@ def register(app: typer.Typer, run, existing) -> None:
         force: bool = typer.Option(False, "--force", help="Start over in an existing run directory."),
         no_condition: bool = typer.Option(False, "--no-condition", help="Relabel without conditioning (ablation)."),
         explore_family: bool = typer.Option(False, "--explore-family", help="Act under a member drawn per episode."),
+        obs: Optional[str] = typer.Option(None, "--obs", help="What the agent sees: state (default) | pixels (dm_control: 84x84 RGB, 3 frames stacked; needs EGL or OSMesa)."),
         num_envs: Optional[int] = typer.Option(None, "--num-envs", min=1),
         eval_every: Optional[int] = typer.Option(None, "--eval-every", min=1, help="Env steps between evaluations."),
         eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", min=1),
@@ -112,7 +113,7 @@ def register(app: typer.Typer, run, existing) -> None:
                                    force=force, stop=stop, num_envs=num_envs, eval_every=eval_every,
                                    eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                    explore_family=explore_family or None, alpha=alpha, tasks=tasks,
-                                   no_condition=no_condition or None)
+                                   no_condition=no_condition or None, obs=obs)
             _done(result)
 
         run(lambda: _command(body))

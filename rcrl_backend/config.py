@@ -5,13 +5,16 @@ validated by its own model from the registry. Presets belong to a backbone and s
 once (SimbaV2's `simbav2`: the paper's values; `cpu-small`: minutes on 2 CPU cores). `--config FILE`
 (JSON or YAML) overrides fields of the preset; nested `agent:` keys override agent fields.
 Command-line options override both. Step counts are env steps unless a name says otherwise
-(`agent.warmup_steps`: transitions collected before the first update).
+(`agent.warmup_steps`: transitions collected before the first update). `obs: pixels` (dm_control
+specs) makes the agent see stacks of rendered frames (`rcrl_backend.pixels`) instead of the env's
+state vector.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny, field_validator
 
@@ -34,8 +37,15 @@ class TrainConfig(BaseModel):
     num_envs: int = Field(1, gt=0)
     action_repeat: int | None = Field(None, gt=0, description="None = the env's default (dmc 2, gym 1)")
     max_episode_steps: int = Field(1000, gt=0, description="env steps per episode at most")
-    buffer_capacity: int = Field(1_000_000, gt=0)
-    normalize_obs: bool = True
+    buffer_capacity: int | None = Field(None, gt=0, description="transitions; None = 1e6, or 100k for "
+                                        "pixels (about 2.2 GB of 84 x 84 frames, see rcrl_backend.frames)")
+    obs: Literal["state", "pixels"] = Field("state", description="what the agent sees: the env's state "
+                                            "vector, or stacks of rendered RGB frames (dm_control)")
+    pixels_size: int = Field(84, ge=8, description="pixels: frame height and width")
+    pixels_camera: int | None = Field(None, ge=0, description="pixels: camera id; None = DrQ-v2's choice "
+                                      "(0; quadruped 2)")
+    frame_stack: int = Field(3, ge=1, description="pixels: frames per observation")
+    normalize_obs: bool = Field(True, description="running mean/std of state observations (pixels: off)")
     normalize_reward: bool = True
     eval_every: int = Field(50_000, gt=0)
     eval_episodes: int = Field(10, gt=0)

@@ -14,6 +14,11 @@ Episode e of env i starts from its own seed, a function of (seed, i, e) only, an
 the episode in flight are kept, so `state_dict` is a few counters and actions: `load_state_dict`
 resets each env with its episode's seed and replays those actions, which puts the simulator in
 exactly the state it was in (MuJoCo is deterministic). A resumed run continues bit for bit.
+
+With `pixels` (a `rcrl_backend.pixels.Pixels`, dm_control only) the observations are stacks of
+rendered frames, (H, W, 3 S) uint8: one frame per agent step, rendered after its last repeated env
+step; a reset stack repeats the episode's first frame. Restoring renders the last S replayed steps
+again, which gives the same frames (the simulator state is the same).
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ def signal_exprs(spec) -> dict:
 class VecStep:
     """What one agent step of N envs returns (leading dim N everywhere)."""
 
-    obs: np.ndarray  # (N, obs_dim) next acting observation (reset obs where an episode ended)
-    next_obs: np.ndarray  # (N, obs_dim) true next observation (final obs where an episode ended)
+    obs: np.ndarray  # (N, *obs_shape) next acting observation (reset obs where an episode ended)
+    next_obs: np.ndarray  # (N, *obs_shape) true next observation (final obs where an episode ended)
     reward: np.ndarray  # (N,) the env's own reward summed over the repeat
     terminated: np.ndarray  # (N,) bool
     truncated: np.ndarray  # (N,) bool (time limit; never set together with terminated)
@@ -57,7 +62,7 @@ class VecEnv:
     """N bound envs of one binding, with action repeat R and a time limit in env steps."""
 
     def __init__(self, binding, compiled, num_envs: int, seed: int, action_repeat: int,
-                 max_episode_steps: int = 1000):
+                 max_episode_steps: int = 1000, pixels=None):
         signals = signal_exprs(compiled.spec)
         self.envs = [binding.make(signals, seed + i) for i in range(num_envs)]
         self.seed = int(seed)
@@ -67,7 +72,12 @@ class VecEnv:
         self.max_episode_steps = int(max_episode_steps)
         self.low = np.asarray(binding.action_low, np.float64)
         self.high = np.asarray(binding.action_high, np.float64)
-        self.obs = np.zeros((num_envs,) + tuple(binding.obs_shape), np.float32)
+        self.pixels = pixels
+        if pixels is not None:
+            pixels.check(self.envs[0])
+            self.obs = np.zeros((num_envs,) + pixels.shape, np.uint8)
+        else:
+            self.obs = np.zeros((num_envs,) + tuple(binding.obs_shape), np.float32)
         self.elapsed = np.zeros(num_envs, np.int64)
         self.episode = np.full(num_envs, -1, np.int64)  # index of the episode in flight per env
         self.actions = np.zeros((num_envs, -(-self.max_episode_steps // self.repeat),
@@ -75,7 +85,8 @@ class VecEnv:
         self.agent_steps = np.zeros(num_envs, np.int64)  # of the episode in flight
         self._sums: list[dict] = [{} for _ in range(num_envs)]
         self._rewards = np.zeros(num_envs)
-        self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0}  # seconds: env step + extraction, store, term sums
+        self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0, "render": 0.0}  # seconds: env step +
+        # extraction, store, term sums, rendering
 
     def episode_seed(self, i: int, episode: int) -> int:
         return int(np.random.SeedSequence([self.seed, i, episode]).generate_state(1)[0])
@@ -86,7 +97,8 @@ class VecEnv:
         for i, env in enumerate(self.envs):
             if seeds is None:
                 self.episode[i] += 1
-            self.obs[i] = env.reset(self.episode_seed(i, self.episode[i]) if seeds is None else int(seeds[i]))
+            self.obs[i] = self._first(i, env.reset(self.episode_seed(i, self.episode[i]) if seeds is None
+                                                   else int(seeds[i])))
             self._start_episode(i)
         return self.obs.copy()
 
@@ -99,11 +111,15 @@ class VecEnv:
         if state["actions"].shape != self.actions.shape:
             raise ValueError(f"env state holds actions {state['actions'].shape}, here {self.actions.shape}")
         self.episode = np.asarray(state["episode"], np.int64).copy()
+        scratch = np.zeros((self.repeat, self.compiled.stored.size), np.float32)
         for i, env in enumerate(self.envs):
-            self.obs[i] = env.reset(self.episode_seed(i, self.episode[i]))
+            self.obs[i] = self._first(i, env.reset(self.episode_seed(i, self.episode[i])))
             self._start_episode(i)
-            for action in state["actions"][i, : int(state["agent_steps"][i])]:
-                self._step_env(i, action, np.zeros((self.repeat, self.compiled.stored.size), np.float32))
+            steps = int(state["agent_steps"][i])
+            for k, action in enumerate(state["actions"][i, :steps]):
+                last = self._step_env(i, action, scratch)[-1]
+                if self.pixels is None or k >= steps - self.pixels.stack:  # older frames leave the stack
+                    self.obs[i] = self._next(i, last)
         return self.obs.copy()
 
     def to_native(self, action: np.ndarray) -> np.ndarray:
@@ -121,21 +137,21 @@ class VecEnv:
         truncated = np.zeros(n, bool)
         next_obs = self.obs.copy()
         for i in range(n):
-            reward[i], n_valid[i], terminated[i], truncated[i] = self._step_env(i, action[i], stored[i])
-            next_obs[i] = self.obs[i]
+            reward[i], n_valid[i], terminated[i], truncated[i], last = self._step_env(i, action[i], stored[i])
+            next_obs[i] = self._next(i, last)
         episodes = []
         obs = next_obs.copy()
         for i in np.flatnonzero(terminated | truncated):
             episodes.append(self._finish_episode(int(i)))
             self.episode[i] += 1
-            obs[i] = self.envs[i].reset(self.episode_seed(int(i), self.episode[i]))
+            obs[i] = self._first(int(i), self.envs[i].reset(self.episode_seed(int(i), self.episode[i])))
             self._start_episode(int(i))
         self.obs = obs
         return VecStep(obs.copy(), next_obs, reward, terminated, truncated, stored, n_valid, episodes)
 
     def _step_env(self, i: int, action: np.ndarray, stored: np.ndarray):
-        """One agent step of env i: up to R env steps, `stored` (R, k) filled in place; leaves the
-        true next observation in `self.obs[i]`. -> (reward, n_valid, terminated, truncated)."""
+        """One agent step of env i: up to R env steps, `stored` (R, k) filled in place.
+        -> (reward, n_valid, terminated, truncated, the env's true next observation)."""
         env, native = self.envs[i], self.to_native(action)
         self.actions[i, self.agent_steps[i]] = action
         self.agent_steps[i] += 1
@@ -152,14 +168,27 @@ class VecEnv:
             self.timers["terms"] += time.perf_counter() - t2
             self.elapsed[i] += 1
             reward += step.reward
-            self.obs[i] = step.obs
             terminated = bool(step.terminated)
             truncated = not terminated and (bool(step.truncated) or self.elapsed[i] >= self.max_episode_steps)
             if terminated or truncated:
                 stored[j + 1 :] = stored[j]
                 break
         self._rewards[i] += reward
-        return reward, j + 1, terminated, truncated
+        return reward, j + 1, terminated, truncated, step.obs
+
+    def _first(self, i: int, obs: np.ndarray) -> np.ndarray:
+        """The acting observation at the start of env i's episode (`obs`: the env's own)."""
+        return obs if self.pixels is None else self.pixels.first(self._render(i))
+
+    def _next(self, i: int, obs: np.ndarray) -> np.ndarray:
+        """The observation after an agent step of env i (`obs`: the env's own)."""
+        return obs if self.pixels is None else self.pixels.push(self.obs[i], self._render(i))
+
+    def _render(self, i: int) -> np.ndarray:
+        t = time.perf_counter()
+        frame = self.pixels.render(self.envs[i])
+        self.timers["render"] += time.perf_counter() - t
+        return frame
 
     def _start_episode(self, i: int) -> None:
         self.elapsed[i] = 0

@@ -14,7 +14,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 from rcrl_backend.normalize import ObsNormalizer
 from rcrl_backend.run import EVAL_SEED, RunDir
@@ -101,7 +100,7 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     rows = np.repeat(picked, episodes)
     cond = rows.astype(np.int32) if steered else np.broadcast_to(
         np.asarray(setup.nominal_cond), (len(rows),) + np.shape(setup.nominal_cond)).copy()
-    env = VecEnv(setup.binding, compiled, len(rows), cfg.seed + EVAL_SEED, setup.repeat, cfg.max_episode_steps)
+    env = setup.make_env(len(rows), cfg.seed + EVAL_SEED)
     seeds = cfg.seed * 7919 + EVAL_SEED + np.tile(np.arange(episodes), m)
     result = rollout(setup.backbone, agent, env, compiled, obs_norm, cond, fam.members[rows], seeds)
 

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcrl_backend import checkpoint, rcrl, tasks
-from rcrl_backend.envs import VecEnv
+from rcrl_backend.frames import FrameReplay
 from rcrl_backend.errors import Diverged, Interrupted
 from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.metrics import MetricsWriter
@@ -62,16 +62,13 @@ class Trainer:
         self.backbone = s.backbone
         obs_dim = s.spaces.obs_dim
         self.action_dim = s.spaces.action_dim
-        self.env = VecEnv(s.binding, s.compiled, cfg.num_envs, cfg.seed, s.repeat, cfg.max_episode_steps)
+        self.env = s.make_env(cfg.num_envs, cfg.seed)
         eval_tasks = 1 if s.env_tasks is None else len(s.env_tasks)  # multi-task: every task is evaluated
-        self.eval_env = VecEnv(s.binding, s.compiled, cfg.eval_episodes * eval_tasks, cfg.seed + EVAL_SEED,
-                               s.repeat, cfg.max_episode_steps)
+        self.eval_env = s.make_env(cfg.eval_episodes * eval_tasks, cfg.seed + EVAL_SEED)
         if s.env_tasks is None:
-            self.replay = ReplayBuffer(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat,
-                                       s.compiled.stored.size)
+            self.replay = self._replay(cfg.buffer_capacity, cfg.num_envs)
         else:
-            self.replay = TaskReplay(cfg.buffer_capacity, obs_dim, self.action_dim, s.repeat,
-                                     s.compiled.stored.size, s.env_tasks)
+            self.replay = TaskReplay(cfg.buffer_capacity, s.env_tasks, lambda capacity: self._replay(capacity, 1))
         self.obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
         own_normalizer = getattr(self.backbone, "reward_normalizer", None)  # a backbone's own statistics
         self.reward_norm = own_normalizer(s) if own_normalizer else RewardNormalizer(
@@ -94,6 +91,16 @@ class Trainer:
         self._since_log: list[dict] = []
         self._logged_at = -1
         self._timers = dict.fromkeys(("env", "act", "replay", "normalize", "update", "eval", "checkpoint"), 0.0)
+
+    def _replay(self, capacity: int, num_envs: int) -> ReplayBuffer:
+        """A replay of `num_envs` envs' transitions with the backbone's n-step windows; pixel
+        observations keep each frame once."""
+        s, nstep = self.setup, self.cfg.agent.nstep
+        if s.pixels is None:
+            return ReplayBuffer(capacity, s.spaces.obs_dim, self.action_dim, s.repeat, s.compiled.stored.size,
+                                num_envs=num_envs, nstep=nstep)
+        return FrameReplay(capacity, (s.pixels.size, s.pixels.size, 3), s.pixels.stack, self.action_dim,
+                           s.repeat, s.compiled.stored.size, num_envs=num_envs, nstep=nstep)
 
     # -- state -----------------------------------------------------------------------------
 
@@ -158,7 +165,8 @@ class Trainer:
         t1 = time.perf_counter()
         step = self.env.step(action)
         t2 = time.perf_counter()
-        self.replay.add(self.obs, action, step.next_obs, step.terminated, step.stored, step.n_valid)
+        self.replay.add(self.obs, action, step.next_obs, step.terminated, step.stored, step.n_valid,
+                        step.truncated)
         t3 = time.perf_counter()
         rewards = np.asarray(self.member_rewards(step.stored, row_mask(step.n_valid, self.setup.repeat)),
                              np.float64)
@@ -268,7 +276,7 @@ class Trainer:
         timers = dict(self._timers)
         timers["env_other"] = timers.pop("env") - sum(self.env.timers.values())  # loop and bookkeeping
         timers |= {"env_step": self.env.timers["env"], "store": self.env.timers["store"],
-                   "term_sums": self.env.timers["terms"]}
+                   "term_sums": self.env.timers["terms"], "render": self.env.timers["render"]}
         values |= {"perf/env_steps_per_s": (self.env_steps - steps0) / elapsed,
                    "perf/updates_per_s": (self.updates - updates0) / elapsed,
                    **{f"perf/frac_{k}": v / elapsed for k, v in timers.items()}}

@@ -57,8 +57,8 @@ class ObsNormalizer:
             self.rms.update(obs)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if not self.enabled:
-            return np.asarray(obs, np.float32)
+        if not self.enabled:  # rendered frames stay uint8: the agent scales them itself
+            return obs if np.asarray(obs).dtype == np.uint8 else np.asarray(obs, np.float32)
         return ((obs - self.rms.mean) / np.sqrt(self.rms.var + EPS)).astype(np.float32)
 
     def state_dict(self) -> dict[str, np.ndarray]:

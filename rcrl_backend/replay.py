@@ -11,63 +11,158 @@ sampled batch carries `mask` (B, R) float32 = 1 on real rows, 0 on padding:
 Padding rows are copies of the last real row (finite, reward-valid values), so a reward evaluated on
 them is finite and `where`/multiplication by the mask both give exactly zero contribution.
 
+n-step batches (`nstep` = n > 1, for n-step TD targets): a sampled agent step t comes with the
+stored rows of the agent steps t .. t+n-1 of the same env's episode, `stored` (B, n, R, k) and
+`mask` (B, n, R), where the steps after the episode ended inside the window (terminated or
+truncated) are fully masked; `steps` (B,) int32 counts the real ones, `next_obs` is the observation
+after the last real step (the true final one where the episode ended) and `terminated` says whether
+the episode terminated inside the window. The target is then
+
+    sum_{i < steps} discount^i * r_i + (1 - terminated) * discount^steps * V(next_obs)
+
+with r_i = sum_j mask[:, i, j] * r(psi, stored[:, i, j]). Every `add` takes one transition per env
+(N of them, env order), so the next agent step of the env in slot s lies in slot s + N; a t whose
+window is not collected yet (the newest steps of an episode in flight) is never sampled, so no
+target is cut short. With nstep = 1 a batch is (obs, action, next_obs, terminated, stored (B, R, k),
+mask (B, R)).
+
 Observations are stored raw; the trainer normalizes a batch with the current running statistics.
 The memory RCRL adds over a scalar-reward buffer is the stored values only: R * k float32 per
-transition (plus the one-byte row count when R > 1).
+transition (plus the one-byte row count when R > 1). Pixel observations keep each frame once
+(`rcrl_backend.frames`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-FIELDS = ("obs", "action", "next_obs", "terminated", "stored", "n_valid")
-
 
 class ReplayBuffer:
     """A NumPy ring buffer; `add` takes a batch of transitions from N envs at once."""
 
-    def __init__(self, capacity: int, obs_dim: int, action_dim: int, repeat: int, stored_dim: int):
+    forgets = False  # True where the oldest transitions can lose what they refer to (`_kept`)
+
+    def __init__(self, capacity: int, obs_dim: int, action_dim: int, repeat: int, stored_dim: int, *,
+                 num_envs: int = 1, nstep: int = 1):
         self.capacity = int(capacity)
         self.repeat = int(repeat)
+        self.num_envs = int(num_envs)
+        self.nstep = int(nstep)
         self.data = {
-            "obs": np.zeros((self.capacity, obs_dim), np.float32),
+            **self._obs_fields(obs_dim),
             "action": np.zeros((self.capacity, action_dim), np.float32),
-            "next_obs": np.zeros((self.capacity, obs_dim), np.float32),
             "terminated": np.zeros((self.capacity,), np.float32),
+            "done": np.zeros((self.capacity,), bool),  # the episode ended (terminated or truncated)
             "stored": np.zeros((self.capacity, self.repeat, stored_dim), np.float32),
             "n_valid": np.zeros((self.capacity,), np.uint8),
         }
         self.pos = 0  # next slot to write
         self.size = 0  # filled slots
 
-    def add(self, obs, action, next_obs, terminated, stored, n_valid) -> None:
-        """Append a batch of n transitions (leading dim n on every array)."""
-        n = len(obs)
+    def _obs_fields(self, obs_dim) -> dict[str, np.ndarray]:
+        return {"obs": np.zeros((self.capacity, obs_dim), np.float32),
+                "next_obs": np.zeros((self.capacity, obs_dim), np.float32)}
+
+    def add(self, obs, action, next_obs, terminated, stored, n_valid, truncated=None) -> None:
+        """Append a batch of n transitions (leading dim n on every array); with nstep > 1, one per
+        env in env order (n = num_envs). `truncated` (n,) marks time-limit ends (default none)."""
+        n = len(action)
+        if self.nstep > 1 and n != self.num_envs:
+            raise ValueError(f"an n-step replay of {self.num_envs} envs adds {self.num_envs} transitions "
+                             f"at a time, got {n}")
         idx = (self.pos + np.arange(n)) % self.capacity
-        for name, value in zip(FIELDS, (obs, action, next_obs, terminated, stored, n_valid)):
+        done = np.asarray(terminated, bool) | (False if truncated is None else np.asarray(truncated, bool))
+        self._write_obs(idx, obs, next_obs, done)
+        for name, value in (("action", action), ("terminated", terminated), ("done", done),
+                            ("stored", stored), ("n_valid", n_valid)):
             self.data[name][idx] = value
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
-        """Uniform sample with replacement; returns obs, action, next_obs, terminated, stored, mask."""
+    def _write_obs(self, idx, obs, next_obs, done) -> None:
+        self.data["obs"][idx] = obs
+        self.data["next_obs"][idx] = next_obs
+
+    def _obs(self, idx) -> np.ndarray:
+        return self.data["obs"][idx]
+
+    def _next_obs(self, idx) -> np.ndarray:
+        return self.data["next_obs"][idx]
+
+    def _kept(self, idx) -> np.ndarray:
+        """Which slots still hold everything they refer to (all, here)."""
+        return np.ones(len(idx), bool)
+
+    def windows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The n-step windows of slots `idx`: (slots (B, n), real (B, n), complete (B,)). A window
+        step is real if it is collected and the episode had not ended before it; a window is
+        complete when it has n real steps or its last real step ends the episode."""
+        j = np.arange(self.nstep)
+        slots = (idx[:, None] + j * self.num_envs) % self.capacity
+        age = (self.pos - 1 - idx) % self.capacity  # transitions written after slot idx
+        collected = j * self.num_envs <= age[:, None]
+        done = self.data["done"][slots] & collected
+        real = collected & (np.cumsum(done, axis=1) - done == 0)
+        steps = real.sum(axis=1)
+        last_done = done[np.arange(len(idx)), steps - 1]
+        return slots, real, (steps == self.nstep) | last_done
+
+    def _sampleable(self, idx: np.ndarray) -> np.ndarray:
+        ok = self._kept(idx)
+        if self.nstep > 1:
+            ok &= self.windows(idx)[2]
+        return ok
+
+    def _draw(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+        """Uniform over the sampleable slots: redraw the others (few: the newest windows and, for
+        frames, the oldest transitions), exactly from the whole buffer if that keeps failing."""
         idx = rng.integers(0, self.size, size=batch_size)
-        batch = {name: self.data[name][idx] for name in FIELDS if name != "n_valid"}
-        batch["mask"] = row_mask(self.data["n_valid"][idx], self.repeat)
-        return batch
+        if self.nstep == 1 and not self.forgets:
+            return idx
+        for _ in range(32):
+            bad = ~self._sampleable(idx)
+            if not bad.any():
+                return idx
+            idx[bad] = rng.integers(0, self.size, size=int(bad.sum()))
+        ok = np.flatnonzero(self._sampleable(np.arange(self.size)))
+        if not len(ok):
+            raise ValueError(f"no transition has a complete {self.nstep}-step window yet")
+        bad = ~self._sampleable(idx)
+        idx[bad] = rng.choice(ok, size=int(bad.sum()))
+        return idx
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
+        """Uniform sample with replacement: obs, action, next_obs, terminated, stored, mask (and
+        steps with nstep > 1; see the module docstring)."""
+        idx = self._draw(rng, batch_size)
+        d = self.data
+        if self.nstep == 1:
+            return {"obs": self._obs(idx), "action": d["action"][idx], "next_obs": self._next_obs(idx),
+                    "terminated": d["terminated"][idx], "stored": d["stored"][idx],
+                    "mask": row_mask(d["n_valid"][idx], self.repeat)}
+        slots, real, _ = self.windows(idx)
+        steps = real.sum(axis=1)
+        last = slots[np.arange(batch_size), steps - 1]
+        mask = row_mask(d["n_valid"][slots].reshape(-1), self.repeat).reshape(*slots.shape, self.repeat)
+        return {"obs": self._obs(idx), "action": d["action"][idx], "next_obs": self._next_obs(last),
+                "terminated": d["terminated"][last], "stored": d["stored"][slots],
+                "mask": mask * real[..., None], "steps": steps.astype(np.int32)}
 
     def all(self) -> dict[str, np.ndarray]:
         """Every stored transition's `stored` (n, R, k) and `mask` (n, R)."""
         return {"stored": self.data["stored"][: self.size],
                 "mask": row_mask(self.data["n_valid"][: self.size], self.repeat)}
 
+    def _order(self) -> np.ndarray:
+        """The filled slots, oldest first."""
+        if self.size < self.capacity:
+            return np.arange(self.size)
+        return (self.pos + np.arange(self.capacity)) % self.capacity
+
     def state_dict(self) -> dict[str, np.ndarray]:
         """The filled part only, oldest first, so a checkpoint costs what was collected."""
-        if self.size < self.capacity:
-            order = np.arange(self.size)
-        else:
-            order = (self.pos + np.arange(self.capacity)) % self.capacity
-        state = {name: self.data[name][order] for name in FIELDS}
+        order = self._order()
+        state = {name: value[order] for name, value in self.data.items()}
         state["size"] = np.asarray(self.size)
         return state
 
@@ -75,7 +170,9 @@ class ReplayBuffer:
         """Restore from `state_dict` (the capacity may differ; the newest transitions are kept)."""
         size = int(state["size"])
         keep = min(size, self.capacity)
-        for name in FIELDS:
+        state = dict(state)
+        state.setdefault("done", np.asarray(state["terminated"], bool))  # written before n-step replay
+        for name in self.data:
             if state[name].shape[1:] != self.data[name].shape[1:]:
                 raise ValueError(
                     f"replay field {name!r} has shape {state[name].shape[1:]} in the checkpoint, "
@@ -92,25 +189,26 @@ def row_mask(n_valid: np.ndarray, repeat: int) -> np.ndarray:
 
 
 class TaskReplay:
-    """One `ReplayBuffer` per task for multi-task training (env i collects task i), as BRC keeps
-    them: every task holds as many transitions, and `sample` draws equally many from each (the
-    remainder of the batch from the first tasks), with `task` (B,) int32: each one's family row."""
+    """One buffer per task for multi-task training (env i collects task i), as BRC keeps them:
+    every task holds as many transitions, and `sample` draws equally many from each (the remainder
+    of the batch from the first tasks), with `task` (B,) int32: each one's family row.
+    `make(capacity)` builds one task's buffer (of one env)."""
 
-    def __init__(self, capacity: int, obs_dim: int, action_dim: int, repeat: int, stored_dim: int,
-                 rows):
+    def __init__(self, capacity: int, rows, make):
         self.rows = np.asarray(rows, np.int32)
         per_task = max(int(capacity) // len(self.rows), 1)
-        self.buffers = [ReplayBuffer(per_task, obs_dim, action_dim, repeat, stored_dim) for _ in self.rows]
+        self.buffers = [make(per_task) for _ in self.rows]
 
     @property
     def size(self) -> int:
         return sum(b.size for b in self.buffers)
 
-    def add(self, obs, action, next_obs, terminated, stored, n_valid) -> None:
+    def add(self, obs, action, next_obs, terminated, stored, n_valid, truncated=None) -> None:
         """One transition per env, env i of task i."""
         for i, buffer in enumerate(self.buffers):
-            buffer.add(obs[i:i + 1], action[i:i + 1], next_obs[i:i + 1], terminated[i:i + 1],
-                       stored[i:i + 1], n_valid[i:i + 1])
+            part = slice(i, i + 1)
+            buffer.add(obs[part], action[part], next_obs[part], terminated[part], stored[part], n_valid[part],
+                       None if truncated is None else truncated[part])
 
     def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
         counts = np.full(len(self.buffers), batch_size // len(self.buffers))

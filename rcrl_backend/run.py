@@ -18,13 +18,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rcrl_backend import agents, checkpoint, rcrl
+from rcrl_backend import agents, checkpoint, pixels, rcrl
 from rcrl_backend.config import TrainConfig
+from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 
 EVAL_SEED = 1_000_003  # eval episodes start from fixed seeds: every evaluation sees the same starts
 RUN_FILES = ("metrics.jsonl", "train.csv", "episode.csv", "eval.csv", "config.json", "run.json", "spec.rew")
 RUN_DIRS = ("checkpoints", "tb", "eval")
+STATE_CAPACITY, PIXEL_CAPACITY = 1_000_000, 100_000  # default replay capacities (transitions)
 
 
 @dataclass
@@ -45,8 +47,22 @@ class Setup:
         return self.cfg.backbone
 
     @property
+    def pixels(self) -> pixels.Pixels | None:
+        """The rendered observations of a pixel run (None: the env's state vector)."""
+        cfg = self.cfg
+        if cfg.obs != "pixels":
+            return None
+        return pixels.Pixels(cfg.pixels_size, cfg.pixels_camera, cfg.frame_stack)
+
+    @property
     def spaces(self) -> agents.Spaces:
-        return agents.Spaces(tuple(self.binding.obs_shape), int(np.prod(self.binding.action_shape)))
+        shape = self.pixels.shape if self.pixels else tuple(self.binding.obs_shape)
+        return agents.Spaces(shape, int(np.prod(self.binding.action_shape)))
+
+    def make_env(self, num_envs: int, seed: int) -> VecEnv:
+        """`num_envs` envs of the run's env, observed as the agent sees them."""
+        return VecEnv(self.binding, self.compiled, num_envs, seed, self.repeat, self.cfg.max_episode_steps,
+                      self.pixels)
 
     @property
     def nominal_cond(self):
@@ -92,6 +108,21 @@ def _require_continuous(binding) -> None:
                          f"Dict or Tuple of spaces")
 
 
+def _observations(cfg: TrainConfig, binding) -> TrainConfig:
+    """`cfg` with what it observes resolved: the replay capacity, and for pixels (dm_control only)
+    the camera, no observation normalization, and an offscreen OpenGL backend chosen."""
+    if cfg.obs == "state":
+        return cfg.model_copy(update={"buffer_capacity": cfg.buffer_capacity or STATE_CAPACITY})
+    if binding.kind != "dmc":
+        raise UsageError(f"{binding.id}: --obs pixels renders dm_control tasks; this env is {binding.kind}'s "
+                         f"(train it with --obs state)")
+    pixels.select_gl()
+    camera = cfg.pixels_camera
+    return cfg.model_copy(update={
+        "buffer_capacity": cfg.buffer_capacity or PIXEL_CAPACITY, "normalize_obs": False,
+        "pixels_camera": pixels.default_camera(binding.id.split("-", 1)[0]) if camera is None else camera})
+
+
 def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     """Bind the env, pick the family and resolve the run-dependent agent settings.
 
@@ -109,6 +140,7 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
         raise UsageError(f"the spec has no family '{cfg.family}' (families: {known})")
     binding = bind(compiled.spec.env)
     _require_continuous(binding)
+    cfg = _observations(cfg, binding)
     repeat = cfg.action_repeat or binding.default_action_repeat
     if cfg.tasks is not None:
         return _multitask_setup(compiled, cfg, binding, repeat, target_cond)

@@ -51,6 +51,7 @@ class AgentConfig(BaseModel):
     warmup_steps: int = Field(5000, description="transitions collected before the first update")
     discount: float | None = Field(None, description="None = the backbone's default (resolve)")
     g_max: float = Field(5.0, description="bound on normalized returns kept by reward normalization")
+    nstep: int = Field(1, ge=1, description="agent steps per return (n-step TD targets)")
 
     alpha: float = Field(0.5, ge=0.0, le=1.0, description="nominal probability per transition")
     nominal_batch: int | None = None
@@ -117,8 +118,10 @@ class Agent(Protocol):
 
     def make_update(self, compiled, family, cfg: AgentConfig, *, donate: bool = True) -> Callable:
         """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: batch holds
-        obs, next_obs (B, obs_dim) normalized, action (B, A), terminated (B,), stored (B, R, k),
-        mask (B, R); reward_scale (M,) divisors indexed like the members."""
+        obs, next_obs (B, obs_dim) normalized (pixels: (B, H, W, 3 S) uint8 as rendered), action
+        (B, A), terminated (B,), stored (B, R, k), mask (B, R); with `cfg.nstep` = n > 1, stored
+        (B, n, R, k), mask (B, n, R) and steps (B,) (see `rcrl_backend.replay`); reward_scale (M,)
+        divisors indexed like the members."""
 
     def transfer(self, fresh, trained) -> Any:
         """Finetuning: `fresh` with the learned weights of `trained` (optimizers stay fresh)."""

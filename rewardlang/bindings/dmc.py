@@ -62,12 +62,18 @@ _ROTATION_METHODS = {  # task methods that return rotation-matrix entries (read 
 
 
 def suite_module():
-    """dm_control's suite. Rewards need no rendering: on a machine without a display, pick no
-    OpenGL backend (unless the user chose one) instead of letting GLFW warn on import."""
-    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "disable"
-    from dm_control import suite
+    """dm_control's suite. Rewards need no rendering: on a machine without a display, load it with
+    no OpenGL backend (unless the user chose one) instead of letting GLFW warn on import. The
+    choice is not left in the environment, so what renders later can still pick a backend."""
+    if "MUJOCO_GL" in os.environ or os.environ.get("DISPLAY"):
+        from dm_control import suite
 
+        return suite
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        from dm_control import suite
+    finally:
+        del os.environ["MUJOCO_GL"]
     return suite
 
 
