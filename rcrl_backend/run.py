@@ -117,6 +117,10 @@ def _observations(cfg: TrainConfig, binding) -> TrainConfig:
         raise UsageError(f"{binding.id}: --obs pixels renders dm_control tasks; this env is {binding.kind}'s "
                          f"(train it with --obs state)")
     pixels.select_gl()
+    if "pixels" not in getattr(cfg.backbone, "observations", ("state",)):
+        readers = [n for n in agents.names() if "pixels" in getattr(agents.get(n), "observations", ())]
+        raise UsageError(f"agent '{cfg.agent.name}' reads state vectors; --obs pixels needs an agent that "
+                         f"reads frames ({', '.join(readers) or 'none is registered'})")
     camera = cfg.pixels_camera
     return cfg.model_copy(update={
         "buffer_capacity": cfg.buffer_capacity or PIXEL_CAPACITY, "normalize_obs": False,

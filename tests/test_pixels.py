@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import rewardlang
-from rcrl_backend import config, pixels
+from rcrl_backend import agents, config, pixels
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 from rcrl_backend.frames import FrameReplay
@@ -73,26 +73,38 @@ def test_pixel_envs_store_the_rewards_of_state_envs(gl, cartpole):
 def test_frame_replay_rebuilds_the_stacks_the_envs_produced(gl, cartpole):
     """Two envs, 5-agent-step episodes, a ring of 10 transitions: after 23 agent steps (episode
     starts and both rings wrapped) every transition the replay still samples has the obs and
-    next_obs stacks the envs gave, and each frame was written once."""
+    next_obs stacks the envs gave, each frame was written once, and a 3-step window's next_obs is
+    the stack after its last real step (the final one where its episode ended)."""
     env = _env(cartpole, 2, size=12, max_episode_steps=10)
     replay = FrameReplay(10, (12, 12, 3), 3, 1, 2, cartpole.stored.size, num_envs=2)
-    obs, rng, seen = env.reset(), np.random.default_rng(0), {}
+    windows = FrameReplay(10, (12, 12, 3), 3, 1, 2, cartpole.stored.size, num_envs=2, nstep=3)
+    obs, rng, seen, history = env.reset(), np.random.default_rng(0), {}, ([], [])
     starts = 2
     for _ in range(23):
         action = rng.uniform(-1, 1, (2, 1)).astype(np.float32)
         step = env.step(action)
-        replay.add(obs, action, step.next_obs, step.terminated, step.stored, step.n_valid, step.truncated)
+        for buffer in (replay, windows):
+            buffer.add(obs, action, step.next_obs, step.terminated, step.stored, step.n_valid, step.truncated)
         for i in range(2):
-            seen[float(action[i, 0])] = (obs[i], step.next_obs[i])
+            seen[float(action[i, 0])] = (obs[i], step.next_obs[i], i, len(history[i]))
+            history[i].append((step.next_obs[i], bool(step.terminated[i] or step.truncated[i])))
         starts += len(step.episodes)
         obs = step.obs
     assert starts > 2 and replay.written == 46 + starts  # a new frame per transition, one per episode start
     batch = replay.sample(np.random.default_rng(1), 400)
     assert len(set(batch["action"][:, 0])) >= 8
     for b in range(len(batch["action"])):
-        want_obs, want_next = seen[float(batch["action"][b, 0])]
+        want_obs, want_next, _, _ = seen[float(batch["action"][b, 0])]
         np.testing.assert_array_equal(batch["obs"][b], want_obs)
         np.testing.assert_array_equal(batch["next_obs"][b], want_next)
+    batch = windows.sample(np.random.default_rng(2), 400)
+    for b in range(len(batch["action"])):
+        want_obs, _, i, t = seen[float(batch["action"][b, 0])]
+        window = history[i][t:t + 3]
+        steps = next((k + 1 for k, (_, done) in enumerate(window) if done), 3)
+        assert batch["steps"][b] == steps and len(window) >= steps
+        np.testing.assert_array_equal(batch["obs"][b], want_obs)
+        np.testing.assert_array_equal(batch["next_obs"][b], window[steps - 1][0])
 
 
 def test_a_restored_pixel_env_renders_the_frames_of_an_uninterrupted_one(gl, cartpole):
@@ -110,9 +122,11 @@ def test_a_restored_pixel_env_renders_the_frames_of_an_uninterrupted_one(gl, car
         np.testing.assert_array_equal(x.obs, y.obs)
 
 
-def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpole, tmp_path):
+def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpole, tmp_path, monkeypatch):
     """A trainer on pixels (random actions of the warm-up, 3-step replay) saves, a fresh one
     restores, and both go on identically: the same observations, replay frames and counters."""
+    # SimbaV2 reads state vectors; the warm-up's random actions never call it, which is all this needs
+    monkeypatch.setattr(type(agents.get("simbav2")), "observations", ("state", "pixels"), raising=False)
     cfg = config.build("simbav2", "cpu-small", {
         "obs": "pixels", "pixels_size": 16, "num_envs": 2, "max_episode_steps": 20, "buffer_capacity": 40,
         "eval_episodes": 1,
@@ -156,6 +170,11 @@ def test_rendering_turned_off_by_the_user_is_a_usage_error(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "disable")
     with pytest.raises(UsageError, match="MUJOCO_GL=disable turns rendering off"):
         pixels.select_gl()
+
+
+def test_pixels_for_an_agent_that_reads_state_vectors_are_a_usage_error(gl, cartpole):
+    with pytest.raises(UsageError, match="agent 'simbav2' reads state vectors"):
+        make_setup(cartpole, config.build("simbav2", None, {"obs": "pixels"}))
 
 
 def test_pixels_of_a_gym_spec_are_a_usage_error():

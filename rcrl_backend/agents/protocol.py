@@ -100,7 +100,8 @@ class Agent(Protocol):
     scales the loop keeps: one per member of a finite family ("per_member"), the nominal's only
     ("nominal"), or none (rewards used as they are).
 
-    Optional: `reward_normalizer(setup)` returns the backbone's own reward statistics (an object
+    Optional: `observations` (default `("state",)`) says what the backbone reads; one that lists
+    "pixels" gets (H, W, 3 S) uint8 frame stacks with `--obs pixels`. `reward_normalizer(setup)` returns the backbone's own reward statistics (an object
     like `normalize.RewardNormalizer`, default that one), and `multitask = True` says the update
     reads `batch["task"]` (the family row each transition was collected under, `--tasks`) and
     `batch["member_rep"]` (rows merged for identical rewards, `rcrl_backend.tasks`)."""
