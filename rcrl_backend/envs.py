@@ -85,8 +85,8 @@ class VecEnv:
         self.agent_steps = np.zeros(num_envs, np.int64)  # of the episode in flight
         self._sums: list[dict] = [{} for _ in range(num_envs)]
         self._rewards = np.zeros(num_envs)
-        self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0, "render": 0.0}  # seconds: env step +
-        # extraction, store, term sums, rendering
+        # seconds: env step + extraction, store, term sums, rendering (pixels)
+        self.timers = {"env": 0.0, "store": 0.0, "terms": 0.0, "render": 0.0}
 
     def episode_seed(self, i: int, episode: int) -> int:
         return int(np.random.SeedSequence([self.seed, i, episode]).generate_state(1)[0])
