@@ -177,6 +177,11 @@ def test_pixels_for_an_agent_that_reads_state_vectors_are_a_usage_error(gl, cart
         make_setup(cartpole, config.build("simbav2", None, {"obs": "pixels"}))
 
 
+def test_a_camera_the_task_lacks_is_a_usage_error(cartpole):
+    with pytest.raises(UsageError, match="pixels_camera 7: this task's model has cameras 0..1"):
+        VecEnv(bind(cartpole.spec.env), cartpole, 1, 0, 2, pixels=pixels.Pixels(16, 7, 3))
+
+
 def test_pixels_of_a_gym_spec_are_a_usage_error():
     compiled = rewardlang.compile(rewardlang.load("specs/gym/hopper.rew"), seed=0)
     with pytest.raises(UsageError, match="renders dm_control tasks"):
