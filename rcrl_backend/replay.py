@@ -163,24 +163,29 @@ class ReplayBuffer:
         """The filled part only, oldest first, so a checkpoint costs what was collected."""
         order = self._order()
         state = {name: value[order] for name, value in self.data.items()}
-        state["size"] = np.asarray(self.size)
+        state["size"], state["pos"] = np.asarray(self.size), np.asarray(self.pos)
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Restore from `state_dict` (the capacity may differ; the newest transitions are kept)."""
+        """Restore from `state_dict` (the capacity may differ; the newest transitions are kept). A
+        full ring of the same capacity gets every transition back into its slot, so it samples
+        exactly what the saved one would have."""
         size = int(state["size"])
         keep = min(size, self.capacity)
         state = dict(state)
         state.setdefault("done", np.asarray(state["terminated"], bool))  # written before n-step replay
+        same_ring = size == self.capacity and "pos" in state
+        pos = int(state["pos"]) if same_ring else keep % self.capacity
+        slots = (pos + np.arange(keep)) % self.capacity if same_ring else np.arange(keep)
         for name in self.data:
             if state[name].shape[1:] != self.data[name].shape[1:]:
                 raise ValueError(
                     f"replay field {name!r} has shape {state[name].shape[1:]} in the checkpoint, "
                     f"{self.data[name].shape[1:]} here"
                 )
-            self.data[name][:keep] = state[name][size - keep :]
+            self.data[name][slots] = state[name][size - keep :]
         self.size = keep
-        self.pos = keep % self.capacity
+        self.pos = pos
 
 
 def row_mask(n_valid: np.ndarray, repeat: int) -> np.ndarray:

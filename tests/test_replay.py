@@ -122,15 +122,14 @@ def test_nstep_windows_cross_the_end_of_the_ring():
             np.testing.assert_array_equal(a[key][name], b[key][name])
 
 
-def test_an_nstep_replay_restored_from_its_state_samples_the_same():
+def test_a_full_nstep_replay_restored_from_its_state_samples_exactly_the_same():
     buf = _two_envs(capacity=7)
     other = ReplayBuffer(7, obs_dim=1, action_dim=1, repeat=2, stored_dim=1, num_envs=2, nstep=3)
     other.load_state_dict(buf.state_dict())
-    x, y = (_by_obs(b.sample(np.random.default_rng(2), 2000)) for b in (buf, other))
-    assert sorted(x) == sorted(y) == [2, 101, 102]
-    for key in x:
-        for name in x[key]:
-            np.testing.assert_array_equal(x[key][name], y[key][name])
+    x, y = (b.sample(np.random.default_rng(2), 50) for b in (buf, other))
+    assert sorted(set(x["obs"][:, 0])) == [2, 101, 102]
+    for name in x:
+        np.testing.assert_array_equal(x[name], y[name])
 
 
 def test_task_replay_samples_nstep_windows_of_each_task():
