@@ -14,7 +14,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 from rcrl_backend.normalize import ObsNormalizer
 from rcrl_backend.run import EVAL_SEED, RunDir
@@ -107,7 +106,7 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
         cond, seeds = setup.nominal_conds(episodes), base + np.arange(episodes)
         judge = np.broadcast_to(psi[:, None, :], (m, episodes, psi.shape[1]))
         rolled = np.broadcast_to(np.arange(episodes), (m, episodes))
-    env = VecEnv(setup.binding, compiled, len(seeds), cfg.seed + EVAL_SEED, setup.repeat, cfg.max_episode_steps)
+    env = setup.make_env(len(seeds), cfg.seed + EVAL_SEED)
     result = rollout(setup.backbone, agent, env, compiled, obs_norm, cond, judge, seeds)
     returns = result["return"].reshape(m, episodes)
 
