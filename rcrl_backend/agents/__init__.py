@@ -3,5 +3,6 @@
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, get, names, register
 from rcrl_backend.agents import simbav2  # noqa: F401  (registers "simbav2")
 from rcrl_backend.agents import brc  # noqa: F401, E402  (registers "brc")
+from rcrl_backend.agents import drqv2  # noqa: F401, E402  (registers "drqv2")
 
 __all__ = ["Agent", "AgentConfig", "Spaces", "get", "names", "register"]
