@@ -174,8 +174,8 @@ def encode(encoder, obs) -> jax.Array:
 def init_agent(key, obs_shape: tuple[int, ...], action_dim: int, cond: rcrl.Conditioning,
                cfg: DrQv2Config) -> DrQv2State:
     """Initial state: a conv encoder for (H, W, C) observations, none for flat ones; the target
-    critic starts as an exact copy. Networks are initialized one by one (never a vmapped ensemble:
-    see NOTES.md)."""
+    critic starts as an exact copy. Networks are initialized one by one and eagerly (no vmapped
+    ensemble, see NOTES.md; compiling each init costs more than running it once)."""
     if not cfg.resolved:
         raise ValueError("DrQv2Config.resolve(...) must fill utd and discount")
     if len(obs_shape) not in (1, 3):
@@ -184,12 +184,12 @@ def init_agent(key, obs_shape: tuple[int, ...], action_dim: int, cond: rcrl.Cond
     k_enc, k_actor, k_critic, k_embed = jax.random.split(key, 4)
     critic = {}
     if pixels:
-        critic["encoder"] = jax.jit(Encoder().init)(k_enc, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8))["params"]
+        critic["encoder"] = Encoder().init(k_enc, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8))["params"]
     repr_dim = jax.eval_shape(lambda o: encode(critic.get("encoder"), o),
                               jax.ShapeDtypeStruct((1,) + tuple(obs_shape), jnp.uint8 if pixels else jnp.float32))
     x = jnp.zeros((1, repr_dim.shape[-1] + cond.dim))
-    actor = jax.jit(_actor_net(cfg, action_dim).init)(k_actor, x)["params"]
-    critic["net"] = jax.jit(_critic_net(cfg).init)(k_critic, x, jnp.zeros((1, action_dim)))["params"]
+    actor = _actor_net(cfg, action_dim).init(k_actor, x)["params"]
+    critic["net"] = _critic_net(cfg).init(k_critic, x, jnp.zeros((1, action_dim)))["params"]
     if cond.kind == "embedding":
         critic["embed"] = rcrl.init_embedding(k_embed, cond)
     tx = _optimizer(cfg)
