@@ -12,7 +12,6 @@ import rcrl_backend
 import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import drqv2
-from rcrl_backend.agents.protocol import Spaces
 from rcrl_backend.conv import Encoder, random_shift
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
