@@ -178,6 +178,23 @@ def test_a_pixel_update_trains_the_encoder_by_the_critic_and_the_actor_every_sec
     assert all(np.isfinite(float(v)) for v in metrics.values())
 
 
+def test_a_finite_family_conditions_through_an_embedding_the_critic_trains(cartpole):
+    family = cartpole.family("prc")
+    cfg = tiny(embed_dim=4)
+    cond = rcrl.conditioning(family, cfg)
+    assert cond == rcrl.Conditioning("embedding", num=family.size + 1, dim=4)
+    state = drqv2.init_agent(jax.random.key(0), (5,), 1, cond, cfg)
+    assert state.actor["Trunk_0"]["Dense_0"]["kernel"].shape == (5 + 4, 8)
+    table = np.asarray(state.critic["embed"])
+    update = drqv2.make_update(cartpole, family, cfg)
+    state, metrics = update(state, random_batch(cartpole, (5,), cfg.update_batch_size), jnp.ones(1),
+                            jax.random.key(0))
+    assert float(metrics["nominal_fraction"]) == 0.5 and "embed" in state.target_critic
+    assert not np.array_equal(np.asarray(state.critic["embed"])[0], table[0])  # the nominal's row
+    action = drqv2.act(state, jnp.zeros((3, 5)), jnp.array([0, 1, 2]), jax.random.key(1), True)
+    assert action.shape == (3, 1)
+
+
 def test_acting_is_the_mean_action_or_noise_at_the_scheduled_std():
     cfg = tiny(std_init=0.2, std_final=0.1, std_steps=100)
     state = drqv2.init_agent(jax.random.key(0), (5,), 1, rcrl.Conditioning(), cfg)
