@@ -341,6 +341,7 @@ class DrQv2:
     config = DrQv2Config
     presets = PRESETS
     reward_statistics = "none"
+    observations = ("state", "pixels")
 
     def init(self, key, spaces: Spaces, cond: rcrl.Conditioning, cfg: DrQv2Config) -> DrQv2State:
         return init_agent(key, spaces.obs_shape, spaces.action_dim, cond, cfg)
