@@ -14,6 +14,8 @@ continues from the exact agent, optimizer, normalizer, replay and RNG state, and
 very state they were in (see `rcrl_backend.envs`): it continues bit for bit as if it had never
 stopped.
 
+Updates never wait for the host: their metrics stay on the device until a log, evaluation or
+checkpoint point (or a non-finite action) brings them over in one transfer, where they are checked.
 `Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
 parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was
 set: a checkpoint is saved first). It installs no signal handler: whoever wants Ctrl-C to stop a run
@@ -92,6 +94,7 @@ class Trainer:
         self.last_eval = float("nan")
         self.obs = self.env.reset()
         self._since_log: list[dict] = []
+        self._pending: list[dict] = []  # metrics of the updates since the last check, on the device
         self._logged_at = -1
         self._timers = dict.fromkeys(("env", "act", "replay", "normalize", "update", "eval", "checkpoint"), 0.0)
 
@@ -119,6 +122,7 @@ class Trainer:
 
     def save(self) -> Path:
         t = time.perf_counter()
+        self.check_metrics()
         if not all_finite(self.agent):
             raise Diverged("non-finite parameters")
         path = checkpoint.save(self.run_dir.checkpoints, self.env_steps, self.agent, self.state_arrays(),
@@ -155,6 +159,9 @@ class Trainer:
         else:
             action = np.asarray(self.backbone.act(self.agent, self.obs_norm(self.obs), self.act_cond,
                                                   self._next_key(), False))
+        if not np.isfinite(action).all():  # the policy went non-finite: say which update did it
+            self.check_metrics()
+            raise Diverged("non-finite actions")
         t1 = time.perf_counter()
         step = self.env.step(action)
         t2 = time.perf_counter()
@@ -203,26 +210,41 @@ class Trainer:
             "distinct_rows": " ".join(self.setup.family.labels[r] for r in distinct)})
 
     def train_updates(self) -> None:
+        """`utd` updates, dispatched without waiting for them (see `check_metrics`)."""
         if self.replay.size < self.cfg.agent.warmup_steps:
             return
         t = time.perf_counter()
         scale = jnp.asarray(self.reward_norm.scale())
         for _ in range(self.cfg.agent.utd):
-            batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
-            batch["obs"] = self.obs_norm(batch["obs"])
-            batch["next_obs"] = self.obs_norm(batch["next_obs"])
-            if self.member_rep is not None:
-                batch["member_rep"] = self.member_rep
-            self.agent, metrics = self.update(self.agent, batch, scale, self._next_key())
-            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
-            bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
-            if bad:
-                raise Diverged(f"non-finite {', '.join(bad)}")
-            self._since_log.append(metrics)
+            self.agent, metrics = self.update(self.agent, self.sample_batch(), scale, self._next_key())
+            self._pending.append(metrics)
             self.updates += 1
         self._timers["update"] += time.perf_counter() - t
 
+    def sample_batch(self) -> dict:
+        """One update batch from the replay, observations normalized."""
+        batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
+        batch["obs"] = self.obs_norm(batch["obs"])
+        batch["next_obs"] = self.obs_norm(batch["next_obs"])
+        if self.member_rep is not None:
+            batch["member_rep"] = self.member_rep
+        return batch
+
+    def check_metrics(self) -> None:
+        """Bring the metrics of the updates since the last check to the host in one transfer (the
+        only point where the loop waits for its updates) and raise `Diverged` at the first
+        non-finite one; the finite ones join what the next `train` record averages."""
+        pending, self._pending = jax.device_get(self._pending), []
+        first = self.updates - len(pending) + 1
+        for i, metrics in enumerate(pending):
+            metrics = {k: float(v) for k, v in metrics.items()}
+            bad = sorted(k for k, v in metrics.items() if not math.isfinite(v))
+            if bad:
+                raise Diverged(f"non-finite {', '.join(bad)} at update {first + i}")
+            self._since_log.append(metrics)
+
     def evaluate(self, writer: MetricsWriter) -> dict:
+        self.check_metrics()
         t = time.perf_counter()
         n = self.cfg.eval_episodes
         if self.setup.env_tasks is not None:
@@ -256,6 +278,7 @@ class Trainer:
 
     def log(self, writer: MetricsWriter) -> None:
         """One `train` record: update statistics averaged since the last one, counters, rates."""
+        self.check_metrics()
         now, steps0, updates0 = time.perf_counter(), *self._log_mark[1:]
         elapsed = max(now - self._log_mark[0], 1e-9)
         self._log_mark = (now, self.env_steps, self.updates)
@@ -298,13 +321,7 @@ class Trainer:
                 before = self.env_steps
                 self.collect(writer)
                 self.train_updates()
-                crossed = lambda every: self.env_steps // every > before // every  # noqa: E731
-                if crossed(cfg.eval_every):
-                    self.evaluate(writer)
-                if crossed(cfg.log_every):
-                    self.log(writer)
-                if crossed(cfg.checkpoint_every):
-                    self.save()
+                self.at_points(self.due(before), writer)
                 if progress:
                     elapsed = max(time.perf_counter() - start, 1e-9)
                     progress.update(task, completed=self.env_steps, sps=(self.env_steps - steps0) / elapsed,
@@ -313,13 +330,9 @@ class Trainer:
                 path = self.save()
                 raise Interrupted(f"interrupted at env step {self.env_steps}; saved {path}; "
                                   f"continue with --resume", path)
-            if self.env_steps % cfg.eval_every:
-                self.evaluate(writer)
-                if progress:
-                    progress.update(task, ev=_fmt(self.last_eval))
-            if self._logged_at != self.env_steps:
-                self.log(writer)
-            self.save()
+            self.finish(writer)
+            if progress:
+                progress.update(task, ev=_fmt(self.last_eval))
         except Diverged as err:
             last = self.run_dir.latest()
             kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
@@ -327,6 +340,31 @@ class Trainer:
         finally:
             if progress:
                 progress.stop()
+
+    def due(self, before: int) -> tuple[str, ...]:
+        """The periodic points the last agent step crossed, coming from env step `before`."""
+        crossed = lambda every: self.env_steps // every > before // every  # noqa: E731
+        cfg = self.cfg
+        return tuple(name for name, every in (("eval", cfg.eval_every), ("log", cfg.log_every),
+                                              ("checkpoint", cfg.checkpoint_every)) if crossed(every))
+
+    def at_points(self, points: tuple[str, ...], writer: MetricsWriter) -> None:
+        """Evaluate, log and checkpoint, as `points` (from `due`) say."""
+        if "eval" in points:
+            self.evaluate(writer)
+        if "log" in points:
+            self.log(writer)
+        if "checkpoint" in points:
+            self.save()
+
+    def finish(self, writer: MetricsWriter) -> None:
+        """The end of a run: an evaluation and a log record unless the last step wrote them, and
+        the final checkpoint."""
+        if self.env_steps % self.cfg.eval_every:
+            self.evaluate(writer)
+        if self._logged_at != self.env_steps:
+            self.log(writer)
+        self.save()
 
 
 def _progress(console):
