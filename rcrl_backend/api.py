@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from rcrl_backend import config as config_mod
+from rcrl_backend import seeds as seed_group
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.errors import UsageError
 from rcrl_backend.evaluate import sweep
@@ -140,7 +141,7 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
           preset: str | None = None, steps: int | None = None, seed: int | None = None,
           out: Path | str | None = None, config: Path | str | dict | None = None, resume: bool = False,
           force: bool = False, progress: bool = True, stop: threading.Event | None = None,
-          **overrides) -> Run:
+          seeds: list[int] | None = None, **overrides) -> Run | list[Run]:
     """Train on a spec's env and nominal reward, conditioned on `family` (None: the baseline).
 
     `agent` names the backbone (default simbav2), `preset` one of its presets (default its
@@ -148,8 +149,19 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
     fields (`eval_every=1000`) or, for any other name, fields of the agent's config
     (`warmup_steps=200`). The run directory `out` (default runs/<spec>-<family>-s<seed>) must be
     new or empty unless `force` (start over) or `resume` (continue its newest checkpoint).
+    `seeds` (instead of `seed`) trains one run per seed in this process, in `out/s<seed>` (default
+    runs/<spec>-<family>/s<seed>), and returns their list (see `rcrl_backend.seeds`).
     """
     spec = Path(spec)
+    if seeds is not None:
+        if seed is not None:
+            raise UsageError("pass --seed or --seeds, not both")
+        out = Path(out) if out else seed_group.default_out(spec, family)
+        if resume:
+            return [Run(p) for p in seed_group.resume(out, seeds, steps, progress=progress, stop=stop)]
+        cfg = _config(agent, preset, config, {"family": family, "steps": steps, **overrides})
+        return [Run(p) for p in seed_group.train(spec, cfg, seeds, out, force=force, progress=progress,
+                                                 stop=stop)]
     if resume:
         out = Path(out) if out else default_run_dir(spec, family, seed or 0)
         return Run(out).resume(steps, progress=progress, stop=stop)

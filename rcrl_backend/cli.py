@@ -88,9 +88,10 @@ def register(app: typer.Typer, run, existing) -> None:
         alpha: Optional[float] = typer.Option(None, "--alpha", min=0.0, max=1.0, help="Nominal fraction of each update batch."),
         steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Total env steps."),
         seed: Optional[int] = typer.Option(None, "--seed"),
+        seeds: Optional[str] = typer.Option(None, "--seeds", help="Train one run per seed in this process (e.g. 0,1,2,3 or 0-3), in OUT/s<seed> (default runs/<spec>-<family>/s<seed>); with --resume, continue them all."),
         preset: Optional[str] = typer.Option(None, "--preset", help="A preset of the agent (simbav2: simbav2 | cpu-small | simbav2-rcrl-split; brc: brc | brc-cpu); default its first."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON/YAML file of config overrides."),
-        out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<spec>-<family>-s<seed>)."),
+        out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<spec>-<family>-s<seed>); with --seeds, the directory of the runs s<seed>/ (default runs/<spec>-<family>)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out (default runs/<spec>-<family>-s<seed>) from its last checkpoint."),
         force: bool = typer.Option(False, "--force", help="Start over in an existing run directory."),
         no_condition: bool = typer.Option(False, "--no-condition", help="Relabel without conditioning (ablation)."),
@@ -105,6 +106,9 @@ def register(app: typer.Typer, run, existing) -> None:
         def body():
             from rcrl_backend import api
 
+            from rcrl_backend import seeds as seed_group
+
+            seed_list = seed_group.parse(seeds) if seeds is not None else None
             use_compilation_cache()
             with _stop_on_ctrl_c() as stop:
                 result = api.train(existing(spec), family=family, agent=agent, preset=preset, steps=steps,
@@ -112,8 +116,9 @@ def register(app: typer.Typer, run, existing) -> None:
                                    force=force, stop=stop, num_envs=num_envs, eval_every=eval_every,
                                    eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                    explore_family=explore_family or None, alpha=alpha, tasks=tasks,
-                                   no_condition=no_condition or None)
-            _done(result)
+                                   no_condition=no_condition or None, seeds=seed_list)
+            for each in result if isinstance(result, list) else [result]:
+                _done(each)
 
         run(lambda: _command(body))
 

@@ -100,7 +100,7 @@ class Trainer:
 
     # -- state -----------------------------------------------------------------------------
 
-    def _next_key(self):
+    def next_key(self):
         self.key, sub = jax.random.split(self.key)
         return sub
 
@@ -148,17 +148,28 @@ class Trainer:
     # -- one agent step ----------------------------------------------------------------------
 
     def _explore_conds(self, envs: np.ndarray) -> None:
-        _, cond = self.setup.family.sample(self._next_key(), len(envs))
+        _, cond = self.setup.family.sample(self.next_key(), len(envs))
         self.act_cond[envs] = np.asarray(cond)
 
-    def collect(self, writer: MetricsWriter) -> None:
-        t0 = time.perf_counter()
+    def policy_input(self) -> tuple | None:
+        """Fold the current observation into its statistics; -> what the policy acts on
+        (normalized obs, cond, key), or None while warm-up acts at random (`random_action`)."""
         self.obs_norm.update(self.obs)
         if self.replay.size < self.cfg.agent.warmup_steps and not self.policy_warmup:
-            action = self.rng.uniform(-1.0, 1.0, (self.cfg.num_envs, self.action_dim))
-        else:
-            action = np.asarray(self.backbone.act(self.agent, self.obs_norm(self.obs), self.act_cond,
-                                                  self._next_key(), False))
+            return None
+        return self.obs_norm(self.obs), self.act_cond, self.next_key()
+
+    def random_action(self) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, (self.cfg.num_envs, self.action_dim))
+
+    def collect(self, writer: MetricsWriter, action: np.ndarray | None = None) -> None:
+        """One agent step; `action` is this step's, chosen elsewhere from `policy_input` (several
+        seeds acting in one call, `rcrl_backend.seeds`), or None to act here."""
+        t0 = time.perf_counter()
+        if action is None:
+            inputs = self.policy_input()
+            action = self.random_action() if inputs is None else np.asarray(
+                self.backbone.act(self.agent, *inputs, False))
         if not np.isfinite(action).all():  # the policy went non-finite: say which update did it
             self.check_metrics()
             raise Diverged("non-finite actions")
@@ -216,7 +227,7 @@ class Trainer:
         t = time.perf_counter()
         scale = jnp.asarray(self.reward_norm.scale())
         for _ in range(self.cfg.agent.utd):
-            self.agent, metrics = self.update(self.agent, self.sample_batch(), scale, self._next_key())
+            self.agent, metrics = self.update(self.agent, self.sample_batch(), scale, self.next_key())
             self._pending.append(metrics)
             self.updates += 1
         self._timers["update"] += time.perf_counter() - t
@@ -276,6 +287,10 @@ class Trainer:
         self._timers["eval"] += time.perf_counter() - t
         return record
 
+    def mark(self, now: float) -> None:
+        """Start the rates of the next `train` record at time `now`."""
+        self._log_mark = (now, self.env_steps, self.updates)
+
     def log(self, writer: MetricsWriter) -> None:
         """One `train` record: update statistics averaged since the last one, counters, rates."""
         self.check_metrics()
@@ -308,7 +323,7 @@ class Trainer:
         cfg = self.cfg
         stop = stop or threading.Event()
         start, steps0, updates0 = time.perf_counter(), self.env_steps, self.updates
-        self._log_mark = (start, steps0, updates0)
+        self.mark(start)
         progress = _progress(console) if self.show_progress else None
         task = progress.add_task("train", total=cfg.steps, completed=self.env_steps,
                                  sps=0.0, ups=0.0, ev=_fmt(self.last_eval)) if progress else None
