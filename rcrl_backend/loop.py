@@ -16,6 +16,8 @@ stopped.
 
 Updates never wait for the host: their metrics stay on the device until a log, evaluation or
 checkpoint point (or a non-finite action) brings them over in one transfer, where they are checked.
+So the `update` timer counts batch sampling and dispatch; the wait for the updates falls where
+their result is first needed (acting, on the next step).
 `Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
 parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was
 set: a checkpoint is saved first). It installs no signal handler: whoever wants Ctrl-C to stop a run
