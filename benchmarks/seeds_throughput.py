@@ -13,7 +13,8 @@ everything compiled, then interleaved rounds of three modes over the same traine
 
 Each round ends when every update has finished. Reported: seeds x updates/s and seeds x env
 steps/s per mode (the fastest round), and each group mode's median per-round ratio to
-`sequential`.
+`sequential`, in wall time and in process CPU time (steadier while other processes share the
+cores; a mode that uses the cores better shows in wall time only).
 
     python benchmarks/seeds_throughput.py --presets cpu-small simbav2 --seeds 1 2 4
 """
@@ -103,22 +104,24 @@ def measure(trainers, writers, window: int, rounds: int) -> dict:
         modes["group, vmapped"] = lambda k: grouped(vmapped, writers, k)
         modes["group, vmapped"](2)  # compile the vmapped act and update outside the timing
     times: dict[str, list[float]] = {m: [] for m in modes}
+    cpu: dict[str, list[float]] = {m: [] for m in modes}
     counts: dict[str, list[tuple[int, int]]] = {m: [] for m in modes}
     for _ in range(rounds):
         for name, run in modes.items():
             steps0, updates0 = sum(t.env_steps for t in trainers), sum(t.updates for t in trainers)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run(window)
             times[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
             counts[name].append((sum(t.env_steps for t in trainers) - steps0,
                                  sum(t.updates for t in trainers) - updates0))
     out = {}
     for name in modes:
         best = min(range(rounds), key=lambda r: times[name][r])
         env_steps, updates = counts[name][best]
-        ratio = statistics.median(s / g for s, g in zip(times["sequential"], times[name]))
+        ratio = lambda t: statistics.median(s / g for s, g in zip(t["sequential"], t[name]))  # noqa: E731
         out[name] = {"updates_per_s": updates / times[name][best], "env_steps_per_s": env_steps / times[name][best],
-                     "vs_sequential": ratio}
+                     "vs_sequential": ratio(times), "vs_sequential_cpu": ratio(cpu)}
     return out
 
 
@@ -136,9 +139,9 @@ def main() -> None:
     import jax
 
     print(f"device: {jax.default_backend()}; family {args.family}; {args.rounds} rounds, fastest shown; "
-          f"ratio = median per-round sequential time / this mode's time")
-    print("| preset | N | mode | seeds x updates/s | seeds x env steps/s | vs sequential |")
-    print("| --- | ---: | --- | ---: | ---: | ---: |")
+          f"ratio = median per-round sequential time / this mode's time (wall, process CPU)")
+    print("| preset | N | mode | seeds x updates/s | seeds x env steps/s | vs sequential, wall | CPU |")
+    print("| --- | ---: | --- | ---: | ---: | ---: | ---: |")
     for preset, window in zip(args.presets, args.window * len(args.presets)):
         with tempfile.TemporaryDirectory() as tmp:
             everyone, writers = make_trainers(Path(args.spec), args.family, preset, max(args.seeds), Path(tmp),
@@ -148,7 +151,7 @@ def main() -> None:
                 result = measure(everyone[:n], writers[:n], window, args.rounds)
                 for mode, r in result.items():
                     print(f"| {preset} | {n} | {mode} | {r['updates_per_s']:.1f} | {r['env_steps_per_s']:.0f} | "
-                          f"{r['vs_sequential']:.2f} |", flush=True)
+                          f"{r['vs_sequential']:.2f} | {r['vs_sequential_cpu']:.2f} |", flush=True)
             for w in writers:
                 w.close()
 
