@@ -105,7 +105,6 @@ def register(app: typer.Typer, run, existing) -> None:
 
         def body():
             from rcrl_backend import api
-
             from rcrl_backend import seeds as seed_group
 
             seed_list = seed_group.parse(seeds) if seeds is not None else None
