@@ -12,10 +12,12 @@ the seeds share is the device: their updates run
   and no update waits for the host (`Trainer.check_metrics`), so one seed's host work overlaps
   another's update.
 
-`vectorized_by_default()` picks by device, as `benchmarks/seeds_throughput.py` measured: in turn on
-the CPU (a vmapped update runs batched matmuls, which XLA's CPU backend makes slower than the same
-matmuls one seed after the other), vmapped on accelerators. Either way a seed's results equal
-those of a single-seed run of that seed up to floating-point reassociation (tests/test_seeds.py).
+`vectorized_by_default()` picks by device: in turn on the CPU, where `benchmarks/seeds_throughput.py`
+measured the vmapped group no faster than the seeds one after the other and the group in turn
+faster (one seed's env steps run while another's update computes); vmapped on accelerators, where
+one wide call instead of N narrow ones is the usual win (not measured here: no GPU was at hand).
+In turn, a seed's results equal a single-seed run of that seed bit for bit; vmapped, up to
+floating-point reassociation (tests/test_seeds.py).
 
 A finite family drawn from the seed (`perturb(..., size=N)`) is a different constant in each
 seed's update. The vmapped update traces every seed's update once and checks that they are the
