@@ -9,13 +9,13 @@ the seeds share is the device: their updates run
   the primary copy (a trainer's own `agent` is refreshed from it only at evaluation and checkpoint
   points); one jitted call updates every seed and one call acts for every seed; or
 - **in turn** (`vectorize=False`): each trainer keeps its own state and dispatches its own update,
-  and no update waits for the host (`Trainer.check_metrics`), so one seed's host work overlaps
+  and no update waits for the host (`Trainer.check_metrics`), so one seed's host work can overlap
   another's update.
 
 `vectorized_by_default()` picks by device: in turn on the CPU, where `benchmarks/seeds_throughput.py`
-measured the vmapped group no faster than the seeds one after the other and the group in turn
-faster (one seed's env steps run while another's update computes); vmapped on accelerators, where
-one wide call instead of N narrow ones is the usual win (not measured here: no GPU was at hand).
+measured the vmapped group at 0.6-1.1x the speed of the seeds one after the other and the group in
+turn at about their speed (1.04x on a quiet machine); vmapped on accelerators, where one wide call
+instead of N narrow ones is the usual win (not measured here: no GPU was at hand).
 In turn, a seed's results equal a single-seed run of that seed bit for bit; vmapped, up to
 floating-point reassociation (tests/test_seeds.py).
 
@@ -25,7 +25,8 @@ same program up to constants; the constants that differ become an argument batch
 
 A resumed group continues from the newest checkpoint step that every seed has (a process killed
 while it saved the seeds one after the other leaves them one checkpoint apart; the seeds ahead
-redo those steps exactly); seeds that share no checkpoint step are resumed one by one.
+redo those steps exactly); seeds that share no checkpoint step (`keep_checkpoints=1`) are a
+usage error that says how to resume them one by one.
 """
 
 from __future__ import annotations
