@@ -136,3 +136,17 @@ def test_a_diverging_seed_stops_the_group_and_no_later_checkpoint_is_written(tmp
     for seed in ("s0", "s1"):
         kept = sorted(p.name for p in (tmp / "diverged" / seed / "checkpoints").glob("step_*"))
         assert kept == ["step_000000000100"]
+
+
+def test_a_stopped_group_saves_every_seed_before_it_raises_interrupted(tmp):
+    import threading
+
+    from rcrl_backend.errors import Interrupted
+
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(Interrupted, match="--resume"):
+        api.train(CHEETAH, preset="cpu-small", config=TINY, steps=STEPS, seeds=[0, 1], out=tmp / "stopped",
+                  progress=False, stop=stop)
+    for seed in ("s0", "s1"):
+        assert _counters(tmp / "stopped" / seed)["env_steps"] == 0
