@@ -8,6 +8,10 @@ and of process CPU time. Settings:
     brc            ours, one task, no conditioning            reference      the reference, one task
     brc-mt         ours, 3 tasks, task embeddings             reference-mt   the reference, 3 tasks
     brc-mt-arc     ours, 3 tasks, ARC: B/2 own task + B/2 relabelled with another task's reward
+    brc-loop       ours, one task, critic members applied one by one (`ensemble: loop`)
+    brc-vmap       ours, one task, critic members vmapped (`ensemble: vmap`)
+
+`brc`, `brc-mt` and `brc-mt-arc` use `ensemble: auto`, the device's choice (loop on CPU).
 
     python benchmarks/brc_update_throughput.py --reference-python /work/venv-brc/bin/python \\
         --reference-path /path/to/BiggerRegularizedCategorical \\
@@ -115,6 +119,8 @@ def main():
         "brc": lambda: Ours(compiled, None, plain, False),
         "brc-mt": lambda: Ours(compiled, family, plain, True),
         "brc-mt-arc": lambda: Ours(compiled, family, arc, True),
+        "brc-loop": lambda: Ours(compiled, None, plain.model_copy(update={"ensemble": "loop"}), False),
+        "brc-vmap": lambda: Ours(compiled, None, plain.model_copy(update={"ensemble": "vmap"}), False),
     }
     if args.reference_python:
         settings["reference"] = lambda: Reference(args.reference_python, args.reference_path, args, 1)
@@ -131,7 +137,8 @@ def main():
     rates = ("updates_per_s", "updates_per_cpu_s")
     results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in rates} for name in names}
     ratios = {}
-    for a, b in [("brc", "reference"), ("brc-mt", "reference-mt"), ("brc-mt-arc", "brc-mt")]:
+    for a, b in [("brc", "reference"), ("brc-mt", "reference-mt"), ("brc-mt-arc", "brc-mt"),
+                 ("brc-vmap", "brc-loop")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k] for k in results[a]}
     report = {"device": jax.devices()[0].device_kind, "batch": args.batch,

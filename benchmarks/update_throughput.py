@@ -3,7 +3,9 @@
 Settings are timed in interleaved rounds inside one run (the machine is shared, so load drifts);
 each figure is the median over rounds, and ratios compare settings of the same run. Rates are given
 per second of wall time and per second of process CPU time (the latter is steadier under load).
-FLOPs per update come from XLA's cost analysis of the compiled update.
+FLOPs per update come from XLA's cost analysis of the compiled update. Our settings use the
+device's critic ensemble mode (`ensemble: auto`), except `-loop` (members applied one by one) and
+`-vmap` (members vmapped).
 
     python benchmarks/update_throughput.py                       # ours only
     python benchmarks/update_throughput.py --reference-python /work/refvenv/bin/python \\
@@ -112,6 +114,10 @@ def main():
         "baseline-512": lambda: Ours(backbone, compiled, None, wide, obs_dim, action_dim),
         "rcrl-256+256": lambda: Ours(backbone, compiled, family, split, obs_dim, action_dim),
         "baseline-256-2q": lambda: Ours(backbone, compiled, None, double, obs_dim, action_dim),
+        "baseline-256-2q-loop": lambda: Ours(backbone, compiled, None, double.model_copy(
+            update={"ensemble": "loop"}), obs_dim, action_dim),
+        "baseline-256-2q-vmap": lambda: Ours(backbone, compiled, None, double.model_copy(
+            update={"ensemble": "vmap"}), obs_dim, action_dim),
     }
     if args.reference_python:
         for critics, suffix in [(1, ""), (2, "-2q")]:
@@ -136,7 +142,8 @@ def main():
     ratios = {}
     for a, b in [("rcrl-256", "baseline-256"), ("rcrl-256+256", "baseline-256"),
                  ("rcrl-256+256", "baseline-512"), ("baseline-256", "reference-256"),
-                 ("baseline-256-2q", "reference-256-2q")]:
+                 ("baseline-256-2q", "reference-256-2q"),
+                 ("baseline-256-2q-vmap", "baseline-256-2q-loop")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k]
                                     for k in ("updates_per_s", "updates_per_cpu_s")}

@@ -104,8 +104,20 @@ def test_simbav2_preset_is_the_published_configuration():
     assert (cfg.num_atoms, cfg.v_min, cfg.v_max, cfg.c_shift) == (101, -5.0, 5.0, 3.0)
     assert (cfg.lr_init, cfg.lr_end, cfg.batch_size, cfg.utd, cfg.alpha) == (1e-4, 5e-5, 256, None, 0.5)
     assert preset("simbav2-rcrl-split").update_batch_size == 512
+    assert preset("simbav2-rcrl-split", alpha=1.0).update_batch_size == 256  # a baseline: SimbaV2's 256
     with pytest.raises(ValueError):
         SimbaV2Config(nominal_batch=256)
+
+
+def test_the_gpu_preset_is_the_papers_simbav2_rcrl_table():
+    from rcrl_backend import config
+
+    cfg = config.build("simbav2", "gpu")
+    agent = cfg.agent.resolve(episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=10)
+    assert (agent.nominal_batch, agent.conditioned_batch, agent.alpha, agent.utd) == (256, 256, 0.5, 2)
+    assert (agent.critic_width, agent.critic_blocks, agent.actor_width, agent.actor_blocks) == (512, 2, 128, 1)
+    assert (agent.num_atoms, agent.v_min, agent.v_max, agent.c_shift) == (101, -5.0, 5.0, 3.0)
+    assert cfg.buffer_capacity == 1_000_000 and agent.ensemble == "vmap"
 
 
 def test_init_target_equals_critic_and_kernels_are_unit_norm(finite):
@@ -184,3 +196,23 @@ def test_tanh_gaussian_log_density_matches_the_change_of_variables():
     naive = norm.logpdf(u, mean, jnp.exp(log_std)) - jnp.log(1.0 - action**2)
     np.testing.assert_allclose(log_prob, naive.sum(-1), rtol=1e-4)
     np.testing.assert_array_equal(squash(mean, log_std, None, True)[0], jnp.tanh(mean))
+
+
+def test_a_vmapped_critic_ensemble_trains_like_the_member_by_member_one(compiled):
+    """Both modes read and write the same state (a list of members), so a run resumes in either."""
+    family = compiled.family("prc")
+    loop, vmap = (Agent(compiled, family, episodic=True, ensemble=mode) for mode in ("loop", "vmap"))
+    states = [agent.run(agent.init(seed=5), 3, seed=2)[0] for agent in (loop, vmap)]
+    assert len(states[1].critic["members"]) == 2
+    for a, b in zip(*(jax.tree.leaves((s.actor, s.critic, s.target_critic, s.log_temp)) for s in states)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_the_ensemble_mode_follows_the_device_unless_the_config_names_one():
+    from rcrl_backend import ensemble
+
+    assert ensemble.resolve("auto") == ("loop" if jax.default_backend() == "cpu" else "vmap")
+    assert (ensemble.resolve("vmap"), ensemble.resolve("loop")) == ("vmap", "loop")
+    assert SimbaV2Config().ensemble == "auto" and preset("gpu").ensemble == "vmap"
+    with pytest.raises(ValueError):
+        SimbaV2Config(ensemble="threads")

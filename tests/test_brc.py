@@ -58,7 +58,13 @@ def test_brc_preset_is_the_papers_table():
     assert (cfg.critic_width, cfg.critic_blocks, cfg.actor_width, cfg.actor_blocks) == (4096, 2, 256, 1)
     assert (cfg.nominal_batch, cfg.conditioned_batch, cfg.alpha) == (1024, 1024, 0.5)
     assert (cfg.num_atoms, cfg.v_max, cfg.embed_dim) == (101, 10.0, 32)
-    assert "brc" in agents.names() and list(agents.get("brc").presets) == ["brc", "brc-cpu"]
+    assert "brc" in agents.names() and list(agents.get("brc").presets) == ["brc", "brc-cpu", "gpu"]
+
+
+def test_the_gpu_preset_is_the_papers_table_with_a_vmapped_ensemble():
+    paper, gpu = config.build("brc", "brc"), config.build("brc", "gpu")
+    assert gpu.agent == paper.agent.model_copy(update={"ensemble": "vmap"})
+    assert gpu.model_copy(update={"agent": paper.agent}) == paper
 
 
 def test_a_baseline_brc_batch_is_its_nominal_part():
@@ -136,3 +142,18 @@ def test_brc_trains_evaluates_checkpoints_and_resumes(tmp_path):
     run.resume(300, progress=False)
     assert run.state["env_steps"] == 300 and run.state["updates"] == 2 * 201
     assert [r["step"] for r in run.metrics("eval")] == [150, 300]
+
+
+def test_a_vmapped_brc_ensemble_trains_like_the_member_by_member_one(compiled, collected):
+    fam = compiled.family("tasks")
+    states = []
+    for mode in ("loop", "vmap"):
+        cfg = tiny(ensemble=mode)
+        state = brc.init_agent(jax.random.key(4), 24, 6, rcrl.conditioning(fam, cfg), cfg)
+        update = brc.make_update(compiled, fam, cfg)
+        for i in range(3):
+            state, _ = update(state, batch_of(collected, cfg.update_batch_size), jnp.full((len(fam.members),), 3.0),
+                              jax.random.key(i))
+        states.append(state)
+    for a, b in zip(*(jax.tree.leaves((s.actor, s.critic, s.target_critic, s.log_temp)) for s in states)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)

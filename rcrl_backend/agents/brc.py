@@ -28,9 +28,10 @@ import optax
 from pydantic import Field
 
 from rcrl_backend import distributional as dist
-from rcrl_backend import rcrl, tasks
+from rcrl_backend import ensemble, rcrl, tasks
 from rcrl_backend.policy import inputs, squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
+from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
@@ -47,6 +48,8 @@ class BRCConfig(AgentConfig):
     critic_width: int = 4096
     critic_blocks: int = 2
     num_critics: int = Field(2, ge=1)
+    ensemble: EnsembleMode = Field("auto", description="critic members vmapped or one by one; "
+                                    "auto: one by one on CPU, vmapped on GPU")
     num_atoms: int = 101
     v_max: float = 10.0
     log_std_min: float = -10.0
@@ -81,6 +84,8 @@ PRESETS: dict[str, dict] = {  # `brc`: the paper's; `brc-cpu`: a few thousand en
                                   "nominal_batch": 64, "conditioned_batch": 64, "warmup_steps": 1000},
                 "eval_every": 5_000, "eval_episodes": 2, "log_every": 1_000, "checkpoint_every": 5_000,
                 "buffer_capacity": 100_000},
+    # `gpu`: the paper's table, the critic ensemble vmapped whatever the device
+    "gpu": {**_RUN, "agent": {"nominal_batch": 1024, "conditioned_batch": 1024, "ensemble": "vmap"}},
 }
 
 
@@ -158,11 +163,8 @@ def _policy(cfg, action_dim, actor_params, obs, feat, key, deterministic=False):
 
 
 def _critic_probs(cfg, params, obs, action, feat):
-    """Each member's log-probabilities (E, B, atoms); members applied one by one (faster on CPU
-    than a vmapped ensemble)."""
-    x = inputs(obs, action, feat)
-    net = _critic_net(cfg)
-    return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
+    """Each member's log-probabilities (E, B, atoms), vmapped or one by one (`cfg.ensemble`)."""
+    return ensemble.apply(_critic_net(cfg), params["members"], inputs(obs, action, feat), cfg.ensemble)
 
 
 def act(state: BRCState, obs, cond, key, deterministic: bool = False):

@@ -23,9 +23,10 @@ import optax
 from pydantic import Field
 
 from rcrl_backend import distributional as dist
-from rcrl_backend import rcrl
+from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import inputs, squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
+from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.networks import Actor, Critic, project_to_sphere
 
 
@@ -58,6 +59,8 @@ class SimbaV2Config(AgentConfig):
     temp_init: float = 0.01
     target_entropy_coef: float = -0.5
     num_critics: Literal[1, 2] | None = Field(None, description="2 = clipped double-Q (resolve)")
+    ensemble: EnsembleMode = Field("auto", description="critic members vmapped or one by one; "
+                                    "auto: one by one on CPU, vmapped on GPU")
     discount: float | None = Field(None, description="None = heuristic (resolve)")
     utd: int | None = Field(None, ge=1, description="updates per agent step; None = the action "
                             "repeat, as SimbaV2 does (2 on dmc, 1 on gym) (resolve)")
@@ -65,6 +68,14 @@ class SimbaV2Config(AgentConfig):
     @property
     def resolved(self) -> bool:
         return None not in (self.lr_decay_steps, self.num_critics, self.discount, self.utd)
+
+    @property
+    def update_batch_size(self) -> int:
+        """Without relabelling (alpha forced to 1) a split batch is its nominal part alone: the
+        baseline of a 256 + 256 run is SimbaV2's batch of 256."""
+        if self.split_batch and self.alpha == 1.0:
+            return self.nominal_batch
+        return super().update_batch_size
 
     def resolve(self, *, episodic: bool, action_repeat: int, max_episode_steps: int,
                 agent_steps: int) -> "SimbaV2Config":
@@ -89,12 +100,16 @@ AGENT_PRESETS: dict[str, dict] = {
     "simbav2": {},
     "cpu-small": {"critic_width": 256, "critic_blocks": 1, "batch_size": 128, "warmup_steps": 1000},
     "simbav2-rcrl-split": {"nominal_batch": 256, "conditioned_batch": 256},
+    # the paper's SimbaV2+RCRL table (a 256 nominal + 256 conditioned batch) with the critic
+    # ensemble vmapped whatever the device, so a run does the same arithmetic on any GPU
+    "gpu": {"nominal_batch": 256, "conditioned_batch": 256, "ensemble": "vmap"},
 }
 PRESETS: dict[str, dict] = {  # whole-run presets: `simbav2` the paper's, `cpu-small` minutes on 2 cores
     "simbav2": {"agent": AGENT_PRESETS["simbav2"]},
     "cpu-small": {"agent": AGENT_PRESETS["cpu-small"], "eval_every": 10_000, "log_every": 1_000,
                   "checkpoint_every": 10_000, "buffer_capacity": 200_000},
     "simbav2-rcrl-split": {"agent": AGENT_PRESETS["simbav2-rcrl-split"]},
+    "gpu": {"agent": AGENT_PRESETS["gpu"]},
 }
 
 
@@ -173,11 +188,9 @@ def _policy(state, actor_params, obs, cond_feat, key):
 
 
 def _critic_log_probs(cfg, params, obs, action, cond_feat):
-    """Categorical log-probabilities of every member, (E, B, num_atoms). Members are applied one by
-    one: on CPU, XLA runs a vmapped (batched) matmul and its gradient about 2x slower."""
-    x = inputs(obs, action, cond_feat)
-    net = _critic_net(cfg)
-    return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
+    """Categorical log-probabilities of every member, (E, B, num_atoms), vmapped or one by one
+    (`cfg.ensemble`)."""
+    return ensemble.apply(_critic_net(cfg), params["members"], inputs(obs, action, cond_feat), cfg.ensemble)
 
 
 def act(state: AgentState, obs, cond, key, deterministic: bool = False):
