@@ -6,7 +6,9 @@ the real loop (act, env steps with signal extraction, stored values, per-member 
 replay, `utd` updates), alternating between the two variants in `--rounds` chunks so that load from
 other processes hits both alike. Reports env steps/s, each part's share of the time, and RCRL's
 end-to-end time relative to the baseline's: the median over rounds of the per-round ratio, in wall
-time and in process CPU time (steadier when other processes share the cores).
+time and in process CPU time (steadier when other processes share the cores). Then times what the
+host does for one update batch before the jitted update (replay sample, observation
+normalization, transfer to the device) against the time of an update.
 
     python benchmarks/train_throughput.py --spec specs/dmc/cheetah_run.rew --family prc --preset cpu-small
 """
@@ -19,6 +21,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 
 def make_trainer(compiled, family: str | None, agent: str, preset: str | None, seed: int, tmp: Path):
@@ -72,6 +76,22 @@ def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
     return wall, cpu
 
 
+def host_batch_cost(trainer, batch_size: int, n: int = 200) -> float:
+    """Mean seconds per update of what the host does before the jitted update runs: sampling the
+    replay, normalizing the observations, and the transfer of the batch onto the device (the loop's
+    own `train_updates` steps, with a generator of its own so the trainer's stream is untouched)."""
+    import jax
+
+    rng = np.random.default_rng(0)
+    t = time.perf_counter()
+    for _ in range(n):
+        batch = trainer.replay.sample(rng, batch_size)
+        batch["obs"] = trainer.obs_norm(batch["obs"])
+        batch["next_obs"] = trainer.obs_norm(batch["next_obs"])
+        jax.block_until_ready(jax.device_put(batch))
+    return (time.perf_counter() - t) / n
+
+
 def summarize(totals: dict, members: int, family) -> dict:
     wall = totals["wall"]
     shares = {k: v / wall for k, v in totals.items() if k not in ("wall", "env_steps", "updates")}
@@ -90,6 +110,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="alternations between the variants")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    ap.add_argument("--host-batch", type=int, nargs="*", default=[],
+                    help="also time the host's batch preparation at these batch sizes (e.g. the paper's)")
     args = ap.parse_args()
 
     import jax
@@ -109,6 +131,9 @@ def main() -> None:
         for _, writer in runs:
             writer.close()
     results = [summarize(tot, len(tr.setup.members), fam) for (tr, _), tot, fam in zip(runs, totals, families)]
+    trainer = runs[1][0]
+    sizes = dict.fromkeys((trainer.cfg.agent.update_batch_size, *args.host_batch))
+    host = {size: host_batch_cost(trainer, size) for size in sizes}
     base, rcrl = results
     print(f"{args.spec}, preset {args.preset}, {args.window} timed agent steps, jax {jax.__version__}, "
           f"{jax.devices()[0].platform}")
@@ -118,6 +143,10 @@ def main() -> None:
     print(f"| updates/s | {base['updates_per_s']:.1f} | {rcrl['updates_per_s']:.1f} |")
     for part in base["shares"]:
         print(f"| share: {part} | {base['shares'][part]:.1%} | {rcrl['shares'][part]:.1%} |")
+    per_update = totals[1]["updates (sample + jitted update)"] / totals[1]["updates"]
+    print(f"| host batch (sample + normalize + transfer), ms per update | " + ", ".join(
+        f"{t * 1e3:.3f} at batch {size}" for size, t in host.items())
+          + f" | of the RCRL update's {per_update * 1e3:.2f} ms: {host[trainer.cfg.agent.update_batch_size] / per_update:.1%} |")
     ratios = {kind: statistics.median(r[i] / b[i] for b, r in rounds) for i, kind in enumerate(("wall", "cpu"))}
     print(f"\nRCRL / baseline time, median over {args.rounds} rounds of {chunk} agent steps: "
           f"{ratios['wall']:.3f} wall, {ratios['cpu']:.3f} CPU (per round, wall: "
@@ -126,7 +155,8 @@ def main() -> None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
                                          "results": results, "rcrl_over_baseline": ratios,
-                                         "rounds": rounds}, indent=2))
+                                         "rounds": rounds, "host_batch_s": host,
+                                         "update_s": per_update}, indent=2))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import math
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rcrl_backend.policy import bounded_log_std
 
@@ -30,15 +31,35 @@ class BroNetBlock(nn.Module):
         return x + nn.LayerNorm()(_dense(self.width)(h))
 
 
+class InputDense(nn.Module):
+    """`nn.Dense` over the concatenation of the input parts, without building it: one kernel (the
+    same parameters and initialization as `nn.Dense`'s) applied part by part, so that autodiff
+    computes an input gradient only for the parts that need one (none in the critic's loss, the
+    action's alone in the actor's) instead of for the whole concatenation."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, *parts):
+        parts = [p for p in parts if p is not None]
+        widths = [p.shape[-1] for p in parts]
+        kernel = self.param("kernel", nn.initializers.orthogonal(math.sqrt(2.0)), (sum(widths), self.features))
+        out = self.param("bias", nn.initializers.zeros, (self.features,))
+        for part, start, width in zip(parts, np.cumsum([0] + widths), widths):
+            out = out + part @ kernel[start:start + width]
+        return out
+
+
 class BroNet(nn.Module):
-    """Input layer and `blocks` residual blocks, all `width` wide."""
+    """Input layer and `blocks` residual blocks, all `width` wide; the input comes in parts
+    (observation, action, conditioning; None where absent)."""
 
     width: int
     blocks: int
 
     @nn.compact
-    def __call__(self, x):
-        x = nn.relu(nn.LayerNorm()(_dense(self.width)(x)))
+    def __call__(self, *parts):
+        x = nn.relu(nn.LayerNorm()(InputDense(self.width, name="Dense_0")(*parts)))
         for _ in range(self.blocks):
             x = BroNetBlock(self.width)(x)
         return x
@@ -54,8 +75,8 @@ class Actor(nn.Module):
     log_std_max: float = 2.0
 
     @nn.compact
-    def __call__(self, x):
-        z = BroNet(self.width, self.blocks)(x)
+    def __call__(self, *parts):
+        z = BroNet(self.width, self.blocks)(*parts)
         mean = _dense(self.action_dim)(z)
         raw = _dense(self.action_dim, gain=1.0)(z)
         return mean, bounded_log_std(raw, self.log_std_min, self.log_std_max)
@@ -69,8 +90,8 @@ class Critic(nn.Module):
     num_atoms: int
 
     @nn.compact
-    def __call__(self, x):
-        return jax.nn.log_softmax(_dense(self.num_atoms)(BroNet(self.width, self.blocks)(x)), axis=-1)
+    def __call__(self, *parts):
+        return jax.nn.log_softmax(_dense(self.num_atoms)(BroNet(self.width, self.blocks)(*parts)), axis=-1)
 
 
 def task_embedding(table: jax.Array, rows) -> jax.Array:

@@ -24,9 +24,9 @@ def resolve(mode: Mode) -> Literal["vmap", "loop"]:
     return "loop" if jax.default_backend() == "cpu" else "vmap"
 
 
-def apply(net, members: list, x: jax.Array, mode: Mode) -> jax.Array:
-    """Every member's output on the same input, stacked: (E, ...)."""
+def apply(net, members: list, *inputs, mode: Mode) -> jax.Array:
+    """Every member's output on the same inputs, stacked: (E, ...)."""
     if resolve(mode) == "loop":
-        return jnp.stack([net.apply({"params": p}, x) for p in members])
+        return jnp.stack([net.apply({"params": p}, *inputs) for p in members])
     stacked = jax.tree.map(lambda *leaves: jnp.stack(leaves), *members)
-    return jax.vmap(lambda p: net.apply({"params": p}, x))(stacked)
+    return jax.vmap(lambda p: net.apply({"params": p}, *inputs))(stacked)

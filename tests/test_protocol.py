@@ -46,3 +46,26 @@ def test_a_backbone_name_is_registered_once():
     with pytest.raises(ValueError, match="twice"):
         agents.register("simbav2")(type("Again", (), {}))
     assert agents.names().count("simbav2") == 1
+
+
+def test_every_backbone_has_a_gpu_preset_and_a_saved_ensemble_mode_loads_again():
+    for name in agents.names():
+        if "gpu" in agents.get(name).presets:
+            cfg = build(name, "gpu")
+            assert cfg.agent.ensemble == "vmap"
+            assert TrainConfig.model_validate_json(cfg.model_dump_json()) == cfg
+    assert {"simbav2", "brc"} <= {n for n in agents.names() if "gpu" in agents.get(n).presets}
+
+
+def test_the_gpu_check_script_parses_and_stops_at_once_without_a_gpu(tmp_path):
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "gpu_check.sh"
+    assert subprocess.run(["bash", "-n", str(script)]).returncode == 0
+    if shutil.which("nvidia-smi"):
+        pytest.skip("a GPU driver is installed here: the script would go on to install and benchmark")
+    done = subprocess.run(["bash", str(script), str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 1 and "no GPU visible" in done.stderr
+    assert not (tmp_path / "out" / "venv").exists()

@@ -29,7 +29,7 @@ from pydantic import Field
 
 from rcrl_backend import distributional as dist
 from rcrl_backend import ensemble, rcrl, tasks
-from rcrl_backend.policy import inputs, squash
+from rcrl_backend.policy import squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.bronet import Actor, Critic, task_embedding
@@ -158,13 +158,14 @@ def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
 
 
 def _policy(cfg, action_dim, actor_params, obs, feat, key, deterministic=False):
-    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, inputs(obs, feat))
+    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, obs, feat)
     return squash(mean, log_std, key, deterministic)
 
 
 def _critic_probs(cfg, params, obs, action, feat):
-    """Each member's log-probabilities (E, B, atoms), vmapped or one by one (`cfg.ensemble`)."""
-    return ensemble.apply(_critic_net(cfg), params["members"], inputs(obs, action, feat), cfg.ensemble)
+    """Each member's log-probabilities (E, B, atoms), vmapped or one by one (`cfg.ensemble`); the
+    input parts stay apart (`bronet.InputDense`)."""
+    return ensemble.apply(_critic_net(cfg), params["members"], obs, action, feat, mode=cfg.ensemble)
 
 
 def act(state: BRCState, obs, cond, key, deterministic: bool = False):

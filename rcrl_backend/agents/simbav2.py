@@ -190,7 +190,8 @@ def _policy(state, actor_params, obs, cond_feat, key):
 def _critic_log_probs(cfg, params, obs, action, cond_feat):
     """Categorical log-probabilities of every member, (E, B, num_atoms), vmapped or one by one
     (`cfg.ensemble`)."""
-    return ensemble.apply(_critic_net(cfg), params["members"], inputs(obs, action, cond_feat), cfg.ensemble)
+    return ensemble.apply(_critic_net(cfg), params["members"], inputs(obs, action, cond_feat),
+                          mode=cfg.ensemble)
 
 
 def act(state: AgentState, obs, cond, key, deterministic: bool = False):
