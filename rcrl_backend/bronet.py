@@ -7,6 +7,7 @@ two Dense heads, the mean and a log-std squashed into [log_std_min, log_std_max]
 """
 
 import math
+from typing import NamedTuple
 
 import flax.linen as nn
 import jax
@@ -31,22 +32,37 @@ class BroNetBlock(nn.Module):
         return x + nn.LayerNorm()(_dense(self.width)(h))
 
 
+class TableRows(NamedTuple):
+    """Rows `index` (...,) of `table` (M, d), not gathered yet (see `InputDense`)."""
+
+    table: jax.Array
+    index: jax.Array
+
+
 class InputDense(nn.Module):
     """`nn.Dense` over the concatenation of the input parts, without building it: one kernel (the
     same parameters and initialization as `nn.Dense`'s) applied part by part, so that autodiff
     computes an input gradient only for the parts that need one (none in the critic's loss, the
-    action's alone in the actor's) instead of for the whole concatenation."""
+    action's alone in the actor's) instead of for the whole concatenation. A `TableRows` part with
+    fewer table rows than the batch has transitions (a few tasks) is mapped row by row of the table
+    and then gathered, instead of once per transition."""
 
     features: int
 
     @nn.compact
     def __call__(self, *parts):
         parts = [p for p in parts if p is not None]
-        widths = [p.shape[-1] for p in parts]
+        widths = [(p.table if isinstance(p, TableRows) else p).shape[-1] for p in parts]
         kernel = self.param("kernel", nn.initializers.orthogonal(math.sqrt(2.0)), (sum(widths), self.features))
         out = self.param("bias", nn.initializers.zeros, (self.features,))
         for part, start, width in zip(parts, np.cumsum([0] + widths), widths):
-            out = out + part @ kernel[start:start + width]
+            block = kernel[start:start + width]
+            if not isinstance(part, TableRows):
+                out = out + part @ block
+            elif part.table.shape[0] < part.index.size:
+                out = out + (part.table @ block)[part.index]
+            else:
+                out = out + part.table[part.index] @ block
         return out
 
 
@@ -94,7 +110,7 @@ class Critic(nn.Module):
         return jax.nn.log_softmax(_dense(self.num_atoms)(BroNet(self.width, self.blocks)(*parts)), axis=-1)
 
 
-def task_embedding(table: jax.Array, rows) -> jax.Array:
-    """BRC's task embedding: a learned table row scaled to unit norm."""
-    emb = table[rows]
-    return emb / jnp.maximum(jnp.linalg.norm(emb, axis=-1, keepdims=True), EPS)
+def task_embedding(table: jax.Array, rows) -> TableRows:
+    """BRC's task embedding: learned table rows scaled to unit norm (gathered by the input layer)."""
+    unit = table / jnp.maximum(jnp.linalg.norm(table, axis=-1, keepdims=True), EPS)
+    return TableRows(unit, jnp.asarray(rows, jnp.int32))
