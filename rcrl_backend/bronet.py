@@ -43,9 +43,9 @@ class InputDense(nn.Module):
     """`nn.Dense` over the concatenation of the input parts, without building it: one kernel (the
     same parameters and initialization as `nn.Dense`'s) applied part by part, so that autodiff
     computes an input gradient only for the parts that need one (none in the critic's loss, the
-    action's alone in the actor's) instead of for the whole concatenation. A `TableRows` part with
-    fewer table rows than the batch has transitions (a few tasks) is mapped row by row of the table
-    and then gathered, instead of once per transition."""
+    action's alone in the actor's) instead of for the whole concatenation. A `TableRows` part (a
+    small table: a few tasks) is mapped once per table row and then gathered, instead of once per
+    transition."""
 
     features: int
 
@@ -57,12 +57,10 @@ class InputDense(nn.Module):
         out = self.param("bias", nn.initializers.zeros, (self.features,))
         for part, start, width in zip(parts, np.cumsum([0] + widths), widths):
             block = kernel[start:start + width]
-            if not isinstance(part, TableRows):
-                out = out + part @ block
-            elif part.table.shape[0] < part.index.size:
+            if isinstance(part, TableRows):
                 out = out + (part.table @ block)[part.index]
             else:
-                out = out + part.table[part.index] @ block
+                out = out + part @ block
         return out
 
 
@@ -110,7 +108,12 @@ class Critic(nn.Module):
         return jax.nn.log_softmax(_dense(self.num_atoms)(BroNet(self.width, self.blocks)(*parts)), axis=-1)
 
 
-def task_embedding(table: jax.Array, rows) -> TableRows:
-    """BRC's task embedding: learned table rows scaled to unit norm (gathered by the input layer)."""
-    unit = table / jnp.maximum(jnp.linalg.norm(table, axis=-1, keepdims=True), EPS)
-    return TableRows(unit, jnp.asarray(rows, jnp.int32))
+def task_embedding(table: jax.Array, rows) -> TableRows | jax.Array:
+    """BRC's task embedding: learned table rows scaled to unit norm. A table with fewer rows than
+    there are transitions comes whole (`TableRows`, gathered by the input layer after its map);
+    otherwise the rows are gathered first and only they are normalized."""
+    rows = jnp.asarray(rows, jnp.int32)
+    unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), EPS)  # noqa: E731
+    if table.shape[0] < rows.size:
+        return TableRows(unit(table), rows)
+    return unit(table[rows])

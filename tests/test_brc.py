@@ -162,13 +162,16 @@ def test_a_vmapped_brc_ensemble_trains_like_the_member_by_member_one(compiled, c
 def test_the_input_layer_gives_the_dense_layer_of_the_concatenated_input():
     """Part by part, and a small embedding table mapped once per row, are the same arithmetic as
     BroNet's Dense layer on concat(obs, action, embedding rows)."""
-    from rcrl_backend.bronet import TableRows
+    from rcrl_backend.bronet import TableRows, task_embedding
 
     keys = jax.random.split(jax.random.key(0), 4)
     obs, action = jax.random.normal(keys[0], (6, 5)), jax.random.normal(keys[1], (6, 2))
     table, rows = jax.random.normal(keys[2], (3, 4)), jnp.asarray([0, 2, 1, 2, 2, 0])
     params = Critic(8, 1, 11).init(keys[3], obs, action, table[rows])["params"]
     whole = Critic(8, 1, 11).apply({"params": params}, jnp.concatenate([obs, action, table[rows]], -1))
-    for feat in (table[rows], TableRows(table, rows), TableRows(jnp.tile(table, (3, 1)), rows)):
+    for feat in (table[rows], TableRows(table, rows)):
         np.testing.assert_allclose(Critic(8, 1, 11).apply({"params": params}, obs, action, feat), whole,
                                    rtol=1e-5, atol=1e-6)
+    small, large = task_embedding(table, rows), task_embedding(jnp.tile(table, (3, 1)), rows)
+    assert isinstance(small, TableRows) and not isinstance(large, TableRows)  # 3 rows < 6, 9 rows >= 6
+    np.testing.assert_allclose(small.table[small.index], large, rtol=1e-6)
