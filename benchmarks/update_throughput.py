@@ -102,8 +102,9 @@ def main():
     family = compiled.family(args.family)
     obs_dim, action_dim = 17, 6  # dmc cheetah-run
     backbone = agents.get(args.agent)
-    preset = backbone.presets[args.preset].get("agent", {})
-    base = backbone.config(**{**preset, "batch_size": 256}).resolve(  # the names below say the batch
+    layout = ("batch_size", "nominal_batch", "conditioned_batch")  # the setting names give the batch
+    preset = {k: v for k, v in backbone.presets[args.preset].get("agent", {}).items() if k not in layout}
+    base = backbone.config(**{**preset, "batch_size": 256}).resolve(
         episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=500_000)
     split = base.model_copy(update={"nominal_batch": 256, "conditioned_batch": 256})
     wide = base.model_copy(update={"batch_size": 512})
