@@ -149,8 +149,8 @@ def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning, cfg:
 
 
 def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
-    """The conditioning input: unit-norm embedding rows (`bronet.TableRows`), a standardized
-    vector, or nothing."""
+    """The conditioning input: unit-norm embedding rows (`bronet.task_embedding`: gathered, or a
+    small table whole), a standardized vector, or nothing."""
     if conditioning.kind == "embedding":
         return task_embedding(table, jnp.broadcast_to(jnp.asarray(value, jnp.int32), batch_shape))
     return rcrl.features(conditioning, table, value, batch_shape)
