@@ -101,7 +101,7 @@ AGENT_PRESETS: dict[str, dict] = {
     "cpu-small": {"critic_width": 256, "critic_blocks": 1, "batch_size": 128, "warmup_steps": 1000},
     "simbav2-rcrl-split": {"nominal_batch": 256, "conditioned_batch": 256},
     # the paper's SimbaV2+RCRL table (a 256 nominal + 256 conditioned batch) with the critic
-    # ensemble vmapped whatever the device, so a run does the same arithmetic on any GPU
+    # ensemble vmapped whatever the device
     "gpu": {"nominal_batch": 256, "conditioned_batch": 256, "ensemble": "vmap"},
 }
 PRESETS: dict[str, dict] = {  # whole-run presets: `simbav2` the paper's, `cpu-small` minutes on 2 cores
