@@ -3,7 +3,9 @@
 Settings are timed in interleaved rounds inside one run (the machine is shared, so load drifts);
 each figure is the median over rounds, and ratios compare settings of the same run. Rates are given
 per second of wall time and per second of process CPU time (the latter is steadier under load).
-FLOPs per update come from XLA's cost analysis of the compiled update.
+FLOPs per update come from XLA's cost analysis of the compiled update. Our settings use the
+device's critic ensemble mode (`ensemble: auto`), except `-loop` (members applied one by one) and
+`-vmap` (members vmapped).
 
     python benchmarks/update_throughput.py                       # ours only
     python benchmarks/update_throughput.py --reference-python /work/refvenv/bin/python \\
@@ -100,8 +102,9 @@ def main():
     family = compiled.family(args.family)
     obs_dim, action_dim = 17, 6  # dmc cheetah-run
     backbone = agents.get(args.agent)
-    preset = backbone.presets[args.preset].get("agent", {})
-    base = backbone.config(**{**preset, "batch_size": 256}).resolve(  # the names below say the batch
+    layout = ("batch_size", "nominal_batch", "conditioned_batch")  # the setting names give the batch
+    preset = {k: v for k, v in backbone.presets[args.preset].get("agent", {}).items() if k not in layout}
+    base = backbone.config(**{**preset, "batch_size": 256}).resolve(
         episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=500_000)
     split = base.model_copy(update={"nominal_batch": 256, "conditioned_batch": 256})
     wide = base.model_copy(update={"batch_size": 512})
@@ -112,6 +115,10 @@ def main():
         "baseline-512": lambda: Ours(backbone, compiled, None, wide, obs_dim, action_dim),
         "rcrl-256+256": lambda: Ours(backbone, compiled, family, split, obs_dim, action_dim),
         "baseline-256-2q": lambda: Ours(backbone, compiled, None, double, obs_dim, action_dim),
+        "baseline-256-2q-loop": lambda: Ours(backbone, compiled, None, double.model_copy(
+            update={"ensemble": "loop"}), obs_dim, action_dim),
+        "baseline-256-2q-vmap": lambda: Ours(backbone, compiled, None, double.model_copy(
+            update={"ensemble": "vmap"}), obs_dim, action_dim),
     }
     if args.reference_python:
         for critics, suffix in [(1, ""), (2, "-2q")]:
@@ -136,7 +143,8 @@ def main():
     ratios = {}
     for a, b in [("rcrl-256", "baseline-256"), ("rcrl-256+256", "baseline-256"),
                  ("rcrl-256+256", "baseline-512"), ("baseline-256", "reference-256"),
-                 ("baseline-256-2q", "reference-256-2q")]:
+                 ("baseline-256-2q", "reference-256-2q"),
+                 ("baseline-256-2q-vmap", "baseline-256-2q-loop")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k]
                                     for k in ("updates_per_s", "updates_per_cpu_s")}

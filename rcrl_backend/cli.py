@@ -109,7 +109,7 @@ def register(app: typer.Typer, run, existing) -> None:
         steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Total env steps."),
         seed: Optional[int] = typer.Option(None, "--seed"),
         seeds: Optional[str] = typer.Option(None, "--seeds", help="Train one run per seed in this process (e.g. 0,1,2,3 or 0-3), in OUT/s<seed> (default runs/<spec>-<family>/s<seed>); with --resume, continue them all."),
-        preset: Optional[str] = typer.Option(None, "--preset", help="A preset of the agent (simbav2: simbav2 | cpu-small | simbav2-rcrl-split; brc: brc | brc-cpu; drqv2: drqv2 | drqv2-cpu); default its first."),
+        preset: Optional[str] = typer.Option(None, "--preset", help="A preset of the agent (simbav2: simbav2 | cpu-small | simbav2-rcrl-split | gpu; brc: brc | brc-cpu | gpu; drqv2: drqv2 | drqv2-cpu); default its first."),
         config: Optional[Path] = typer.Option(None, "--config", help="JSON/YAML file of config overrides."),
         out: Optional[Path] = typer.Option(None, "--out", help="Run directory (default runs/<spec>-<family>-s<seed>); with --seeds, the directory of the runs s<seed>/ (default runs/<spec>-<family>)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out (default runs/<spec>-<family>-s<seed>) from its last checkpoint."),

@@ -28,9 +28,10 @@ import optax
 from pydantic import Field
 
 from rcrl_backend import distributional as dist
-from rcrl_backend import rcrl, tasks
-from rcrl_backend.policy import inputs, squash
+from rcrl_backend import ensemble, rcrl, tasks
+from rcrl_backend.policy import squash
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
+from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
@@ -41,12 +42,15 @@ class BRCConfig(AgentConfig):
     """BRC's hyperparameters; frozen so it can be a static argument of jitted functions."""
 
     name: Literal["brc"] = "brc"
+    nstep: Literal[1] = Field(1, description="1-step TD targets (its update reads one agent step)")
     batch_size: int = 1024
     actor_width: int = 256
     actor_blocks: int = 1
     critic_width: int = 4096
     critic_blocks: int = 2
     num_critics: int = Field(2, ge=1)
+    ensemble: EnsembleMode = Field("auto", description="critic members vmapped or one by one; "
+                                    "auto: one by one on CPU, vmapped on GPU")
     num_atoms: int = 101
     v_max: float = 10.0
     log_std_min: float = -10.0
@@ -81,6 +85,8 @@ PRESETS: dict[str, dict] = {  # `brc`: the paper's; `brc-cpu`: a few thousand en
                                   "nominal_batch": 64, "conditioned_batch": 64, "warmup_steps": 1000},
                 "eval_every": 5_000, "eval_episodes": 2, "log_every": 1_000, "checkpoint_every": 5_000,
                 "buffer_capacity": 100_000},
+    # `gpu`: the paper's table, the critic ensemble vmapped whatever the device
+    "gpu": {**_RUN, "agent": {"nominal_batch": 1024, "conditioned_batch": 1024, "ensemble": "vmap"}},
 }
 
 
@@ -144,7 +150,8 @@ def init_agent(key, obs_dim: int, action_dim: int, cond: rcrl.Conditioning, cfg:
 
 
 def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
-    """The conditioning input: a unit-norm embedding row, a standardized vector, or nothing."""
+    """The conditioning input: unit-norm embedding rows (`bronet.task_embedding`: gathered, or a
+    small table whole), a standardized vector, or nothing."""
     if conditioning.kind == "embedding":
         return task_embedding(table, jnp.broadcast_to(jnp.asarray(value, jnp.int32), batch_shape))
     return rcrl.features(conditioning, table, value, batch_shape)
@@ -153,16 +160,14 @@ def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
 
 
 def _policy(cfg, action_dim, actor_params, obs, feat, key, deterministic=False):
-    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, inputs(obs, feat))
+    mean, log_std = _actor_net(cfg, action_dim).apply({"params": actor_params}, obs, feat)
     return squash(mean, log_std, key, deterministic)
 
 
 def _critic_probs(cfg, params, obs, action, feat):
-    """Each member's log-probabilities (E, B, atoms); members applied one by one (faster on CPU
-    than a vmapped ensemble)."""
-    x = inputs(obs, action, feat)
-    net = _critic_net(cfg)
-    return jnp.stack([net.apply({"params": p}, x) for p in params["members"]])
+    """Each member's log-probabilities (E, B, atoms), vmapped or one by one (`cfg.ensemble`); the
+    input parts stay apart (`bronet.InputDense`)."""
+    return ensemble.apply(_critic_net(cfg), params["members"], obs, action, feat, mode=cfg.ensemble)
 
 
 def act(state: BRCState, obs, cond, key, deterministic: bool = False):
