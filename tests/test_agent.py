@@ -117,7 +117,9 @@ def test_the_gpu_preset_is_the_papers_simbav2_rcrl_table():
     assert (agent.nominal_batch, agent.conditioned_batch, agent.alpha, agent.utd) == (256, 256, 0.5, 2)
     assert (agent.critic_width, agent.critic_blocks, agent.actor_width, agent.actor_blocks) == (512, 2, 128, 1)
     assert (agent.num_atoms, agent.v_min, agent.v_max, agent.c_shift) == (101, -5.0, 5.0, 3.0)
-    assert cfg.buffer_capacity == 1_000_000 and agent.ensemble == "vmap"
+    from rcrl_backend.run import STATE_CAPACITY
+
+    assert (cfg.buffer_capacity or STATE_CAPACITY) == 1_000_000 and agent.ensemble == "vmap"
 
 
 def test_init_target_equals_critic_and_kernels_are_unit_norm(finite):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import rewardlang
-from rcrl_backend import agents, config, pixels
+from rcrl_backend import config, pixels
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 from rcrl_backend.frames import FrameReplay
@@ -122,15 +122,13 @@ def test_a_restored_pixel_env_renders_the_frames_of_an_uninterrupted_one(gl, car
         np.testing.assert_array_equal(x.obs, y.obs)
 
 
-def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpole, tmp_path, monkeypatch):
+def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpole, tmp_path):
     """A trainer on pixels (random actions of the warm-up, 3-step replay) saves, a fresh one
     restores, and both go on identically: the same observations, replay frames and counters."""
-    # SimbaV2 reads state vectors; the warm-up's random actions never call it, which is all this needs
-    monkeypatch.setattr(type(agents.get("simbav2")), "observations", ("state", "pixels"), raising=False)
-    cfg = config.build("simbav2", "cpu-small", {
+    cfg = config.build("drqv2", "drqv2-cpu", {
         "obs": "pixels", "pixels_size": 16, "num_envs": 2, "max_episode_steps": 20, "buffer_capacity": 40,
         "eval_episodes": 1,
-        "steps": 10_000, "agent": {"warmup_steps": 10**6, "critic_width": 32, "actor_width": 16, "nstep": 3}})
+        "steps": 10_000, "agent": {"warmup_steps": 10**6, "hidden_dim": 16, "feature_dim": 8, "nstep": 3}})
     setup = make_setup(cartpole, cfg)
     assert setup.cfg.normalize_obs is False and setup.spaces.obs_shape == (16, 16, 9)
     run = RunDir(tmp_path / "run")
