@@ -188,12 +188,16 @@ class Trainer:
         self.replay.add(self.obs, action, step.next_obs, step.terminated, step.stored, step.n_valid,
                         step.truncated)
         t3 = time.perf_counter()
-        rewards = np.asarray(self.member_rewards(step.stored, row_mask(step.n_valid, self.setup.repeat)),
-                             np.float64)
+        mask, done = row_mask(step.n_valid, self.setup.repeat), step.terminated | step.truncated
+        if getattr(self.reward_norm, "per_episode", False):  # statistics that change at episode ends only
+            rewards = self.reward_norm.observe(step.stored, mask, done, truncated=step.truncated)
+        else:
+            rewards = np.asarray(self.member_rewards(step.stored, mask), np.float64)
         if not np.isfinite(rewards).all():
             member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
             raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
-        self.reward_norm.update(rewards, step.terminated | step.truncated, truncated=step.truncated)
+        if not getattr(self.reward_norm, "per_episode", False):
+            self.reward_norm.update(rewards, done, truncated=step.truncated)
         t4 = time.perf_counter()
         self.obs = step.obs
         self.agent_steps += 1

@@ -114,35 +114,58 @@ class RewardNormalizer:
 class ReturnRangeNormalizer:
     """BRC's reward statistics, one per member: the largest |discounted return| seen at any step
     of a finished episode (a truncated one bootstraps with its mean reward times 1 / (1 - gamma)).
-
     `pairs` (M, N) bool says which envs' episodes count for which member (default all): in
     multi-task training without relabelling a task's scale comes from its own env only, as BRC
     keeps one normalizer per task. `scale()` is (M,) max|G|, 0 until a member has a finished
     episode, and -1 everywhere when disabled; the agent turns it into its divisor (it adds its
     current temperature's entropy bonus, see `agents.brc`).
+
+    The scale changes only when an episode ends, so the members' rewards are computed then, in one
+    call over the whole episode (`rewards_of`: stored (T, R, k), mask (T, R) -> (M, T)), not at every
+    env step: `observe` keeps each env's stored rows of the episode in flight, which checkpoints
+    save, so a resumed run finishes its episodes with the same statistics.
     """
 
-    def __init__(self, num_members: int, num_envs: int, gamma: float, enabled: bool = True,
+    per_episode = True
+
+    def __init__(self, num_members: int, num_envs: int, gamma: float, rewards_of, enabled: bool = True,
                  pairs: np.ndarray | None = None):
         self.enabled = enabled
         self.gamma = float(gamma)
+        self.rewards_of = rewards_of
         self.pairs = np.ones((num_members, num_envs), bool) if pairs is None else np.asarray(pairs, bool)
         self.low = np.full(num_members, np.inf)
         self.high = np.full(num_members, -np.inf)
-        self._episodes: list[list[np.ndarray]] = [[] for _ in range(num_envs)]
+        self._flight: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(num_envs)]
 
-    def update(self, rewards: np.ndarray, done: np.ndarray, truncated: np.ndarray | None = None) -> None:
-        """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated;
-        truncated (N,): the episodes cut by the time limit (default: none)."""
+    def observe(self, stored: np.ndarray, mask: np.ndarray, done: np.ndarray,
+                truncated: np.ndarray | None = None) -> np.ndarray:
+        """One agent step of N envs: stored (N, R, k), mask (N, R), done (N,) terminated or
+        truncated, truncated (N,) cut by the time limit (default none). Returns the (M, T) rewards
+        of the episodes that ended in this step, side by side (T = 0 when none did)."""
         cut = np.zeros(len(done), bool) if truncated is None else np.asarray(truncated, bool)
-        for n, episode in enumerate(self._episodes):
-            episode.append(np.asarray(rewards[:, n], np.float64))
+        ended = []
+        for n, episode in enumerate(self._flight):
+            episode.append((np.asarray(stored[n]), np.asarray(mask[n])))
             if done[n]:
-                self._finish(n, bool(cut[n]))
+                ended.append(self._finish(n, bool(cut[n])))
+        return np.concatenate(ended, axis=1) if ended else np.zeros((len(self.low), 0))
 
-    def _finish(self, n: int, truncated: bool) -> None:
-        rewards = np.stack(self._episodes[n])  # (T, M)
-        self._episodes[n] = []
+    def _episode_rewards(self, n: int) -> np.ndarray:
+        """(M, T) rewards of env n's episode, in one call padded to a power of two of steps (few shapes
+        to compile)."""
+        stored = np.stack([s for s, _ in self._flight[n]])
+        mask = np.stack([m for _, m in self._flight[n]])
+        steps = len(stored)
+        padded = max(64, 1 << (steps - 1).bit_length())
+        stored = np.concatenate([stored, np.repeat(stored[-1:], padded - steps, axis=0)])
+        mask = np.concatenate([mask, np.zeros((padded - steps,) + mask.shape[1:], mask.dtype)])
+        return np.asarray(self.rewards_of(stored, mask), np.float64)[:, :steps]
+
+    def _finish(self, n: int, truncated: bool) -> np.ndarray:
+        episode = self._episode_rewards(n)  # (M, T)
+        self._flight[n] = []
+        rewards = episode.T
         value = rewards.mean(0) / (1.0 - self.gamma) if truncated else np.zeros(rewards.shape[1])
         low, high = np.full_like(value, np.inf), np.full_like(value, -np.inf)
         for r in rewards[::-1]:
@@ -151,10 +174,7 @@ class ReturnRangeNormalizer:
         counts = self.pairs[:, n]
         self.low = np.where(counts, np.minimum(self.low, low), self.low)
         self.high = np.where(counts, np.maximum(self.high, high), self.high)
-
-    def restart(self) -> None:
-        """Forget the episodes in flight (a resumed run restarts them)."""
-        self._episodes = [[] for _ in self._episodes]
+        return episode
 
     def scale(self) -> np.ndarray:
         if not self.enabled:
@@ -163,7 +183,13 @@ class ReturnRangeNormalizer:
         return np.where(seen, np.maximum(np.abs(self.high), np.abs(self.low)), 0.0).astype(np.float32)
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        return {"low": self.low, "high": self.high}
+        rows = [step for episode in self._flight for step in episode]
+        state = {"low": self.low, "high": self.high,
+                 "flight_steps": np.array([len(e) for e in self._flight], np.int64)}
+        if rows:
+            state["flight_stored"] = np.stack([s for s, _ in rows])
+            state["flight_mask"] = np.stack([m for _, m in rows])
+        return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         if np.shape(state["low"]) != self.low.shape:
@@ -171,3 +197,7 @@ class ReturnRangeNormalizer:
                              f"checkpoint, {self.low.shape[0]} here")
         self.low = np.asarray(state["low"], np.float64)
         self.high = np.asarray(state["high"], np.float64)
+        steps = np.asarray(state.get("flight_steps", np.zeros(len(self._flight), np.int64)))
+        bounds = np.concatenate([[0], np.cumsum(steps)])
+        self._flight = [[(state["flight_stored"][t], state["flight_mask"][t]) for t in range(a, b)]
+                        for a, b in zip(bounds[:-1], bounds[1:])]

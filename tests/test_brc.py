@@ -114,19 +114,49 @@ def test_reward_divisor_adds_the_entropy_bonus_of_the_temperature():
     np.testing.assert_allclose(np.asarray(divisor), [(50.0 + bonus) / 10.0, bonus / 10.0, 1.0], rtol=1e-6)
 
 
+def _member_rewards_as_stored(stored, mask):
+    """(T, 1, M) stored values that are the members' rewards themselves -> (M, T)."""
+    return (stored[:, 0, :] * mask[:, :1]).T
+
+
+def _step(norm, rewards, done, truncated=None):
+    """rewards (M, N) of one agent step, stored as (N, 1, M) values."""
+    rewards = np.asarray(rewards, np.float32)
+    return norm.observe(rewards.T[:, None, :], np.ones((rewards.shape[1], 1), np.float32), np.asarray(done),
+                        truncated=None if truncated is None else np.asarray(truncated))
+
+
 def test_return_range_is_the_largest_discounted_return_of_finished_episodes():
-    norm = ReturnRangeNormalizer(2, 2, gamma=0.5)
-    rewards = [np.array([[1.0, 0.0], [-2.0, 0.0]]), np.array([[1.0, 0.0], [4.0, 0.0]])]
-    norm.update(rewards[0], np.array([False, False]))
+    norm = ReturnRangeNormalizer(2, 2, gamma=0.5, rewards_of=_member_rewards_as_stored)
+    assert _step(norm, [[1.0, 0.0], [-2.0, 0.0]], [False, False]).shape == (2, 0)
     assert np.all(norm.scale() == 0.0)  # nothing finished yet
-    norm.update(rewards[1], np.array([True, False]), truncated=np.array([False, False]))
+    ended = _step(norm, [[1.0, 0.0], [4.0, 0.0]], [True, False], [False, False])
+    np.testing.assert_allclose(ended, [[1.0, 1.0], [-2.0, 4.0]])  # env 0's episode, computed at its end
     # member 0, env 0: returns 1 + 0.5 * 1 = 1.5 and 1; member 1: -2 + 0.5 * 4 = 0 and 4
     np.testing.assert_allclose(norm.scale(), [1.5, 4.0])
-    norm.update(np.array([[0.0, 2.0], [0.0, 0.0]]), np.array([False, True]), truncated=np.array([False, True]))
+    _step(norm, [[0.0, 2.0], [0.0, 0.0]], [False, True], [False, True])
     # env 1 was cut: its member-0 rewards 0, 0, 2 bootstrap with mean 2/3 / (1 - 0.5)
     last = 2.0 + 0.5 * (2.0 / 3.0) / 0.5
     np.testing.assert_allclose(norm.scale()[0], max(1.5, last))
-    assert np.all(ReturnRangeNormalizer(2, 1, 0.9, enabled=False).scale() == -1.0)
+    assert np.all(ReturnRangeNormalizer(2, 1, 0.9, _member_rewards_as_stored, enabled=False).scale() == -1.0)
+
+
+def test_return_range_keeps_the_episodes_in_flight_across_a_checkpoint():
+    rng = np.random.default_rng(0)
+    steps = [rng.normal(size=(3, 2)) for _ in range(7)]
+    done = [np.array([t == 4, t == 6]) for t in range(7)]
+    whole = ReturnRangeNormalizer(3, 2, 0.9, _member_rewards_as_stored)
+    first = ReturnRangeNormalizer(3, 2, 0.9, _member_rewards_as_stored)
+    for t in range(7):
+        _step(whole, steps[t], done[t])
+        if t < 3:
+            _step(first, steps[t], done[t])
+    resumed = ReturnRangeNormalizer(3, 2, 0.9, _member_rewards_as_stored)
+    resumed.load_state_dict(first.state_dict())
+    for t in range(3, 7):
+        _step(resumed, steps[t], done[t])
+    np.testing.assert_array_equal(resumed.scale(), whole.scale())
+    assert np.all(whole.scale() > 0)
 
 
 def test_brc_trains_evaluates_checkpoints_and_resumes(tmp_path):

@@ -313,7 +313,9 @@ class BRC:
         if setup.env_tasks is not None and not rcrl.relabels(setup.family, cfg.agent):
             pairs = np.arange(members)[:, None] == np.asarray(setup.env_tasks)[None, :]
             pairs[0] = True  # the nominal row: over every env
-        return ReturnRangeNormalizer(members, cfg.num_envs, cfg.agent.discount, cfg.normalize_reward, pairs)
+        rewards_of = rcrl.member_rewards(setup.compiled, setup.family, setup.members)
+        return ReturnRangeNormalizer(members, cfg.num_envs, cfg.agent.discount, rewards_of,
+                                     cfg.normalize_reward, pairs)
 
     def transfer(self, fresh: BRCState, trained: BRCState) -> BRCState:
         """Actor, critic and target critic carry over; optimizers and temperature start fresh."""
