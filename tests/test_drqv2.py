@@ -15,7 +15,6 @@ from rcrl_backend.agents import drqv2
 from rcrl_backend.conv import Encoder, random_shift
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
-CONTINUOUS = "\nfamily cont = perturb(swingup, loguniform(0.25, 4.0))\n"
 LINEAR = """
 env gym("HalfCheetah-v5")
 signal vx = info.x_velocity
@@ -28,7 +27,7 @@ TINY = {"hidden_dim": 32, "feature_dim": 8, "nominal_batch": 8, "conditioned_bat
 
 @pytest.fixture(scope="module")
 def cartpole():
-    return rewardlang.compile(rewardlang.loads(CARTPOLE.read_text() + CONTINUOUS), seed=0)
+    return rewardlang.compile(rewardlang.loads(CARTPOLE.read_text()), seed=0)
 
 
 def tiny(**over):
@@ -209,9 +208,8 @@ def test_acting_is_the_mean_action_or_noise_at_the_scheduled_std():
 
 
 def test_state_drqv2_trains_on_cartpole_swingup_checkpoints_and_resumes(tmp_path):
-    spec = tmp_path / "cartpole_swingup.rew"
-    spec.write_text(CARTPOLE.read_text() + CONTINUOUS)
-    over = {"agent": {**TINY, "nstep": 1, "warmup_steps": 100}, "max_episode_steps": 200, "eval_episodes": 1,
+    spec = CARTPOLE  # ships the continuous family `cont`
+    over = {"agent": {**TINY, "warmup_steps": 100}, "max_episode_steps": 200, "eval_episodes": 1,
             "eval_every": 300, "checkpoint_every": 300}
     run = rcrl_backend.train(spec, family="cont", agent="drqv2", preset="drqv2-cpu", steps=300,
                              out=tmp_path / "run", config=over, progress=False)
