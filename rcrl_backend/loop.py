@@ -77,6 +77,8 @@ class Trainer:
         own_normalizer = getattr(self.backbone, "reward_normalizer", None)  # a backbone's own statistics
         self.reward_norm = own_normalizer(s) if own_normalizer else RewardNormalizer(
             len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max, cfg.normalize_reward)
+        # statistics that change only when an episode ends compute the members' rewards then, in one call
+        self.rewards_per_episode = getattr(self.reward_norm, "per_episode", False)
         # rows with identical rewards on the collected data are merged once updates start (`tasks`)
         self.merges_rows = (getattr(self.backbone, "multitask", False) and s.family is not None
                             and s.family.size is not None and rcrl.relabels(s.family, cfg.agent))
@@ -189,14 +191,14 @@ class Trainer:
                         step.truncated)
         t3 = time.perf_counter()
         mask, done = row_mask(step.n_valid, self.setup.repeat), step.terminated | step.truncated
-        if getattr(self.reward_norm, "per_episode", False):  # statistics that change at episode ends only
+        if self.rewards_per_episode:
             rewards = self.reward_norm.observe(step.stored, mask, done, truncated=step.truncated)
         else:
             rewards = np.asarray(self.member_rewards(step.stored, mask), np.float64)
         if not np.isfinite(rewards).all():
             member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
             raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
-        if not getattr(self.reward_norm, "per_episode", False):
+        if not self.rewards_per_episode:
             self.reward_norm.update(rewards, done, truncated=step.truncated)
         t4 = time.perf_counter()
         self.obs = step.obs
