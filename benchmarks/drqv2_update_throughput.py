@@ -8,8 +8,10 @@ each), so our rate includes recomputing the rewards from stored values. Settings
 
     drqv2        ours, no family, batch B              reference    the reference (PyTorch), batch B
     drqv2-2b     ours, no family, batch 2B             drqv2-rcrl   ours, continuous PRC, B nominal + B conditioned
+    drqv2-xla    ours, no family, batch B, the encoder's convolutions as `lax.conv` (`conv: xla`)
 
-`drqv2-rcrl / drqv2-2b` is the RCRL overhead at equal batch. It also times the random-shift
+`drqv2-rcrl / drqv2-2b` is the RCRL overhead at equal batch; `drqv2 / drqv2-xla` what the im2col
+convolutions (the CPU default, `conv: auto`) gain over XLA's own. It also times the random-shift
 augmentation of one batch two ways: the integer crop we use (`dynamic_slice` per sample) and the
 reference's bilinear sampling (`map_coordinates`, order 1, at the same whole-pixel offsets).
 
@@ -36,7 +38,6 @@ from rcrl_backend.conv import PAD, random_shift
 
 ROOT = Path(__file__).resolve().parent.parent
 NSTEP, REPEAT, ACT = 3, 2, 1
-CONTINUOUS = "\nfamily cont = perturb(swingup, loguniform(0.25, 4.0))\n"
 
 
 class Ours:
@@ -137,8 +138,7 @@ def main():
     parser.add_argument("--out", help="write the results as JSON here")
     args = parser.parse_args()
 
-    compiled = rewardlang.compile(rewardlang.loads((ROOT / "specs/dmc/cartpole_swingup.rew").read_text()
-                                                   + CONTINUOUS))
+    compiled = rewardlang.compile(rewardlang.loads((ROOT / "specs/dmc/cartpole_swingup.rew").read_text()))
     family = compiled.family("cont")
     resolve = lambda cfg: cfg.resolve(episodic=False, action_repeat=REPEAT, max_episode_steps=1000,  # noqa: E731
                                       agent_steps=1)
@@ -148,6 +148,8 @@ def main():
                                                                         alpha=1.0)), args.frames),
         "drqv2-2b": lambda: Ours(compiled, None, resolve(drqv2.DrQv2Config(**size, batch_size=2 * args.batch,
                                                                            alpha=1.0)), args.frames),
+        "drqv2-xla": lambda: Ours(compiled, None, resolve(drqv2.DrQv2Config(**size, batch_size=args.batch,
+                                                                            alpha=1.0, conv="xla")), args.frames),
         "drqv2-rcrl": lambda: Ours(compiled, family, resolve(drqv2.DrQv2Config(
             **size, nominal_batch=args.batch, conditioned_batch=args.batch)), args.frames),
     }
@@ -164,7 +166,7 @@ def main():
     rates = ("updates_per_s", "updates_per_cpu_s")
     results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in rates} for name in names}
     ratios = {}
-    for a, b in [("drqv2", "reference"), ("drqv2-rcrl", "drqv2-2b")]:
+    for a, b in [("drqv2", "reference"), ("drqv2-rcrl", "drqv2-2b"), ("drqv2", "drqv2-xla")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k] for k in results[a]}
     report = {"device": jax.devices()[0].device_kind, "batch": args.batch, "hidden": args.hidden,

@@ -12,7 +12,8 @@ import rcrl_backend
 import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import drqv2
-from rcrl_backend.conv import Encoder, random_shift
+from rcrl_backend.conv import Encoder, conv2d, random_shift
+from rcrl_backend.conv import resolve as conv_resolve
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
 LINEAR = """
@@ -66,6 +67,34 @@ def test_encoder_turns_an_84x84_frame_stack_into_35x35x32_features():
     params = Encoder().init(jax.random.key(0), frames)["params"]
     assert Encoder().apply({"params": params}, frames).shape == (2, 35 * 35 * 32)
     assert params["Conv_0"]["kernel"].shape == (3, 3, 9, 32)
+
+
+@pytest.mark.parametrize("shape, kernel, stride", [
+    ((5, 84, 84, 9), (3, 3, 9, 32), 2),   # the encoder's first layer
+    ((6, 39, 39, 32), (3, 3, 32, 32), 1),  # its others
+    ((7, 10, 11, 3), (3, 2, 3, 5), 2),     # odd sizes: a stride that skips the last row and column
+    ((3, 6, 6, 2), (1, 1, 2, 4), 3),
+])
+def test_im2col_convolution_and_its_gradients_equal_xlas(shape, kernel, stride):
+    rng = np.random.default_rng(0)
+    x, k = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in (shape, kernel))
+    outs, pullbacks = zip(*(jax.vjp(lambda x, k: conv2d(x, k, stride, impl), x, k) for impl in ("xla", "im2col")))
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-4)
+    dy = jnp.asarray(rng.normal(size=outs[0].shape), jnp.float32)
+    for want, got in zip(pullbacks[0](dy), pullbacks[1](dy)):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
+
+
+def test_the_encoders_convolutions_run_either_way_on_the_same_parameters():
+    frames = jnp.asarray(np.random.default_rng(0).integers(0, 256, (2, 3, 84, 84, 9)), jnp.uint8)
+    params = Encoder(impl="xla").init(jax.random.key(0), frames[0])["params"]
+    assert jax.tree.structure(params) == jax.tree.structure(Encoder(impl="im2col").init(jax.random.key(0), frames[0])["params"])
+    loss = lambda impl: lambda p: jnp.sum(jnp.sin(Encoder(impl=impl).apply({"params": p}, frames)))  # noqa: E731
+    (xla, g_xla), (ours, g_ours) = (jax.value_and_grad(loss(impl))(params) for impl in ("xla", "im2col"))
+    np.testing.assert_allclose(ours, xla, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_ours), jax.tree.leaves(g_xla)):  # float rounding, amplified by ReLU kinks
+        assert float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b)) < 1e-3
+    assert conv_resolve("auto") == ("im2col" if jax.default_backend() == "cpu" else "xla")
 
 
 @pytest.mark.parametrize("obs_shape", [(84, 84, 9), (5,)])

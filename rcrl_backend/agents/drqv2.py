@@ -35,7 +35,7 @@ from pydantic import Field
 
 from rcrl_backend import rcrl
 from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
-from rcrl_backend.conv import Encoder, random_shift
+from rcrl_backend.conv import Encoder, Impl as ConvImpl, random_shift
 from rcrl_backend.policy import inputs
 
 
@@ -57,6 +57,9 @@ class DrQv2Config(AgentConfig):
                            "falls linearly from std_init to std_final")
     std_clip: float = Field(0.3, description="bound on the noise of target and actor-loss actions")
     actor_update_every: int = Field(2, ge=1, description="the actor trains on every n-th update")
+    conv: ConvImpl = Field("auto", description="how the encoder's convolutions run: `xla` "
+                            "(lax.conv), `im2col` (cache-sized matrix products, faster on a CPU), `auto` "
+                            "(im2col on the CPU backend, xla on any other); same parameters either way")
 
     @property
     def update_batch_size(self) -> int:
@@ -166,9 +169,9 @@ def exploration_std(cfg: DrQv2Config, step) -> jax.Array:
     return (1.0 - mix) * cfg.std_init + mix * cfg.std_final
 
 
-def encode(encoder, obs) -> jax.Array:
+def encode(encoder, obs, cfg: DrQv2Config) -> jax.Array:
     """Conv features of pixel observations; state observations are their own features."""
-    return obs if encoder is None else Encoder().apply({"params": encoder}, obs)
+    return obs if encoder is None else Encoder(impl=cfg.conv).apply({"params": encoder}, obs)
 
 
 def init_agent(key, obs_shape: tuple[int, ...], action_dim: int, cond: rcrl.Conditioning,
@@ -185,7 +188,7 @@ def init_agent(key, obs_shape: tuple[int, ...], action_dim: int, cond: rcrl.Cond
     critic = {}
     if pixels:
         critic["encoder"] = Encoder().init(k_enc, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8))["params"]
-    repr_dim = jax.eval_shape(lambda o: encode(critic.get("encoder"), o),
+    repr_dim = jax.eval_shape(lambda o: encode(critic.get("encoder"), o, cfg),
                               jax.ShapeDtypeStruct((1,) + tuple(obs_shape), jnp.uint8 if pixels else jnp.float32))
     x = jnp.zeros((1, repr_dim.shape[-1] + cond.dim))
     actor = _actor_net(cfg, action_dim).init(k_actor, x)["params"]
@@ -217,7 +220,7 @@ def act(state: DrQv2State, obs, cond, key, deterministic: bool = False):
 def _act(actor, encoder, table, step, obs, cond, key, cfg, conditioning, action_dim, deterministic):
     batch_shape = obs.shape[:-1] if encoder is None else obs.shape[:-3]
     feat = rcrl.features(conditioning, table, cond, batch_shape)
-    mu = _actor_net(cfg, action_dim).apply({"params": actor}, inputs(encode(encoder, obs), feat))
+    mu = _actor_net(cfg, action_dim).apply({"params": actor}, inputs(encode(encoder, obs, cfg), feat))
     if deterministic:
         return mu
     return jnp.clip(mu + exploration_std(cfg, step) * jax.random.normal(key, mu.shape), -1.0, 1.0)
@@ -239,7 +242,7 @@ def _drq_step(state: DrQv2State, obs, action, ret, bootstrap, next_obs, cond, ke
     feat_of = lambda critic: rcrl.features(state.cond, critic.get("embed"), cond, obs.shape[:1])  # noqa: E731
     noisy = lambda mu, k: mu + jnp.clip(std * jax.random.normal(k, mu.shape), -cfg.std_clip, cfg.std_clip)  # noqa: E731
 
-    next_h = jax.lax.stop_gradient(encode(state.critic.get("encoder"), next_obs))
+    next_h = jax.lax.stop_gradient(encode(state.critic.get("encoder"), next_obs, cfg))
     next_mu = actor_net.apply({"params": state.actor},
                               inputs(next_h, jax.lax.stop_gradient(feat_of(state.critic))))
     next_action = jnp.clip(noisy(next_mu, k_target), -1.0, 1.0)
@@ -248,7 +251,7 @@ def _drq_step(state: DrQv2State, obs, action, ret, bootstrap, next_obs, cond, ke
     target = ret + bootstrap * target_q
 
     def critic_loss(params):
-        h = encode(params.get("encoder"), obs)
+        h = encode(params.get("encoder"), obs, cfg)
         q1, q2 = critic_net.apply({"params": params["net"]}, inputs(h, feat_of(params)), action)
         return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2), (h, q1)
 
