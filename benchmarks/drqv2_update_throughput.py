@@ -10,6 +10,11 @@ each), so our rate includes recomputing the rewards from stored values. Settings
     drqv2-2b     ours, no family, batch 2B             drqv2-rcrl   ours, continuous PRC, B nominal + B conditioned
     drqv2-xla    ours, no family, batch B, the encoder's convolutions as `lax.conv` (`conv: xla`)
 
+`agent-step` is one agent step of acting from pixels in the real env (cartpole-swingup, 1 env): the
+actor at batch 1, then the action repeated for 2 physics steps with the spec's stored values, then
+one 84 x 84 frame rendered (`perf` splits it into rendering and the rest); `agent-step / drqv2` says
+where the time of a pixel run goes at UTD 1 (one update per agent step).
+
 `drqv2-rcrl / drqv2-2b` is the RCRL overhead at equal batch; `drqv2 / drqv2-xla` what the im2col
 convolutions (the CPU default, `conv: auto`) gain over XLA's own. It also times the random-shift
 augmentation of one batch two ways: the integer crop we use (`dynamic_slice` per sample) and the
@@ -32,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rewardlang
-from rcrl_backend import agents, rcrl
+from rcrl_backend import agents, config, rcrl, run
 from rcrl_backend.agents import drqv2
 from rcrl_backend.conv import PAD, random_shift
 
@@ -73,6 +78,36 @@ class Ours:
             count += 1
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         return {"updates_per_s": count / wall, "updates_per_cpu_s": count / cpu, "updates": count}
+
+
+class AgentStep:
+    """One agent step from pixels: act on the frame stack, step the env (action repeat), render."""
+
+    def __init__(self, compiled, frames):
+        cfg = config.build("drqv2", "drqv2-cpu", {"obs": "pixels", "frame_stack": frames, "steps": 10_000})
+        self.setup = run.make_setup(compiled, cfg)
+        self.env = self.setup.make_env(1, seed=0)
+        self.obs = self.env.reset()
+        self.state = self.setup.init_agent(jax.random.key(0))
+        self.act = self.setup.backbone.act
+        self.count = 0
+        self._run(3)
+
+    def _run(self, n):
+        for _ in range(n):
+            action = np.asarray(self.act(self.state, jnp.asarray(self.obs), 0, jax.random.key(self.count)))
+            self.obs = self.env.step(action).obs
+            self.count += 1
+
+    def time(self, seconds):
+        self.env.timers = dict.fromkeys(self.env.timers, 0.0)
+        count, start, cpu = 0, time.perf_counter(), time.process_time()
+        while time.perf_counter() - start < seconds:
+            self._run(1)
+            count += 1
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        return {"agent_steps_per_s": count / wall, "agent_steps_per_cpu_s": count / cpu, "agent_steps": count,
+                "render_fraction": self.env.timers["render"] / wall}
 
 
 class Reference:
@@ -153,6 +188,7 @@ def main():
         "drqv2-rcrl": lambda: Ours(compiled, family, resolve(drqv2.DrQv2Config(
             **size, nominal_batch=args.batch, conditioned_batch=args.batch)), args.frames),
     }
+    settings["agent-step"] = lambda: AgentStep(compiled, args.frames)
     if args.reference_python:
         settings["reference"] = lambda: Reference(args.reference_python, args.reference_path, args)
     names = args.only or list(settings)
@@ -163,9 +199,15 @@ def main():
             samples[name].append(built[name].time(args.seconds))
             print(name, json.dumps(samples[name][-1]), file=sys.stderr, flush=True)
 
-    rates = ("updates_per_s", "updates_per_cpu_s")
-    results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in rates} for name in names}
+    results = {name: {k: statistics.median(s[k] for s in samples[name]) for k in samples[name][0] if k not in ("updates", "agent_steps")}
+               for name in names}
     ratios = {}
+    if "agent-step" in results and "drqv2" in results:  # seconds per agent step / seconds per update
+        step, update = results["agent-step"], results["drqv2"]
+        ratios["agent-step / drqv2 (seconds)"] = {
+            "wall": update["updates_per_s"] / step["agent_steps_per_s"],
+            "cpu": update["updates_per_cpu_s"] / step["agent_steps_per_cpu_s"],
+            "render_share_of_agent_step": step["render_fraction"]}
     for a, b in [("drqv2", "reference"), ("drqv2-rcrl", "drqv2-2b"), ("drqv2", "drqv2-xla")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k] for k in results[a]}
