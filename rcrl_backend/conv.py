@@ -97,7 +97,7 @@ def _im2col_bwd(stride, residuals, dy):
     An unused input gradient (the encoder's first layer) is removed by XLA as dead code."""
     x, kernel = residuals
     kh, kw, c, f = kernel.shape
-    (batch, h, w, _), (out_h, out_w) = x.shape, dy.shape[1:3]
+    (_, h, w, _), (out_h, out_w) = x.shape, dy.shape[1:3]
     x_chunks, _ = _chunked(x, out_h * out_w * kh * kw * c * x.dtype.itemsize)
     dy_chunks = dy.reshape(x_chunks.shape[:2] + dy.shape[1:])
     accumulate = lambda acc, xd: (acc + jnp.einsum("nhwk,nhwf->kf", _rows(xd[0], kh, kw, stride, out_h, out_w), xd[1]), None)  # noqa: E731
