@@ -45,6 +45,15 @@ ROOT = Path(__file__).resolve().parent.parent
 NSTEP, REPEAT, ACT = 3, 2, 1
 
 
+def repeat_for(seconds, call):
+    """Call `call` until `seconds` of wall time have passed: -> (calls, wall seconds, CPU seconds)."""
+    count, start, cpu = 0, time.perf_counter(), time.process_time()
+    while time.perf_counter() - start < seconds:
+        call()
+        count += 1
+    return count, time.perf_counter() - start, time.process_time() - cpu
+
+
 class Ours:
     """One configuration of our update with its state and a fixed n-step batch of valid stored values."""
 
@@ -72,11 +81,7 @@ class Ours:
         jax.block_until_ready(self.state)
 
     def time(self, seconds):
-        count, start, cpu = 0, time.perf_counter(), time.process_time()
-        while time.perf_counter() - start < seconds:
-            self._run(1)
-            count += 1
-        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        count, wall, cpu = repeat_for(seconds, lambda: self._run(1))
         return {"updates_per_s": count / wall, "updates_per_cpu_s": count / cpu, "updates": count}
 
 
@@ -101,11 +106,7 @@ class AgentStep:
 
     def time(self, seconds):
         self.env.timers = dict.fromkeys(self.env.timers, 0.0)
-        count, start, cpu = 0, time.perf_counter(), time.process_time()
-        while time.perf_counter() - start < seconds:
-            self._run(1)
-            count += 1
-        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        count, wall, cpu = repeat_for(seconds, lambda: self._run(1))
         return {"agent_steps_per_s": count / wall, "agent_steps_per_cpu_s": count / cpu, "agent_steps": count,
                 "render_fraction": self.env.timers["render"] / wall}
 
