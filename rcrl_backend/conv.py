@@ -41,12 +41,13 @@ def resolve(impl: Impl) -> Literal["xla", "im2col"]:
     return "im2col" if jax.default_backend() == "cpu" else "xla"
 
 
-def conv2d(x, kernel, stride: int, impl: Impl = "auto"):
-    """VALID 2-d convolution of x (N, H, W, C) with kernel (kh, kw, C, F) at `stride`: (N, H', W', F)."""
+def conv2d_relu(x, kernel, bias, stride: int, impl: Impl = "auto"):
+    """relu(VALID 2-d convolution of x (N, H, W, C) with kernel (kh, kw, C, F) at `stride`, + bias (F,)):
+    (N, H', W', F)."""
     if resolve(impl) == "xla":
-        return jax.lax.conv_general_dilated(x, kernel, (stride, stride), "VALID",
-                                            dimension_numbers=("NHWC", "HWIO", "NHWC"))
-    return _im2col_conv(x, kernel, stride)
+        return jax.nn.relu(jax.lax.conv_general_dilated(x, kernel, (stride, stride), "VALID",
+                                                        dimension_numbers=("NHWC", "HWIO", "NHWC")) + bias)
+    return _im2col_conv_relu(x, kernel, bias, stride)
 
 
 def _rows(x, kh: int, kw: int, stride: int, out_h: int, out_w: int):
@@ -73,48 +74,70 @@ def _chunked(x, row_bytes: int):
     return x.reshape((x.shape[0] // n, n) + x.shape[1:]), lambda y: y.reshape((x.shape[0],) + y.shape[2:])
 
 
-def _correlate(x, kernel, stride: int):
-    """The VALID correlation as chunked rows @ kernel matrix."""
+def _out_size(x, kernel, stride: int) -> tuple[int, int]:
+    return (x.shape[1] - kernel.shape[0]) // stride + 1, (x.shape[2] - kernel.shape[1]) // stride + 1
+
+
+def _row_bytes(x, kernel, stride: int) -> int:
+    """The size of one sample's rows."""
+    out_h, out_w = _out_size(x, kernel, stride)
+    return out_h * out_w * kernel.shape[0] * kernel.shape[1] * x.shape[3] * x.dtype.itemsize
+
+
+def _correlate(x, kernel, stride: int, epilogue=lambda y: y):
+    """The VALID correlation as chunked rows @ kernel matrix, `epilogue` applied to each chunk's
+    product while it is in cache."""
     kh, kw, c, f = kernel.shape
-    out_h, out_w = (x.shape[1] - kh) // stride + 1, (x.shape[2] - kw) // stride + 1
-    chunks, unchunk = _chunked(x, out_h * out_w * kh * kw * c * x.dtype.itemsize)
+    out_h, out_w = _out_size(x, kernel, stride)
+    chunks, unchunk = _chunked(x, _row_bytes(x, kernel, stride))
     matrix = kernel.reshape(kh * kw * c, f)
-    return unchunk(jax.lax.map(lambda xc: _rows(xc, kh, kw, stride, out_h, out_w) @ matrix, chunks))
+    return unchunk(jax.lax.map(lambda xc: epilogue(_rows(xc, kh, kw, stride, out_h, out_w) @ matrix), chunks))
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _im2col_conv(x, kernel, stride: int):
-    return _correlate(x, kernel, stride)
+@partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _im2col_conv_relu(x, kernel, bias, stride: int):
+    return _correlate(x, kernel, stride, lambda y: jax.nn.relu(y + bias))
 
 
-def _im2col_fwd(x, kernel, stride):
-    return _correlate(x, kernel, stride), (x, kernel)
+def _im2col_fwd(x, kernel, bias, stride):
+    y = _im2col_conv_relu(x, kernel, bias, stride)
+    return y, (x, kernel, y)
 
 
 def _im2col_bwd(stride, residuals, dy):
-    """The kernel's gradient sum_n rows(x)^T dy, accumulated chunk by chunk; the input's gradient
-    as the correlation of dy (dilated by the stride, padded by kernel - 1) with the flipped kernel.
-    An unused input gradient (the encoder's first layer) is removed by XLA as dead code."""
-    x, kernel = residuals
+    """With dz = dy where the output is positive: the kernel's gradient sum_n rows(x)^T dz and the
+    bias's sum_n dz, accumulated chunk by chunk; the input's gradient as the correlation of dz
+    (dilated by the stride, padded by kernel - 1) with the flipped kernel. An unused input gradient
+    (the encoder's first layer) is removed by XLA as dead code."""
+    x, kernel, y = residuals
     kh, kw, c, f = kernel.shape
     (_, h, w, _), (out_h, out_w) = x.shape, dy.shape[1:3]
-    x_chunks, _ = _chunked(x, out_h * out_w * kh * kw * c * x.dtype.itemsize)
-    dy_chunks = dy.reshape(x_chunks.shape[:2] + dy.shape[1:])
-    accumulate = lambda acc, xd: (acc + jnp.einsum("nhwk,nhwf->kf", _rows(xd[0], kh, kw, stride, out_h, out_w), xd[1]), None)  # noqa: E731
-    d_kernel = jax.lax.scan(accumulate, jnp.zeros((kh * kw * c, f), dy.dtype), (x_chunks, dy_chunks))[0]
-    # rows a stride skipped at the far edge get no gradient: pad dy up to the input's extent
+    x_chunks, _ = _chunked(x, _row_bytes(x, kernel, stride))
+    dz_of = lambda dy, y: jnp.where(y > 0, dy, jnp.zeros((), dy.dtype))  # noqa: E731
+
+    def accumulate(acc, chunk):
+        xc, dyc, yc = chunk
+        dz = dz_of(dyc, yc).reshape(-1, f)
+        rows = _rows(xc, kh, kw, stride, out_h, out_w).reshape(-1, kh * kw * c)
+        # dz^T rows: the long axis contracted as the leading axis of both, the fast form for XLA's CPU dot
+        return (acc[0] + jax.lax.dot_general(dz, rows, (((0,), (0,)), ((), ()))), acc[1] + dz.sum(0)), None
+
+    in_chunks = lambda a: a.reshape(x_chunks.shape[:2] + a.shape[1:])  # noqa: E731
+    zeros = (jnp.zeros((f, kh * kw * c), dy.dtype), jnp.zeros((f,), dy.dtype))
+    (d_kernel, d_bias), _ = jax.lax.scan(accumulate, zeros, (x_chunks, in_chunks(dy), in_chunks(y)))
+    # rows a stride skipped at the far edge get no gradient: pad dz up to the input's extent
     extra_h, extra_w = h - ((out_h - 1) * stride + kh), w - ((out_w - 1) * stride + kw)
-    spread = jax.lax.pad(dy, jnp.zeros((), dy.dtype), ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1),
-                                                       (kw - 1, kw - 1 + extra_w, stride - 1), (0, 0, 0)))
+    spread = jax.lax.pad(dz_of(dy, y), jnp.zeros((), dy.dtype), ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1),
+                                                                 (kw - 1, kw - 1 + extra_w, stride - 1), (0, 0, 0)))
     d_x = _correlate(spread, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2), 1)
-    return d_x, d_kernel.reshape(kernel.shape)
+    return d_x, d_kernel.T.reshape(kernel.shape), d_bias
 
 
-_im2col_conv.defvjp(_im2col_fwd, _im2col_bwd)
+_im2col_conv_relu.defvjp(_im2col_fwd, _im2col_bwd)
 
 
 class Conv(nn.Module):
-    """A VALID 3 x 3-style convolution with bias; its parameters are named as `nn.Conv`'s
+    """A VALID 3 x 3-style convolution with bias and ReLU; its parameters are named as `nn.Conv`'s
     ("kernel" (kh, kw, C, F), "bias" (F,)), with the same initializers."""
 
     features: int
@@ -127,7 +150,7 @@ class Conv(nn.Module):
         kernel = self.param("kernel", nn.initializers.orthogonal(RELU_GAIN),
                             self.kernel_size + (x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        return conv2d(x, kernel, self.stride, self.impl) + bias
+        return conv2d_relu(x, kernel, bias, self.stride, self.impl)
 
 
 class Encoder(nn.Module):
@@ -142,7 +165,7 @@ class Encoder(nn.Module):
         batch_shape = obs.shape[:-3]
         x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0 - 0.5
         for i in range(self.layers):
-            x = nn.relu(Conv(self.channels, stride=2 if i == 0 else 1, impl=self.impl, name=f"Conv_{i}")(x))
+            x = Conv(self.channels, stride=2 if i == 0 else 1, impl=self.impl, name=f"Conv_{i}")(x)
         return x.reshape(batch_shape + (-1,))
 
 

@@ -12,7 +12,7 @@ import rcrl_backend
 import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import drqv2
-from rcrl_backend.conv import Encoder, conv2d, random_shift
+from rcrl_backend.conv import Encoder, conv2d_relu, random_shift
 from rcrl_backend.conv import resolve as conv_resolve
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
@@ -75,11 +75,13 @@ def test_encoder_turns_an_84x84_frame_stack_into_35x35x32_features():
     ((7, 10, 11, 3), (3, 2, 3, 5), 2),     # odd sizes: a stride that skips the last row and column
     ((3, 6, 6, 2), (1, 1, 2, 4), 3),
 ])
-def test_im2col_convolution_and_its_gradients_equal_xlas(shape, kernel, stride):
+def test_im2col_convolution_with_relu_and_its_gradients_equal_xlas(shape, kernel, stride):
     rng = np.random.default_rng(0)
-    x, k = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in (shape, kernel))
-    outs, pullbacks = zip(*(jax.vjp(lambda x, k: conv2d(x, k, stride, impl), x, k) for impl in ("xla", "im2col")))
+    x, k, b = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in (shape, kernel, kernel[-1:]))
+    outs, pullbacks = zip(*(jax.vjp(lambda x, k, b: conv2d_relu(x, k, b, stride, impl), x, k, b)
+                            for impl in ("xla", "im2col")))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-4)
+    assert 0.2 < float(jnp.mean(outs[0] > 0)) < 0.8  # both sides of the ReLU are exercised
     dy = jnp.asarray(rng.normal(size=outs[0].shape), jnp.float32)
     for want, got in zip(pullbacks[0](dy), pullbacks[1](dy)):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
