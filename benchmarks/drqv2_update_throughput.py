@@ -22,6 +22,9 @@ reference's bilinear sampling (`map_coordinates`, order 1, at the same whole-pix
 
     python benchmarks/drqv2_update_throughput.py --reference-python /work/venv-drq/bin/python \\
         --reference-path /path/to/drqv2 --out benchmarks/results/drqv2_update_throughput.json
+
+Ours runs as the command line does, with one CPU device per core (`rcrl_backend.devices`; the
+convolutions split the batch over them); `JAX_NUM_CPU_DEVICES=1` times it on one device.
 """
 
 import argparse
@@ -40,6 +43,7 @@ import rewardlang
 from rcrl_backend import agents, config, rcrl, run
 from rcrl_backend.agents import drqv2
 from rcrl_backend.conv import PAD, random_shift
+from rcrl_backend.devices import use_every_core
 
 ROOT = Path(__file__).resolve().parent.parent
 NSTEP, REPEAT, ACT = 3, 2, 1
@@ -174,6 +178,7 @@ def main():
     parser.add_argument("--out", help="write the results as JSON here")
     args = parser.parse_args()
 
+    use_every_core()  # as the command line runs; JAX_NUM_CPU_DEVICES=1 times one device
     compiled = rewardlang.compile(rewardlang.loads((ROOT / "specs/dmc/cartpole_swingup.rew").read_text()))
     family = compiled.family("cont")
     resolve = lambda cfg: cfg.resolve(episodic=False, action_repeat=REPEAT, max_episode_steps=1000,  # noqa: E731
@@ -212,7 +217,7 @@ def main():
     for a, b in [("drqv2", "reference"), ("drqv2-rcrl", "drqv2-2b"), ("drqv2", "drqv2-xla")]:
         if a in results and b in results:
             ratios[f"{a} / {b}"] = {k: results[a][k] / results[b][k] for k in results[a]}
-    report = {"device": jax.devices()[0].device_kind, "batch": args.batch, "hidden": args.hidden,
+    report = {"device": jax.devices()[0].device_kind, "cpu_devices": len(jax.devices("cpu")), "batch": args.batch, "hidden": args.hidden,
               "frames": args.frames, "rounds": args.rounds, "seconds": args.seconds, "results": results,
               "ratios": ratios, "augmentation": time_augmentations(args.batch, args.frames)}
     print(json.dumps(report, indent=2))

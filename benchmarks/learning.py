@@ -99,10 +99,10 @@ def main() -> None:
 
     from rliable import metrics as rly_metrics
 
-    from rcrl_backend.cli import use_compilation_cache
+    from rcrl_backend.cli import configure_jax
     from rcrl_backend.report import scores as report_scores
 
-    use_compilation_cache()
+    configure_jax()
     tasks = args.tasks.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     table = {v: {"final": np.zeros((len(seeds), len(tasks))), "auc": np.zeros((len(seeds), len(tasks)))}

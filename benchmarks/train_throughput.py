@@ -117,9 +117,9 @@ def main() -> None:
     import jax
 
     import rewardlang
-    from rcrl_backend.cli import use_compilation_cache
+    from rcrl_backend.cli import configure_jax
 
-    use_compilation_cache()
+    configure_jax()
     compiled = rewardlang.compile(rewardlang.load(args.spec), seed=args.seed)
     families = (None, args.family)
     with tempfile.TemporaryDirectory() as tmp:

@@ -59,11 +59,16 @@ def _stop_on_ctrl_c():
         signal.signal(signal.SIGINT, previous)
 
 
-def use_compilation_cache() -> None:
-    """Reuse compiled updates across runs and resumes (the first compile takes ~15 s on CPU)."""
+def configure_jax() -> None:
+    """JAX as the command line runs it: one CPU device per core (`rcrl_backend.devices`), and
+    compiled updates reused across runs and resumes (the first compile takes ~15 s on CPU)."""
     import os
 
     import jax
+
+    from rcrl_backend.devices import use_every_core
+
+    use_every_core()
 
     if jax.config.jax_compilation_cache_dir is None:
         path = os.environ.get("REWARDLANG_JAX_CACHE") or str(Path.home() / ".cache" / "rewardlang" / "jax")
@@ -129,7 +134,7 @@ def register(app: typer.Typer, run, existing) -> None:
             from rcrl_backend import seeds as seed_group
 
             seed_list = seed_group.parse(seeds) if seeds is not None else None
-            use_compilation_cache()
+            configure_jax()
             with _stop_on_ctrl_c() as stop:
                 result = api.train(existing(spec), family=family, agent=agent, preset=preset, steps=steps,
                                    seed=seed, out=out, config=config and existing(config), resume=resume,
@@ -155,7 +160,7 @@ def register(app: typer.Typer, run, existing) -> None:
         def body():
             from rcrl_backend import api
 
-            use_compilation_cache()
+            configure_jax()
             doc = api.Run(existing(run_dir)).evaluate(family, episodes=episodes, members=members, out=out)
             _print_sweep(doc)
 
@@ -175,7 +180,7 @@ def register(app: typer.Typer, run, existing) -> None:
         def body():
             from rcrl_backend import api
 
-            use_compilation_cache()
+            configure_jax()
             with _stop_on_ctrl_c() as stop:
                 result = api.Run(existing(run_dir)).finetune(reward, steps, out=out, seed=seed, force=force,
                                                              stop=stop)
@@ -218,7 +223,7 @@ def _sweep_trial(trial):
     SIGINT in the worker) stops the run after a checkpoint."""
     from rcrl_backend import sweep
 
-    use_compilation_cache()
+    configure_jax()
     with _stop_on_ctrl_c() as stop:
         return sweep.run_trial(trial, stop)
 

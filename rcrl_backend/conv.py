@@ -26,10 +26,13 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 PAD = 4
 RELU_GAIN = float(np.sqrt(2.0))  # torch's calculate_gain("relu"), the reference's conv init
 CHUNK_BYTES = 6 << 20  # rows of receptive fields built at once by `im2col`: a few MiB, cache-sized
+
+BATCH = "batch"  # the mesh axis a batch is split along
 
 Impl = Literal["auto", "xla", "im2col"]
 
@@ -41,13 +44,33 @@ def resolve(impl: Impl) -> Literal["xla", "im2col"]:
     return "im2col" if jax.default_backend() == "cpu" else "xla"
 
 
+def batch_mesh(batch: int) -> Mesh | None:
+    """The CPU devices (`rcrl_backend.devices`) that a batch of `batch` samples is split over, the
+    most that divide it; None for one, or off the CPU."""
+    if jax.default_backend() != "cpu":
+        return None
+    devices = jax.local_devices()
+    n = max(d for d in range(1, len(devices) + 1) if batch % d == 0)
+    return Mesh(np.array(devices[:n]), (BATCH,)) if n > 1 else None
+
+
 def conv2d_relu(x, kernel, bias, stride: int, impl: Impl = "auto"):
     """relu(VALID 2-d convolution of x (N, H, W, C) with kernel (kh, kw, C, F) at `stride`, + bias (F,)):
-    (N, H', W', F)."""
+    (N, H', W', F). `im2col` splits the batch over the CPU devices, each running its share."""
     if resolve(impl) == "xla":
         return jax.nn.relu(jax.lax.conv_general_dilated(x, kernel, (stride, stride), "VALID",
                                                         dimension_numbers=("NHWC", "HWIO", "NHWC")) + bias)
-    return _im2col_conv_relu(x, kernel, bias, stride)
+    mesh = batch_mesh(x.shape[0])
+    if mesh is None:
+        return _im2col_conv_relu(x, kernel, bias, stride)
+
+    def share(x, kernel, bias):
+        # the parameters made per-device values, so that their gradients are summed over the devices
+        kernel, bias = jax.lax.pcast((kernel, bias), BATCH, to="varying")
+        return _im2col_conv_relu(x, kernel, bias, stride)
+
+    return jax.shard_map(share, mesh=mesh, in_specs=(PartitionSpec(BATCH), PartitionSpec(), PartitionSpec()),
+                         out_specs=PartitionSpec(BATCH))(x, kernel, bias)
 
 
 def _rows(x, kh: int, kw: int, stride: int, out_h: int, out_w: int):
@@ -106,7 +129,7 @@ def _im2col_fwd(x, kernel, bias, stride):
 
 def _im2col_bwd(stride, residuals, dy):
     """With dz = dy where the output is positive: the kernel's gradient sum_n rows(x)^T dz and the
-    bias's sum_n dz, accumulated chunk by chunk; the input's gradient as the correlation of dz
+    bias's sum_n dz, chunk by chunk; the input's gradient as the correlation of dz
     (dilated by the stride, padded by kernel - 1) with the flipped kernel. An unused input gradient
     (the encoder's first layer) is removed by XLA as dead code."""
     x, kernel, y = residuals
@@ -115,16 +138,15 @@ def _im2col_bwd(stride, residuals, dy):
     x_chunks, _ = _chunked(x, _row_bytes(x, kernel, stride))
     dz_of = lambda dy, y: jnp.where(y > 0, dy, jnp.zeros((), dy.dtype))  # noqa: E731
 
-    def accumulate(acc, chunk):
+    def chunk_grads(chunk):
         xc, dyc, yc = chunk
         dz = dz_of(dyc, yc).reshape(-1, f)
         rows = _rows(xc, kh, kw, stride, out_h, out_w).reshape(-1, kh * kw * c)
         # dz^T rows: the long axis contracted as the leading axis of both, the fast form for XLA's CPU dot
-        return (acc[0] + jax.lax.dot_general(dz, rows, (((0,), (0,)), ((), ()))), acc[1] + dz.sum(0)), None
+        return jax.lax.dot_general(dz, rows, (((0,), (0,)), ((), ()))), dz.sum(0)
 
     in_chunks = lambda a: a.reshape(x_chunks.shape[:2] + a.shape[1:])  # noqa: E731
-    zeros = (jnp.zeros((f, kh * kw * c), dy.dtype), jnp.zeros((f,), dy.dtype))
-    (d_kernel, d_bias), _ = jax.lax.scan(accumulate, zeros, (x_chunks, in_chunks(dy), in_chunks(y)))
+    d_kernel, d_bias = (g.sum(0) for g in jax.lax.map(chunk_grads, (x_chunks, in_chunks(dy), in_chunks(y))))
     # rows a stride skipped at the far edge get no gradient: pad dz up to the input's extent
     extra_h, extra_w = h - ((out_h - 1) * stride + kh), w - ((out_w - 1) * stride + kw)
     spread = jax.lax.pad(dz_of(dy, y), jnp.zeros((), dy.dtype), ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1),
@@ -163,7 +185,11 @@ class Encoder(nn.Module):
     @nn.compact
     def __call__(self, obs):
         batch_shape = obs.shape[:-3]
-        x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0 - 0.5
+        x = obs.reshape((-1,) + obs.shape[-3:])
+        mesh = batch_mesh(x.shape[0]) if resolve(self.impl) == "im2col" else None
+        if mesh is not None:  # each device scales its own share of the frames
+            x = jax.lax.with_sharding_constraint(x, NamedSharding(mesh, PartitionSpec(BATCH)))
+        x = x.astype(jnp.float32) / 255.0 - 0.5
         for i in range(self.layers):
             x = Conv(self.channels, stride=2 if i == 0 else 1, impl=self.impl, name=f"Conv_{i}")(x)
         return x.reshape(batch_shape + (-1,))

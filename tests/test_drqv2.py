@@ -12,7 +12,7 @@ import rcrl_backend
 import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import drqv2
-from rcrl_backend.conv import Encoder, conv2d_relu, random_shift
+from rcrl_backend.conv import Encoder, batch_mesh, conv2d_relu, random_shift
 from rcrl_backend.conv import resolve as conv_resolve
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
@@ -85,6 +85,16 @@ def test_im2col_convolution_with_relu_and_its_gradients_equal_xlas(shape, kernel
     dy = jnp.asarray(rng.normal(size=outs[0].shape), jnp.float32)
     for want, got in zip(pullbacks[0](dy), pullbacks[1](dy)):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(want))))
+
+
+def test_im2col_splits_the_batch_over_the_cpu_devices():
+    """The tests run with at least two CPU devices (conftest.py), as the command line does on a
+    multi-core machine: a batch of 6 is split, a single sample is not."""
+    rng = np.random.default_rng(0)
+    x, k, b = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in ((6, 9, 9, 4), (3, 3, 4, 8), (8,)))
+    out = conv2d_relu(x, k, b, 1, "im2col")
+    assert len(out.sharding.device_set) == batch_mesh(6).size >= 2 and batch_mesh(1) is None
+    np.testing.assert_allclose(out, conv2d_relu(x, k, b, 1, "xla"), rtol=1e-5, atol=1e-5)
 
 
 def test_the_encoders_convolutions_run_either_way_on_the_same_parameters():

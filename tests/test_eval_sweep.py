@@ -12,14 +12,14 @@ import pytest
 from typer.testing import CliRunner
 
 import rcrl_backend
-from rcrl_backend.cli import use_compilation_cache
+from rcrl_backend.cli import configure_jax
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.evaluate import masked_reward_np, rollout
 from rcrl_backend.normalize import ObsNormalizer
 from rcrl_backend.run import EVAL_SEED
 from rewardlang.cli import app
 
-use_compilation_cache()  # as the command line does: the runs here reuse compiled updates
+configure_jax()  # as the command line does: the runs here reuse compiled updates
 
 CHEETAH = Path("specs/dmc/cheetah_run.rew")
 FAMILIES = ("family speed = sample(run_at, v ~ uniform(0, 5))\n"

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import rcrl_backend
-from rcrl_backend.cli import use_compilation_cache
+from rcrl_backend.cli import configure_jax
 
-use_compilation_cache()  # as the command line does: the runs here reuse compiled updates
+configure_jax()  # as the command line does: the runs here reuse compiled updates
 
 CHEETAH = "specs/dmc/cheetah_run.rew"
 ROOT = Path(__file__).resolve().parent.parent

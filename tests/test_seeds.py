@@ -12,11 +12,11 @@ from typer.testing import CliRunner
 
 from rewardlang.cli import app
 from rcrl_backend import api, checkpoint, seeds
-from rcrl_backend.cli import use_compilation_cache
+from rcrl_backend.cli import configure_jax
 from rcrl_backend.errors import Diverged
 from rcrl_backend.metrics import read_jsonl
 
-use_compilation_cache()  # as the command line does: the runs here reuse compiled updates
+configure_jax()  # as the command line does: the runs here reuse compiled updates
 
 CHEETAH = "specs/dmc/cheetah_run.rew"
 TINY = {"agent": {"warmup_steps": 100, "critic_width": 64, "actor_width": 32, "batch_size": 32},
