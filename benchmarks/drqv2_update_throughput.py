@@ -23,7 +23,7 @@ reference's bilinear sampling (`map_coordinates`, order 1, at the same whole-pix
     python benchmarks/drqv2_update_throughput.py --reference-python /work/venv-drq/bin/python \\
         --reference-path /path/to/drqv2 --out benchmarks/results/drqv2_update_throughput.json
 
-Ours runs as the command line does, with one CPU device per core (`rcrl_backend.devices`; the
+Ours runs as the command line does, with one CPU device per core (`rcrl_backend.cli.configure_jax`; the
 convolutions split the batch over them); `JAX_NUM_CPU_DEVICES=1` times it on one device.
 """
 
@@ -43,7 +43,7 @@ import rewardlang
 from rcrl_backend import agents, config, rcrl, run
 from rcrl_backend.agents import drqv2
 from rcrl_backend.conv import PAD, random_shift
-from rcrl_backend.devices import use_every_core
+from rcrl_backend.cli import configure_jax
 
 ROOT = Path(__file__).resolve().parent.parent
 NSTEP, REPEAT, ACT = 3, 2, 1
@@ -178,7 +178,7 @@ def main():
     parser.add_argument("--out", help="write the results as JSON here")
     args = parser.parse_args()
 
-    use_every_core()  # as the command line runs; JAX_NUM_CPU_DEVICES=1 times one device
+    configure_jax()  # as the command line runs; JAX_NUM_CPU_DEVICES=1 times one device
     compiled = rewardlang.compile(rewardlang.loads((ROOT / "specs/dmc/cartpole_swingup.rew").read_text()))
     family = compiled.family("cont")
     resolve = lambda cfg: cfg.resolve(episodic=False, action_repeat=REPEAT, max_episode_steps=1000,  # noqa: E731

@@ -8,7 +8,8 @@
 
 These are the bodies of `rewardlang train / eval / finetune`. They raise typed errors
 (`rcrl_backend.errors`, `rewardlang.SpecError`) and touch no process-wide state: no signal handler,
-no JAX configuration. Pass a `threading.Event` as `stop` to end a run cleanly (with a checkpoint)
+no JAX configuration (the command line's, one CPU device per core and a compilation cache, is
+`rcrl_backend.cli.configure_jax()`: call it first in a script to train as fast as it does). Pass a `threading.Event` as `stop` to end a run cleanly (with a checkpoint)
 from elsewhere; the command line sets one from its Ctrl-C handler.
 """
 

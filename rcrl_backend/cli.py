@@ -60,16 +60,24 @@ def _stop_on_ctrl_c():
 
 
 def configure_jax() -> None:
-    """JAX as the command line runs it: one CPU device per core (`rcrl_backend.devices`), and
-    compiled updates reused across runs and resumes (the first compile takes ~15 s on CPU)."""
+    """JAX as the command line runs it: one CPU device per core, and compiled updates reused across
+    runs and resumes (the first compile takes ~15 s on CPU).
+
+    XLA runs a program on one CPU device as a sequence of operations, each spread over the cores as
+    well as it goes; the pixel encoder's row copies and narrow matrix products spread poorly. Split
+    over one device per core, each running its share of the batch as a program of its own, they run
+    side by side (`rcrl_backend.conv`). Work written for one device runs on the first, as before.
+    The count can only be set before JAX starts, and is left alone when chosen already
+    (`JAX_NUM_CPU_DEVICES`, `--xla_force_host_platform_device_count` in `XLA_FLAGS`).
+    """
     import os
 
     import jax
 
-    from rcrl_backend.devices import use_every_core
-
-    use_every_core()
-
+    chosen = jax.config.jax_num_cpu_devices >= 0 or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
+    if not chosen:
+        with contextlib.suppress(RuntimeError):  # JAX has started: its devices stay as they are
+            jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))
     if jax.config.jax_compilation_cache_dir is None:
         path = os.environ.get("REWARDLANG_JAX_CACHE") or str(Path.home() / ".cache" / "rewardlang" / "jax")
         jax.config.update("jax_compilation_cache_dir", path)

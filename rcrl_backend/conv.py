@@ -10,7 +10,10 @@ time so that the rows stay in cache, with its own backward pass of the same form
 gradient as rows^T @ dy, the input's as the rows of the dilated, padded dy against the flipped
 kernel). XLA on a CPU runs its own convolutions, above all their kernel gradients, on one core and
 several times slower than its matrix products (benchmarks/README.md, "DrQ-v2 update throughput"),
-so `auto` is `im2col` on the CPU backend and `xla` on any other.
+so `auto` is `im2col` on the CPU backend and `xla` on any other. `im2col` applies the bias and ReLU
+to each chunk while it is in cache, and splits the batch over the CPU devices (`shard_map`): each
+runs its share as a program of its own, side by side, where one program's row copies and narrow
+products spread over the cores poorly.
 
 The augmentation pads each image by 4 pixels replicating its border and crops it back at a random
 offset, drawn per sample and per axis from 0..8. The reference does this with a bilinear
@@ -45,8 +48,8 @@ def resolve(impl: Impl) -> Literal["xla", "im2col"]:
 
 
 def batch_mesh(batch: int) -> Mesh | None:
-    """The CPU devices (`rcrl_backend.devices`) that a batch of `batch` samples is split over, the
-    most that divide it; None for one, or off the CPU."""
+    """The CPU devices that a batch of `batch` samples is split over (the command line makes one
+    per core, `rcrl_backend.cli.configure_jax`): the most that divide it; None for one, or off the CPU."""
     if jax.default_backend() != "cpu":
         return None
     devices = jax.local_devices()

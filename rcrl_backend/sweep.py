@@ -359,7 +359,7 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
         _write_index(root, trials, results)
         cancelled = False
         while pending:
-            done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+            done, pending = ray.wait(pending, num_returns=1, timeout=0.1)  # a Ctrl-C reaches the trials within 0.1 s
             for ref in done:
                 trial = by_ref[ref]
                 results[trial.name] = _collect(ray, ref, trial)

@@ -1,17 +1,15 @@
-"""One JAX CPU device per core (`rcrl_backend.devices`), each counted in a fresh process: the
-count is fixed when JAX starts."""
+"""The command line gives JAX one CPU device per core (`rcrl_backend.cli.configure_jax`); each
+count here is taken in a fresh process, since it is fixed when JAX starts."""
 
 import os
 import subprocess
 import sys
 
-from rcrl_backend.devices import cores
-
 
 def _cpu_devices(before: str = "", **env) -> int:
-    """The CPU devices of a fresh process that runs `before`, then `use_every_core()`."""
+    """The CPU devices of a fresh process that runs `before`, then `configure_jax()`."""
     clean = {k: v for k, v in os.environ.items() if k not in ("JAX_NUM_CPU_DEVICES", "XLA_FLAGS")}
-    code = f"{before}\nfrom rcrl_backend.devices import use_every_core\nuse_every_core()\n" \
+    code = f"{before}\nfrom rcrl_backend.cli import configure_jax\nconfigure_jax()\n" \
            "import jax\nprint(len(jax.devices('cpu')))"
     done = subprocess.run([sys.executable, "-c", code], env={**clean, "JAX_PLATFORMS": "cpu", **env},
                           capture_output=True, text=True, check=True)
@@ -19,7 +17,7 @@ def _cpu_devices(before: str = "", **env) -> int:
 
 
 def test_jax_gets_one_cpu_device_per_core():
-    assert _cpu_devices() == cores() == len(os.sched_getaffinity(0))
+    assert _cpu_devices() == len(os.sched_getaffinity(0))
 
 
 def test_a_count_chosen_by_the_user_is_kept():
