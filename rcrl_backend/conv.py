@@ -33,7 +33,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 PAD = 4
 RELU_GAIN = float(np.sqrt(2.0))  # torch's calculate_gain("relu"), the reference's conv init
-CHUNK_BYTES = 6 << 20  # rows of receptive fields built at once by `im2col`: a few MiB, cache-sized
+CHUNK_BYTES = 3 << 19  # rows of receptive fields built at once by `im2col`: 1.5 MiB, within a core's L2
 
 BATCH = "batch"  # the mesh axis a batch is split along
 
@@ -131,31 +131,31 @@ def _im2col_fwd(x, kernel, bias, stride):
 
 
 def _im2col_bwd(stride, residuals, dy):
-    """With dz = dy where the output is positive: the kernel's gradient sum_n rows(x)^T dz and the
-    bias's sum_n dz, chunk by chunk; the input's gradient as the correlation of dz
-    (dilated by the stride, padded by kernel - 1) with the flipped kernel. An unused input gradient
-    (the encoder's first layer) is removed by XLA as dead code."""
+    """With dz = dy where the output is positive, in one pass over chunks of samples: the kernel's
+    gradient sum_n rows(x)^T dz, the bias's sum_n dz, and the input's gradient as the rows of dz
+    (dilated by the stride, padded by kernel - 1) against the flipped kernel. An unused input
+    gradient (the encoder's first layer) is removed by XLA as dead code."""
     x, kernel, y = residuals
     kh, kw, c, f = kernel.shape
     (_, h, w, _), (out_h, out_w) = x.shape, dy.shape[1:3]
-    x_chunks, _ = _chunked(x, _row_bytes(x, kernel, stride))
-    dz_of = lambda dy, y: jnp.where(y > 0, dy, jnp.zeros((), dy.dtype))  # noqa: E731
+    # rows a stride skipped at the far edge get no gradient: pad dz up to the input's extent
+    extra_h, extra_w = h - ((out_h - 1) * stride + kh), w - ((out_w - 1) * stride + kw)
+    spread = ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1), (kw - 1, kw - 1 + extra_w, stride - 1), (0, 0, 0))
+    flipped = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2).reshape(kh * kw * f, c)
 
     def chunk_grads(chunk):
         xc, dyc, yc = chunk
-        dz = dz_of(dyc, yc).reshape(-1, f)
+        dz = jnp.where(yc > 0, dyc, jnp.zeros((), dy.dtype))
         rows = _rows(xc, kh, kw, stride, out_h, out_w).reshape(-1, kh * kw * c)
         # dz^T rows: the long axis contracted as the leading axis of both, the fast form for XLA's CPU dot
-        return jax.lax.dot_general(dz, rows, (((0,), (0,)), ((), ()))), dz.sum(0)
+        d_kernel = jax.lax.dot_general(dz.reshape(-1, f), rows, (((0,), (0,)), ((), ())))
+        d_x = _rows(jax.lax.pad(dz, jnp.zeros((), dy.dtype), spread), kh, kw, 1, h, w) @ flipped
+        return d_kernel, dz.sum((0, 1, 2)), d_x
 
-    in_chunks = lambda a: a.reshape(x_chunks.shape[:2] + a.shape[1:])  # noqa: E731
-    d_kernel, d_bias = (g.sum(0) for g in jax.lax.map(chunk_grads, (x_chunks, in_chunks(dy), in_chunks(y))))
-    # rows a stride skipped at the far edge get no gradient: pad dz up to the input's extent
-    extra_h, extra_w = h - ((out_h - 1) * stride + kh), w - ((out_w - 1) * stride + kw)
-    spread = jax.lax.pad(dz_of(dy, y), jnp.zeros((), dy.dtype), ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1),
-                                                                 (kw - 1, kw - 1 + extra_w, stride - 1), (0, 0, 0)))
-    d_x = _correlate(spread, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2), 1)
-    return d_x, d_kernel.T.reshape(kernel.shape), d_bias
+    row_bytes = max(_row_bytes(x, kernel, stride), h * w * kh * kw * f * dy.dtype.itemsize)
+    chunks = [_chunked(a, row_bytes) for a in (x, dy, y)]
+    d_kernel, d_bias, d_x = jax.lax.map(chunk_grads, tuple(chunked for chunked, _ in chunks))
+    return chunks[0][1](d_x), d_kernel.sum(0).T.reshape(kernel.shape), d_bias.sum(0)
 
 
 _im2col_conv_relu.defvjp(_im2col_fwd, _im2col_bwd)
