@@ -22,6 +22,7 @@ the padded image's centres, its shifts whole pixels), so what it samples is this
 it is a `dynamic_slice` per sample, on the uint8 image before it is scaled.
 """
 
+import os
 from functools import partial
 from typing import Literal
 
@@ -33,7 +34,6 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 PAD = 4
 RELU_GAIN = float(np.sqrt(2.0))  # torch's calculate_gain("relu"), the reference's conv init
-CHUNK_BYTES = 3 << 19  # rows of receptive fields built at once by `im2col`: 1.5 MiB, within a core's L2
 
 BATCH = "batch"  # the mesh axis a batch is split along
 
@@ -86,9 +86,16 @@ def _rows(x, kh: int, kw: int, stride: int, out_h: int, out_w: int):
     return jnp.concatenate(taps, axis=-1)
 
 
+def _chunk_bytes() -> int:
+    """The rows built at once: 1.5 MiB (within a core's L2) where each CPU device has a core of its
+    own, 6 MiB where one device's operations are spread over several cores (the best of 0.75 to 24
+    MiB either way on this machine's 2 cores)."""
+    return (3 << 19) if jax.local_device_count() >= len(os.sched_getaffinity(0)) else (6 << 20)
+
+
 def _chunk(batch: int, row_bytes: int) -> int:
-    """The largest divisor of `batch` whose samples' rows fit in CHUNK_BYTES (at least 1)."""
-    n = max(1, min(batch, CHUNK_BYTES // max(row_bytes, 1)))
+    """The largest divisor of `batch` whose samples' rows fit in `_chunk_bytes()` (at least 1)."""
+    n = max(1, min(batch, _chunk_bytes() // max(row_bytes, 1)))
     while batch % n:
         n -= 1
     return n
