@@ -74,10 +74,12 @@ def configure_jax() -> None:
 
     import jax
 
+    from rcrl_backend.conv import cores
+
     chosen = jax.config.jax_num_cpu_devices >= 0 or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
     if not chosen:
         with contextlib.suppress(RuntimeError):  # JAX has started: its devices stay as they are
-            jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))
+            jax.config.update("jax_num_cpu_devices", cores())
     if jax.config.jax_compilation_cache_dir is None:
         path = os.environ.get("REWARDLANG_JAX_CACHE") or str(Path.home() / ".cache" / "rewardlang" / "jax")
         jax.config.update("jax_compilation_cache_dir", path)

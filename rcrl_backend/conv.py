@@ -47,6 +47,11 @@ def resolve(impl: Impl) -> Literal["xla", "im2col"]:
     return "im2col" if jax.default_backend() == "cpu" else "xla"
 
 
+def cores() -> int:
+    """The CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def batch_mesh(batch: int) -> Mesh | None:
     """The CPU devices that a batch of `batch` samples is split over (the command line makes one
     per core, `rcrl_backend.cli.configure_jax`): the most that divide it; None for one, or off the CPU."""
@@ -90,7 +95,7 @@ def _chunk_bytes() -> int:
     """The rows built at once: 1.5 MiB (within a core's L2) where each CPU device has a core of its
     own, 6 MiB where one device's operations are spread over several cores (the best of 0.75 to 24
     MiB either way on this machine's 2 cores)."""
-    return (3 << 19) if jax.local_device_count() >= len(os.sched_getaffinity(0)) else (6 << 20)
+    return (3 << 19) if jax.local_device_count() >= cores() else (6 << 20)
 
 
 def _chunk(batch: int, row_bytes: int) -> int:

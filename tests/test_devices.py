@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+from rcrl_backend.conv import cores
+
 
 def _cpu_devices(before: str = "", **env) -> int:
     """The CPU devices of a fresh process that runs `before`, then `configure_jax()`."""
@@ -17,7 +19,7 @@ def _cpu_devices(before: str = "", **env) -> int:
 
 
 def test_jax_gets_one_cpu_device_per_core():
-    assert _cpu_devices() == len(os.sched_getaffinity(0))
+    assert _cpu_devices() == cores()
 
 
 def test_a_count_chosen_by_the_user_is_kept():
