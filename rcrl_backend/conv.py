@@ -112,22 +112,18 @@ def _chunked(x, row_bytes: int):
     return x.reshape((x.shape[0] // n, n) + x.shape[1:]), lambda y: y.reshape((x.shape[0],) + y.shape[2:])
 
 
-def _out_size(x, kernel, stride: int) -> tuple[int, int]:
-    return (x.shape[1] - kernel.shape[0]) // stride + 1, (x.shape[2] - kernel.shape[1]) // stride + 1
-
-
-def _row_bytes(x, kernel, stride: int) -> int:
-    """The size of one sample's rows."""
-    out_h, out_w = _out_size(x, kernel, stride)
-    return out_h * out_w * kernel.shape[0] * kernel.shape[1] * x.shape[3] * x.dtype.itemsize
+def _row_bytes(out_h: int, out_w: int, kernel_shape, itemsize: int) -> int:
+    """The size of one sample's rows: out_h x out_w receptive fields of a (kh, kw, C, _) kernel."""
+    kh, kw, c, _ = kernel_shape
+    return out_h * out_w * kh * kw * c * itemsize
 
 
 def _correlate(x, kernel, stride: int, epilogue=lambda y: y):
     """The VALID correlation as chunked rows @ kernel matrix, `epilogue` applied to each chunk's
     product while it is in cache."""
     kh, kw, c, f = kernel.shape
-    out_h, out_w = _out_size(x, kernel, stride)
-    chunks, unchunk = _chunked(x, _row_bytes(x, kernel, stride))
+    out_h, out_w = (x.shape[1] - kh) // stride + 1, (x.shape[2] - kw) // stride + 1
+    chunks, unchunk = _chunked(x, _row_bytes(out_h, out_w, kernel.shape, x.dtype.itemsize))
     matrix = kernel.reshape(kh * kw * c, f)
     return unchunk(jax.lax.map(lambda xc: epilogue(_rows(xc, kh, kw, stride, out_h, out_w) @ matrix), chunks))
 
@@ -153,7 +149,7 @@ def _im2col_bwd(stride, residuals, dy):
     # rows a stride skipped at the far edge get no gradient: pad dz up to the input's extent
     extra_h, extra_w = h - ((out_h - 1) * stride + kh), w - ((out_w - 1) * stride + kw)
     spread = ((0, 0, 0), (kh - 1, kh - 1 + extra_h, stride - 1), (kw - 1, kw - 1 + extra_w, stride - 1), (0, 0, 0))
-    flipped = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2).reshape(kh * kw * f, c)
+    flipped = jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2)  # (kh, kw, F, C)
 
     def chunk_grads(chunk):
         xc, dyc, yc = chunk
@@ -161,13 +157,15 @@ def _im2col_bwd(stride, residuals, dy):
         rows = _rows(xc, kh, kw, stride, out_h, out_w).reshape(-1, kh * kw * c)
         # dz^T rows: the long axis contracted as the leading axis of both, the fast form for XLA's CPU dot
         d_kernel = jax.lax.dot_general(dz.reshape(-1, f), rows, (((0,), (0,)), ((), ())))
-        d_x = _rows(jax.lax.pad(dz, jnp.zeros((), dy.dtype), spread), kh, kw, 1, h, w) @ flipped
+        d_x = _rows(jax.lax.pad(dz, jnp.zeros((), dy.dtype), spread), kh, kw, 1, h, w) @ flipped.reshape(-1, c)
         return d_kernel, dz.sum((0, 1, 2)), d_x
 
-    row_bytes = max(_row_bytes(x, kernel, stride), h * w * kh * kw * f * dy.dtype.itemsize)
-    chunks = [_chunked(a, row_bytes) for a in (x, dy, y)]
-    d_kernel, d_bias, d_x = jax.lax.map(chunk_grads, tuple(chunked for chunked, _ in chunks))
-    return chunks[0][1](d_x), d_kernel.sum(0).T.reshape(kernel.shape), d_bias.sum(0)
+    # each chunk builds the rows of x and those of dz (h x w fields of the flipped kernel)
+    row_bytes = max(_row_bytes(out_h, out_w, kernel.shape, x.dtype.itemsize),
+                    _row_bytes(h, w, flipped.shape, dy.dtype.itemsize))
+    (x_chunks, unchunk), (dy_chunks, _), (y_chunks, _) = (_chunked(a, row_bytes) for a in (x, dy, y))
+    d_kernel, d_bias, d_x = jax.lax.map(chunk_grads, (x_chunks, dy_chunks, y_chunks))
+    return unchunk(d_x), d_kernel.sum(0).T.reshape(kernel.shape), d_bias.sum(0)
 
 
 _im2col_conv_relu.defvjp(_im2col_fwd, _im2col_bwd)
