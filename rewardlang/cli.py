@@ -153,8 +153,23 @@ from rcrl_backend.cli import register as _register_backend_commands  # noqa: E40
 _register_backend_commands(app, _run, _existing)
 
 
+def _jax_environment_error() -> str | None:
+    """What JAX cannot read in the JAX_* environment variables (it reads them on import), if any."""
+    if not any(name.startswith("JAX_") for name in os.environ):
+        return None  # nothing to read: JAX stays unloaded until a command needs it
+    try:
+        import jax  # noqa: F401
+    except ValueError as err:
+        return str(err)
+    return None
+
+
 def main() -> None:
     """Console-script entry point."""
+    bad_environment = _jax_environment_error()
+    if bad_environment:
+        typer.echo(f"error: {bad_environment} (set in the environment)", err=True)
+        sys.exit(EXIT_USAGE)
     try:
         if not _wants_json(sys.argv[1:]):
             app(standalone_mode=True)  # typer prints usage errors (exit 2) itself

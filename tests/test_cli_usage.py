@@ -96,3 +96,18 @@ def test_check_json_answers_a_bad_option_in_json(args):
     assert proc.returncode == 2
     doc = json.loads(proc.stdout)
     assert doc["ok"] is False and doc["error"] and doc["diagnostics"] == []
+
+
+@pytest.mark.parametrize("variable", ["JAX_NUM_CPU_DEVICES=two", "JAX_ENABLE_X64=maybe"])
+def test_a_jax_variable_jax_cannot_read_is_a_usage_error(variable):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    name, value = variable.split("=")
+    script = Path(sys.executable).with_name("rewardlang")
+    proc = subprocess.run([str(script), "validate", "specs/dmc/cheetah_run.rew"], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, name: value})
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith("error: ") and value in proc.stderr and len(proc.stderr.splitlines()) == 1
