@@ -28,7 +28,7 @@ from rcrl_backend.errors import UsageError
 from rcrl_backend.evaluate import sweep
 from rcrl_backend.loop import Trainer
 from rcrl_backend.metrics import MetricsWriter, read_jsonl
-from rcrl_backend.run import RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
+from rcrl_backend.run import COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
 
 
 class Run:
@@ -50,14 +50,14 @@ class Run:
 
     @property
     def state(self) -> dict:
-        """The counters of the newest checkpoint: env_steps, agent_steps, updates, episodes, last_eval."""
-        import json
-
-        meta = json.loads((self.dir.require_checkpoint() / "meta.json").read_text())
-        return {k: meta[k] for k in ("env_steps", "agent_steps", "updates", "episodes", "last_eval")}
+        """The counters of the newest intact checkpoint: env_steps, agent_steps, updates, episodes,
+        last_eval."""
+        meta = self.dir.counters()
+        return {k: meta[k] for k in COUNTERS}
 
     def metrics(self, kind: str | None = None) -> list[dict]:
-        """The records of `metrics.jsonl` (of one kind: "train", "episode" or "eval")."""
+        """The records of `metrics.jsonl` (of one kind: "train", "episode" or "eval"); malformed
+        lines are skipped (`rcrl_backend.metrics.read_records` counts them)."""
         records = read_jsonl(self.path / "metrics.jsonl")
         return [r for r in records if kind is None or r["kind"] == kind]
 
@@ -68,17 +68,18 @@ class Run:
 
     def resume(self, steps: int | None = None, *, progress: bool = True,
                stop: threading.Event | None = None) -> "Run":
-        """Continue from the newest checkpoint (to `steps` env steps in all, default the run's)."""
-        last = self.dir.latest()
-        if last is None or not (self.path / "config.json").exists():
-            raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")
-        cfg = self.config
-        if steps is not None:
-            cfg = cfg.model_copy(update={"steps": steps})
-        setup = self.dir.setup(cfg)
-        self.dir.write_config(setup.cfg)
-        _train_in(self.dir, setup, last, policy_warmup=self.dir.target_cond() is not None,
-                  progress=progress, stop=stop)
+        """Continue from the newest intact checkpoint (to `steps` env steps in all, default the run's)."""
+        return self._resume(lambda: self.config if steps is None else
+                            self.config.model_copy(update={"steps": steps}), progress, stop)
+
+    def _resume(self, config_of, progress: bool, stop) -> "Run":
+        """Resume under the lock, with the config `config_of()` gives (read under the lock)."""
+        with self.dir.writing(create=False):
+            if self.dir.latest() is None or not (self.path / "config.json").exists():
+                raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")
+            setup = self.dir.setup(config_of())
+            _train_in(self.dir, setup, resume=True, policy_warmup=self.dir.target_cond() is not None,
+                      progress=progress, stop=stop)
         return self
 
     def finetune(self, reward: str, steps: int, *, out: Path | str | None = None, seed: int | None = None,
@@ -94,7 +95,6 @@ class Run:
         multi-task run (`--tasks F`) is finetuned on one of its tasks: one env acting under that
         task's row, judged by its reward (a reward outside F is a UsageError).
         """
-        last = self.dir.require_checkpoint()
         cfg0 = self.config
         compiled = self.dir.compiled()
         target = switch_nominal(compiled, reward)
@@ -113,22 +113,28 @@ class Run:
         setup = make_setup(target, cfg, cond)
         slug = "".join(c if c.isalnum() or c in "._-" else "_" for c in reward).strip("_")
         run = RunDir(Path(out) if out else self.path.parent / f"{self.path.name}-ft-{slug}")
-        run.prepare(force)
-        run.write(setup.cfg, compiled, {"finetune_of": str(self.path), "reward": reward,
-                                        "retarget": {"psi": [float(x) for x in psi], "cond": cond}})
+        source, target = self.path.resolve(), run.path.resolve()
+        if target == source or source in target.parents:
+            where = "is" if target == source else "is inside"
+            raise UsageError(f"the finetune's output {run.path} {where} the run it reads ({self.path}); "
+                             f"a command never writes into its source: pass another --out")
+        trained, parts, _ = self.dir.load(source_setup)  # before anything is written
 
         def transfer(trainer: Trainer) -> None:
-            trained, parts, _ = self.dir.load(source_setup, last)
             trainer.agent = setup.backbone.transfer(trainer.agent, trained)
             trainer.obs_norm.load_state_dict(parts["obs_norm"])
 
-        if progress:
-            family = f"family '{cfg0.tasks or cfg0.family}'"
-            where = f"the vector {cond} of {family}" if isinstance(cond, list) else \
-                f"row {cond} of {family}" if cond else "the nominal row"
-            _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
-                             highlight=False, soft_wrap=True)
-        _train_in(run, setup, None, init=transfer, policy_warmup=True, progress=progress, stop=stop)
+        with run.writing():
+            _report_removed(run, run.prepare(force), progress)
+            run.write(setup.cfg, compiled, {"finetune_of": str(self.path), "reward": reward,
+                                            "retarget": {"psi": [float(x) for x in psi], "cond": cond}})
+            if progress:
+                family = f"family '{cfg0.tasks or cfg0.family}'"
+                where = f"the vector {cond} of {family}" if isinstance(cond, list) else \
+                    f"row {cond} of {family}" if cond else "the nominal row"
+                _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
+                                 highlight=False, soft_wrap=True)
+            _train_in(run, setup, init=transfer, policy_warmup=True, progress=progress, stop=stop)
         return Run(run.path)
 
 
@@ -163,35 +169,123 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
     first); `config` is a JSON/YAML file or a mapping of overrides; `overrides` set `TrainConfig`
     fields (`eval_every=1000`) or, for any other name, fields of the agent's config
     (`warmup_steps=200`). The run directory `out` (default runs/<spec>-<family>-s<seed>) must be
-    new or empty unless `force` (start over) or `resume` (continue its newest checkpoint).
+    new or empty unless `force` (start over: only a run directory is replaced) or `resume`
+    (continue its newest intact checkpoint: the spec and every setting passed must be the run's,
+    except `steps` and the operational fields `RESUMABLE`, which apply).
     `seeds` (instead of `seed`) trains one run per seed in this process, in `out/s<seed>` (default
     runs/<spec>-<family>/s<seed>), and returns their list (see `rcrl_backend.seeds`).
     """
     spec = Path(spec)
+    if resume and force:
+        raise UsageError("pass --resume or --force, not both")
+    options = {"family": family, "steps": steps, **overrides}
     if seeds is not None:
         if seed is not None:
             raise UsageError("pass --seed or --seeds, not both")
         out = Path(out) if out else seed_group.default_out(spec, family)
         if resume:
-            return [Run(p) for p in seed_group.resume(out, seeds, steps, progress=progress, stop=stop)]
-        cfg = _config(agent, preset, config, {"family": family, "steps": steps, **overrides})
+            asked = lambda run: _resumed_config(run, spec, agent, preset, config, options)  # noqa: E731
+            return [Run(p) for p in seed_group.resume(out, seeds, asked, progress=progress, stop=stop)]
+        cfg = _config(agent, preset, config, options)
+        for run in seed_group.seed_dirs(out, seeds):
+            if run.check_new(force):
+                _inputs_outside(run, spec=spec, config=config)
         return [Run(p) for p in seed_group.train(spec, cfg, seeds, out, force=force, progress=progress,
                                                  stop=stop)]
     if resume:
-        out = Path(out) if out else default_run_dir(spec, family, seed or 0)
-        return Run(out).resume(steps, progress=progress, stop=stop)
-    cfg = _config(agent, preset, config, {"family": family, "steps": steps, "seed": seed, **overrides})
-    compiled = load_compiled(spec, cfg.seed)
-    setup = make_setup(compiled, cfg)
-    run = RunDir(Path(out) if out else default_run_dir(spec, cfg.family, cfg.seed))
-    run.prepare(force)
-    run.write(setup.cfg, compiled)
-    _train_in(run, setup, None, progress=progress, stop=stop)
+        run = Run(Path(out) if out else default_run_dir(spec, family, seed or 0))
+        options["seed"] = seed
+        return run._resume(lambda: _resumed_config(run.dir, spec, agent, preset, config, options), progress, stop)
+    setup, run = plan(spec, agent=agent, preset=preset, config=config, out=out, force=force,
+                      **options, seed=seed)
+    with run.writing():
+        _report_removed(run, run.prepare(force), progress)
+        run.write(setup.cfg, setup.compiled)
+        _train_in(run, setup, progress=progress, stop=stop)
     return Run(run.path)
 
 
-def _config(agent: str | None, preset: str | None, config, options: dict) -> TrainConfig:
-    """Preset < config file < options; every failure is a UsageError naming what to change."""
+def plan(spec: Path | str, *, agent: str | None = None, preset: str | None = None, config=None,
+         out: Path | str | None = None, force: bool = False, **options) -> tuple[Setup, RunDir]:
+    """What `train` (a new run) would do, checked as it checks it, with nothing written: the run's
+    `Setup` and directory. Raises what `train` would raise before it starts (UsageError,
+    SpecError); `rewardlang sweep --dry-run` validates its trials with it."""
+    spec = Path(spec)
+    cfg = _config(agent, preset, config, options)
+    setup = make_setup(load_compiled(spec, cfg.seed), cfg)
+    run = RunDir(Path(out) if out else default_run_dir(spec, cfg.family, cfg.seed))
+    if run.check_new(force):
+        _inputs_outside(run, spec=spec, config=config)
+    return setup, run
+
+
+# What a resume may change: how long it runs and what it logs, evaluates and keeps; nothing that
+# changes what is trained.
+RESUMABLE = ("steps", "eval_every", "eval_episodes", "eval_at_start", "log_every", "checkpoint_every",
+             "keep_checkpoints")
+
+
+def _resumed_config(run: RunDir, spec: Path | None, agent, preset, config, options: dict) -> TrainConfig:
+    """The run's config with the resumable fields asked for; a UsageError naming every other
+    setting the request differs in from the run (and an edited spec, by both hashes)."""
+    stored = run.config
+    if spec is not None:
+        info = run.info
+        given = load_compiled(spec, info["compile_seed"]).hash
+        if given != info["spec_hash"]:
+            raise UsageError(f"{spec} is not the spec {run.path} was trained on: it compiles to "
+                             f"{given[:12]}, the run's spec.rew to {info['spec_hash'][:12]}; resume without "
+                             f"editing the spec, or train a new run")
+    asked = {k: v for k, v in options.items() if v is not None}
+    resumed = stored.model_copy(update={k: v for k, v in asked.items() if k in RESUMABLE})
+    if agent is None and preset is None and config is None and asked.keys() <= set(RESUMABLE):
+        return resumed
+    if agent is not None and agent != stored.agent.name:
+        raise UsageError(f"{run.path} was trained with --agent {stored.agent.name}, not {agent}; a resume "
+                         f"continues the run as it was (train a new run for another agent)")
+    base = None if preset is not None else stored.model_dump(mode="json")
+    wanted = _config(stored.agent.name, preset, config, {"seed": stored.seed, **asked}, base=base)
+    compiled = run.compiled()
+    now, then = (make_setup(compiled, c.model_copy(update={"steps": resumed.steps}), run.target_cond()).cfg
+                 for c in (wanted, resumed))
+    a, b = _flat(then.model_dump(mode="json")), _flat(now.model_dump(mode="json"))
+    changed = [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}" for k in sorted(a.keys() | b.keys())
+               if k not in RESUMABLE and a.get(k) != b.get(k)]
+    if changed:
+        raise UsageError(f"{run.path} was trained with other settings than this resume asks for "
+                         f"({'; '.join(changed)}); a resume may change only --steps and "
+                         f"{', '.join(RESUMABLE[1:])} (train a new run for the others)")
+    return resumed
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out |= _flat(value, f"{prefix}{key}.")
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def _inputs_outside(run: RunDir, **inputs) -> None:
+    """No input file may lie inside the run directory `--force` would clear."""
+    root = run.path.resolve()
+    for option, path in inputs.items():
+        if isinstance(path, (str, Path)) and root in Path(path).resolve().parents:
+            raise UsageError(f"the {option} {path} is inside {run.path}, which --force would clear; "
+                             f"copy it elsewhere first")
+
+
+def _report_removed(run: RunDir, removed: list[str], progress: bool) -> None:
+    if removed and progress:
+        _console().print(f"--force: removed the previous run's {', '.join(removed)} from {run.path}",
+                         markup=False, highlight=False, soft_wrap=True)
+
+
+def _config(agent: str | None, preset: str | None, config, options: dict, base: dict | None = None) -> TrainConfig:
+    """Preset (or `base`, a config as a mapping) < config file < options; every failure is a
+    UsageError naming what to change."""
     try:
         file = config if isinstance(config, dict) else config_mod.read_file(Path(config)) if config else {}
     except (OSError, ValueError) as err:
@@ -213,7 +307,8 @@ def _config(agent: str | None, preset: str | None, config, options: dict) -> Tra
     if agent_fields:
         over = config_mod.merge(over, {"agent": agent_fields})
     try:
-        return config_mod.build(agent, preset, over)
+        return TrainConfig(**config_mod.merge(base, over)) if base is not None else \
+            config_mod.build(agent, preset, over)
     except (ValueError, ValidationError) as err:  # ValidationError is a ValueError; both read well
         raise UsageError(f"bad configuration: {err}") from None
 
@@ -224,12 +319,14 @@ def _console():
     return Console(stderr=True)
 
 
-def _train_in(run: RunDir, setup: Setup, resume_from: Path | None, init=None, policy_warmup: bool = False,
+def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy_warmup: bool = False,
               progress: bool = True, stop: threading.Event | None = None) -> Trainer:
-    """Build the trainer (restoring or initializing it), train, close the metrics files."""
+    """Build the trainer (restoring it from the newest intact checkpoint, or initializing it),
+    train, close the metrics files. The caller holds the run's lock."""
     trainer = Trainer(setup, run, progress=progress, policy_warmup=policy_warmup)
-    if resume_from is not None:
-        trainer.restore(resume_from)
+    if resume:
+        run.open_checkpoint(trainer.restore)
+        run.write_config(setup.cfg)  # only once the resume is sure to go ahead
     elif init is not None:
         init(trainer)
     if trainer.env_steps >= setup.cfg.steps:  # a finished run resumed: nothing to do, and that is fine
@@ -237,7 +334,7 @@ def _train_in(run: RunDir, setup: Setup, resume_from: Path | None, init=None, po
             _console().print(f"{run.path} is already at {trainer.env_steps} env steps (--steps "
                              f"{setup.cfg.steps}); pass a larger --steps to continue it")
         return trainer
-    writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume_from else None)
+    writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume else None)
     try:
         trainer.run(writer, _console() if progress else None, stop)
     finally:

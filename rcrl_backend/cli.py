@@ -22,11 +22,20 @@ EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 2, 3, 130
 
 
 def _command(body) -> int:
-    """Run a command body; map the backend's errors to their exit codes (spec errors go up)."""
-    from rcrl_backend.errors import Diverged, Interrupted, UsageError
+    """Run a command body; map the backend's errors to their exit codes (spec errors go up) and
+    print its warnings as `warning: ...` lines."""
+    import warnings
+
+    from rcrl_backend.errors import DamagedCheckpoint, Diverged, Interrupted, UsageError
+
+    def show(message, category, *args, **kwargs):
+        typer.echo(f"warning: {message}", err=True)
 
     try:
-        body()
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", DamagedCheckpoint)
+            warnings.showwarning = show
+            body()
     except UsageError as err:
         typer.echo(f"error: {err}", err=True)
         return EXIT_USAGE
@@ -109,6 +118,8 @@ def register(app: typer.Typer, run, existing) -> None:
             from rcrl_backend.report import build
 
             doc = build(runs, out, signal=signal, reps=reps, seed=seed)
+            for note in doc["notes"]:
+                typer.echo(f"note: {note}", err=True)
             typer.echo(f"{len(doc['runs'])} runs, {len(doc['tasks'])} tasks, {len(doc['variants'])} variants, "
                        f"{len(doc['steering'])} steering plots; wrote {out / 'report.md'}")
 
@@ -214,7 +225,8 @@ def register(app: typer.Typer, run, existing) -> None:
 
             plan = sweeps.load(existing(sweep_file))
             if dry_run:
-                _print_trials(plan, sweeps)
+                if not _print_trials(plan, sweeps):
+                    failed.append("dry run")
                 return
             with _stop_on_ctrl_c() as stop:
                 results = sweeps.run(plan, address=address, cpus_per_trial=cpus_per_trial, stop=stop,
@@ -238,18 +250,28 @@ def _sweep_trial(trial):
         return sweep.run_trial(trial, stop)
 
 
-def _print_trials(plan, sweeps) -> None:
+def _print_trials(plan, sweeps) -> bool:
+    """The dry run: the count first, then what a run would do (the first trials listed, all
+    counted); -> whether every trial would start."""
     from rich.console import Console
     from rich.table import Table
 
-    view = Table(title=f"{len(plan.trials())} trials of {plan.steps} env steps in {plan.out}")
+    console = Console()
+    console.print(f"{plan.count} trials of {plan.steps} env steps in {plan.out}", markup=False, highlight=False)
+    preview = sweeps.preview(plan)
+    view = Table(title=None if plan.count <= len(preview["rows"]) else f"the first {len(preview['rows'])}")
     view.add_column("trial (<spec>-<variant>-<family>-s<seed>[-<field>=<value>...])", overflow="fold")
-    view.add_column("a run would", no_wrap=True)
-    for t in plan.trials():
-        todo, steps = sweeps.state(t)
-        view.add_row(t.name, {"new": "start", "resume": f"resume at {steps}", "finished": "skip",
-                                  "changed": "fail: settings changed"}[todo])
-    Console().print(view)
+    view.add_column("a run would", overflow="fold")
+    for name, what in preview["rows"]:
+        view.add_row(name, what)
+    console.print(view)
+    words = {"new": "start", "resume": "resume", "finished": "skip", "fail": "fail"}
+    console.print(", ".join(f"{words[k]} {n}" for k, n in preview["todo"].items()) +
+                  f"; {preview['checked']} of {preview['settings']} settings checked in full", markup=False,
+                  highlight=False)
+    for name, problem in list(preview["failed"].items())[:10]:
+        console.print(f"would fail: {name}: {problem}", markup=False, highlight=False, soft_wrap=True)
+    return not preview["failed"]
 
 
 def _print_outcomes(results: list[dict], index: Path) -> None:

@@ -21,6 +21,8 @@ from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny, field_validat
 from rcrl_backend import agents
 
 DEFAULT_AGENT = "simbav2"
+MAX_SEED = 2**32 - 1  # what NumPy, gymnasium and dm_control take as a seed
+MAX_ENVS = 4096  # envs stepped side by side (each a simulator of its own, stepped in this process)
 
 
 class TrainConfig(BaseModel):
@@ -33,8 +35,9 @@ class TrainConfig(BaseModel):
     tasks: str | None = Field(None, description="multi-task: one env per row 1.. of this finite family, "
                               "each acting under its own row")
     steps: int = Field(1_000_000, gt=0, description="total env steps")
-    seed: int = 0
-    num_envs: int = Field(1, gt=0)
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="what the env seeds, the networks' and the "
+                      "replay's draws and a `size=N` family's members derive from")
+    num_envs: int = Field(1, gt=0, le=MAX_ENVS)
     action_repeat: int | None = Field(None, gt=0, description="None = the env's default (dmc 2, gym 1)")
     max_episode_steps: int = Field(1000, gt=0, description="env steps per episode at most")
     buffer_capacity: int | None = Field(None, gt=0, description="transitions; None = 1e6, or 100k for "
@@ -83,18 +86,18 @@ def merge(base: dict, over: dict) -> dict:
 
 
 def read_file(path: Path) -> dict:
-    """A JSON or YAML mapping of overrides (ValueError with the reason otherwise)."""
-    text = Path(path).read_text()
-    if Path(path).suffix in (".yaml", ".yml"):
-        import yaml
+    """A JSON or YAML mapping of overrides (ValueError with the reason otherwise; OSError for a
+    file that cannot be read: see `rewardlang.files`)."""
+    from rewardlang import files
 
+    if Path(path).suffix in (".yaml", ".yml"):
         try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as err:
+            data = files.yaml_data(path)
+        except ValueError as err:
             raise ValueError(f"{path}: {err}") from None
     else:
         try:
-            data = json.loads(text)
+            data = json.loads(files.read_text(path))
         except json.JSONDecodeError as err:
             raise ValueError(f"{path}: {err}") from None
     if not isinstance(data, dict):

@@ -58,13 +58,16 @@ class Episode:
     signals: dict  # scalar signal name -> episode sum (the behaviour: speed, height, ...)
 
 
+SEED_SPAN = 2**32  # the seeds dm_control and gymnasium take; a larger derived seed wraps around
+
+
 class VecEnv:
     """N bound envs of one binding, with action repeat R and a time limit in env steps."""
 
     def __init__(self, binding, compiled, num_envs: int, seed: int, action_repeat: int,
                  max_episode_steps: int = 1000, pixels=None):
         signals = signal_exprs(compiled.spec)
-        self.envs = [binding.make(signals, seed + i) for i in range(num_envs)]
+        self.envs = [binding.make(signals, (seed + i) % SEED_SPAN) for i in range(num_envs)]
         self.seed = int(seed)
         self.compiled = compiled
         self.num_envs = num_envs
@@ -98,7 +101,7 @@ class VecEnv:
             if seeds is None:
                 self.episode[i] += 1
             self.obs[i] = self._first(i, env.reset(self.episode_seed(i, self.episode[i]) if seeds is None
-                                                   else int(seeds[i])))
+                                                   else int(seeds[i]) % SEED_SPAN))
             self._start_episode(i)
         return self.obs.copy()
 

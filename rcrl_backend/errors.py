@@ -25,3 +25,7 @@ class Interrupted(Exception):
     def __init__(self, message: str, checkpoint: Path):
         super().__init__(message)
         self.checkpoint = checkpoint
+
+
+class DamagedCheckpoint(UserWarning):
+    """A checkpoint was skipped because it is damaged; an older one was used instead."""

@@ -67,6 +67,9 @@ def summary(result: dict) -> dict:
     return rec
 
 
+MAX_EPISODES = 4096  # member-episodes of one sweep (steered: one env each, stepped side by side)
+
+
 def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = None,
           max_members: int = 33) -> dict:
     """Zero-shot steering sweep over a family's members; returns the table it writes.
@@ -80,7 +83,8 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     computed from ONE set of `episodes` rollouts: the same stored values judged under each
     member's reward. Writes RUN/eval/sweep-<family>.{json,csv,png} (or into `out`).
     """
-    last = run.require_checkpoint()
+    if max_members < 1 or episodes < 1:
+        raise UsageError("an eval sweep needs at least one member and one episode")
     cfg = run.config
     setup = run.setup(cfg)  # a finetuned run: its nominal is the finetuning target
     compiled = setup.compiled
@@ -91,7 +95,11 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
         raise UsageError(f"the spec has no family '{name}' (families: {', '.join(compiled.families) or 'none'})")
     fam = compiled.family(name)
     steered = name in (cfg.family, cfg.tasks) and setup.cond.kind != "none"
-    agent, parts, meta = run.load(setup, last)
+    m = max_members if fam.members is None else min(max_members, len(fam.members))
+    if m * episodes > MAX_EPISODES:  # steered, each is an env of its own, all stepped together
+        raise UsageError(f"the sweep would judge {m} members x {episodes} episodes = {m * episodes} "
+                         f"episodes; at most {MAX_EPISODES}: pass fewer --members or --episodes")
+    agent, parts, meta = run.load(setup)
     obs_norm = ObsNormalizer(setup.spaces.obs_dim, cfg.normalize_obs)
     obs_norm.load_state_dict(parts["obs_norm"])
 
@@ -125,7 +133,7 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     out = Path(out) if out else run.path / "eval"
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"sweep-{name}"
-    doc = {"run": str(run.path), "checkpoint": last.name, "env_steps": meta["env_steps"], "family": name,
+    doc = {"run": str(run.path), "checkpoint": meta["checkpoint"], "env_steps": meta["env_steps"], "family": name,
            "conditioning": "member" if steered else "nominal", "episodes": episodes,
            "continuous": fam.members is None, "rollouts": len(seeds), "members": table,
            "files": [str(stem.with_suffix(s)) for s in (".json", ".csv", ".png")]}

@@ -137,24 +137,31 @@ class Trainer:
         if not all_finite(self.agent):
             raise Diverged("non-finite parameters")
         path = checkpoint.save(self.run_dir.checkpoints, self.env_steps, self.agent, self.state_arrays(),
-                               self.meta(), keep=self.cfg.keep_checkpoints)
+                               self.meta(), keep=self.cfg.keep_checkpoints,
+                               owner={"run_id": self.run_dir.run_id})
         self._timers["checkpoint"] += time.perf_counter() - t
         return path
 
     def restore(self, path: Path) -> None:
-        self.agent, arrays, meta = checkpoint.load(path, self.agent)
-        parts = sections(arrays)
-        self.replay.load_state_dict(parts["replay"])
-        self.obs_norm.load_state_dict(parts["obs_norm"])
-        self.reward_norm.load_state_dict(parts["reward_norm"])
-        self.key = jax.random.wrap_key_data(parts[""]["key"])
-        self.act_cond = parts[""]["act_cond"]
-        self.member_rep = parts[""].get("member_rep")
-        self.env_steps, self.agent_steps = meta["env_steps"], meta["agent_steps"]
-        self.updates, self.episodes, self.last_eval = meta["updates"], meta["episodes"], meta["last_eval"]
-        self.rng.bit_generator.state = meta["rng"]
-        self._since_log, self._logged_at = meta["since_log"], meta["logged_at"]
-        self.obs = self.env.load_state_dict(parts["env"])
+        """Everything the run mutates, from checkpoint `path`; `checkpoint.Damaged` if it is not
+        whole or not of this configuration (the trainer is then to be restored from another)."""
+        agent, arrays, meta = checkpoint.load(path, self.agent)
+        try:
+            parts = sections(arrays)
+            self.replay.load_state_dict(parts["replay"])
+            self.obs_norm.load_state_dict(parts["obs_norm"])
+            self.reward_norm.load_state_dict(parts["reward_norm"])
+            self.key = jax.random.wrap_key_data(parts[""]["key"])
+            self.act_cond = parts[""]["act_cond"]
+            self.member_rep = parts[""].get("member_rep")
+            self.env_steps, self.agent_steps = meta["env_steps"], meta["agent_steps"]
+            self.updates, self.episodes, self.last_eval = meta["updates"], meta["episodes"], meta["last_eval"]
+            self.rng.bit_generator.state = meta["rng"]
+            self._since_log, self._logged_at = meta["since_log"], meta["logged_at"]
+            self.obs = self.env.load_state_dict(parts["env"])
+        except (KeyError, ValueError, TypeError) as err:
+            raise checkpoint.Damaged(f"{path} does not fit this run: {type(err).__name__}: {err}") from None
+        self.agent = agent
 
     # -- one agent step ----------------------------------------------------------------------
 

@@ -80,14 +80,27 @@ class MetricsWriter:
 
 
 def read_jsonl(path: Path) -> list[dict]:
-    """All complete records (a line cut short by a kill is skipped)."""
-    records = []
-    for line in Path(path).read_text().splitlines():
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
+    """All well-formed records (a line cut short by a kill, or damaged, is skipped)."""
+    return read_records(path)[0]
+
+
+def read_records(path: Path) -> tuple[list[dict], int]:
+    """(the well-formed records, how many nonblank lines were not one). A record is a JSON object
+    with a string `kind` and an integer `step`; whatever else a line holds is counted, not read."""
+    records, skipped = [], 0
+    for line in Path(path).read_bytes().splitlines():
+        if not line.strip():
             continue
-    return records
+        try:
+            record = json.loads(line)
+        except ValueError:  # not JSON, or not UTF-8
+            record = None
+        if isinstance(record, dict) and isinstance(record.get("kind"), str) \
+                and type(record.get("step")) is int:
+            records.append(record)
+        else:
+            skipped += 1
+    return records, skipped
 
 
 def _columns(records: list[dict]) -> list[str]:

@@ -1,17 +1,32 @@
 """A run directory and what is fixed for a run: config, spec, checkpoints, retargeting, the `Setup`.
 
 Layout of `RUN/`: `config.json` (the resolved `TrainConfig`), `spec.rew` (the spec's source) and
-`run.json` (its name, compile seed and hash, and for a finetuned run the source run, the target
-reward and its conditioning row), `checkpoints/` (see `rcrl_backend.checkpoint`), the metrics files
-(see `rcrl_backend.metrics`) and `eval/`. This module writes and reads all of it.
+`run.json` (the run's id, its spec's name, compile seed and hash, and for a finetuned run the source
+run, the target reward and its conditioning row), `checkpoints/` (see `rcrl_backend.checkpoint`),
+the metrics files (see `rcrl_backend.metrics`), `eval/`, and while a process trains in it `.lock`.
+This module writes and reads all of it, and keeps the promises a run directory makes:
+
+- **One writer.** Whoever trains in a run holds `RUN/.lock` (an `flock` on it, with the owner's pid
+  written inside) from before it touches anything until it is done; a second writer is a
+  UsageError naming the owner. The kernel drops the lock when its process dies (SIGKILL included),
+  so a lock is never stale. Readers (`eval`, `report`) take no lock.
+- **`--force` replaces a run, nothing else.** It removes only what a run writes (the names below,
+  `recognised`); a directory holding anything else is a UsageError naming those paths.
+- **A damaged checkpoint is not a dead end.** `open_checkpoint` uses the newest checkpoint that
+  verifies and reads, warning (`DamagedCheckpoint`) about each newer one it skipped.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
+import os
+import re
 import shutil
+import uuid
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,12 +36,22 @@ import numpy as np
 from rcrl_backend import agents, checkpoint, pixels, rcrl
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.envs import VecEnv
-from rcrl_backend.errors import UsageError
+from rcrl_backend.errors import DamagedCheckpoint, UsageError
 
 EVAL_SEED = 1_000_003  # eval episodes start from fixed seeds: every evaluation sees the same starts
 RUN_FILES = ("metrics.jsonl", "train.csv", "episode.csv", "eval.csv", "config.json", "run.json", "spec.rew")
 RUN_DIRS = ("checkpoints", "tb", "eval")
+LOCK = ".lock"
+KEPT_FILES = ("trial.log", "trial.json")  # a sweep's, beside the run: --force keeps them
+# What a run writes inside its directories, as paths relative to them (anything else is the user's).
+_STEP_FILES = "|".join(re.escape(name) for name in (*checkpoint.FILES, checkpoint.MANIFEST))
+WRITTEN = {
+    "checkpoints": re.compile(rf"{checkpoint.PREFIX}\d+(/({_STEP_FILES}))?|latest|\.latest\.tmp|\.tmp-[^/]+(/.*)?"),
+    "tb": re.compile(r"events\.out\.tfevents\.[^/]+"),
+    "eval": re.compile(r"sweep-[^/]+\.(json|csv|png)"),
+}
 STATE_CAPACITY, PIXEL_CAPACITY = 1_000_000, 100_000  # default replay capacities (transitions)
+MAX_TASKS = 128  # --tasks: one env per member
 
 
 @dataclass
@@ -83,6 +108,24 @@ class Setup:
 
     def init_agent(self, key):
         return self.backbone.init(key, self.spaces, self.cond, self.cfg.agent)
+
+    def replay_bytes(self) -> int:
+        """About how much memory the replay takes when full."""
+        per = 4 * self.spaces.action_dim + 10 + 4 * self.repeat * self.compiled.stored.size
+        if self.pixels is not None:  # each frame once (and 2% slack), plus the stacks' indices
+            per += 1.02 * 3 * self.pixels.size ** 2 + 16 * self.pixels.stack
+        else:
+            per += 8 * self.spaces.obs_dim  # obs and next_obs
+        return int(per * self.cfg.buffer_capacity)
+
+
+def _check_resources(setup: Setup) -> None:
+    """A setting that would exhaust the machine is a UsageError before anything is allocated."""
+    need, have = setup.replay_bytes(), os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > have:
+        raise UsageError(f"a replay of buffer_capacity {setup.cfg.buffer_capacity} transitions takes about "
+                         f"{need / 2**30:.1f} GiB, more than this machine's {have / 2**30:.1f} GiB of memory; "
+                         f"set a smaller buffer_capacity (--config)")
 
 
 def switch_nominal(compiled, reward: str):
@@ -173,7 +216,9 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     resolved = cfg.model_copy(update={"agent": agent_cfg})
     if statistics == "none":
         resolved = resolved.model_copy(update={"normalize_reward": False})
-    return Setup(compiled, binding, resolved, family, cond, members, repeat)
+    setup = Setup(compiled, binding, resolved, family, cond, members, repeat)
+    _check_resources(setup)
+    return setup
 
 
 def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_cond=None) -> Setup:
@@ -186,6 +231,9 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_co
     family = compiled.family(cfg.tasks)
     if family.size is None:
         raise UsageError(f"--tasks needs a finite family; '{cfg.tasks}' is continuous")
+    if family.size > MAX_TASKS:
+        raise UsageError(f"--tasks {cfg.tasks} would run {family.size} envs, one per member; at most {MAX_TASKS} "
+                         f"tasks (a large family is for --family: relabelling, not one env per member)")
     if cfg.family not in (None, cfg.tasks):
         raise UsageError(f"multi-task relabelling uses the tasks themselves: pass --family {cfg.tasks} "
                          f"or no --family (got --family {cfg.family})")
@@ -218,7 +266,9 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_co
     if cfg.backbone.reward_statistics == "none":
         resolved = resolved.model_copy(update={"normalize_reward": False})
     members = np.asarray(family.members, np.float32)
-    return Setup(compiled, binding, resolved, family, cond, members, repeat, env_tasks=rows)
+    setup = Setup(compiled, binding, resolved, family, cond, members, repeat, env_tasks=rows)
+    _check_resources(setup)
+    return setup
 
 
 def load_compiled(path: Path, seed: int):
@@ -250,6 +300,13 @@ def sections(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    """Replace `path` by `text` in one rename: a reader sees the old file or the new one, whole."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 class RunDir:
     """One run directory: its files, its checkpoints and the `Setup` it was trained with."""
 
@@ -260,56 +317,192 @@ class RunDir:
     def __repr__(self) -> str:
         return f"RunDir({str(self.path)!r})"
 
+    # -- the one writer ------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def writing(self, create: bool = True):
+        """Hold the run's lock while the block writes to it (UsageError if another process does).
+
+        The directory is made if `create` (and removed again if the block leaves it empty)."""
+        import fcntl
+
+        made = create and not self.path.exists()
+        if made:
+            self.path.mkdir(parents=True)
+        elif not self.path.is_dir():
+            raise UsageError(f"{self.path} is not a directory" if self.path.exists() else
+                             f"no such run directory: {self.path}")
+        lock = self.path / LOCK
+        while True:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                owner = os.read(fd, 200).decode(errors="replace").strip() or "another process"
+                os.close(fd)
+                raise UsageError(f"{self.path} is being written by {owner}; one process trains in a run "
+                                 f"directory at a time (wait for it, or choose another --out)") from None
+            with contextlib.suppress(FileNotFoundError):  # the lock we hold is still the file's
+                if os.stat(lock).st_ino == os.fstat(fd).st_ino:
+                    break
+            os.close(fd)
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"process {os.getpid()} on {os.uname().nodename}\n".encode())
+            yield self
+        finally:
+            os.unlink(lock)
+            os.close(fd)
+            if made and not any(self.path.iterdir()):
+                self.path.rmdir()
+
     # -- creating ------------------------------------------------------------------------------
 
-    def prepare(self, force: bool) -> None:
-        """Make sure a new run may start here: empty, or cleared with `force`."""
+    def prepare(self, force: bool) -> list[str]:
+        """Make sure a new run may start here (`check_new`), clearing a previous run with `force`;
+        -> what was removed. Call it holding the lock (`writing`)."""
+        return self.clear() if self.check_new(force) else []
+
+    def check_new(self, force: bool) -> bool:
+        """Whether a new run here must first clear a previous one; UsageError if it may not start
+        here: a file, a non-empty directory without `force`, or one holding what no run writes."""
         if self.path.exists() and not self.path.is_dir():
             raise UsageError(f"{self.path} exists and is not a directory")
-        if self.path.exists() and any(self.path.iterdir()):
-            if not force:
-                raise UsageError(f"run directory {self.path} already exists; pass --resume to continue "
-                                 f"it or --force to start over")
-            self.clear()
+        if not self.path.exists() or not any(p.name != LOCK for p in self.path.iterdir()):
+            return False
+        if not force:
+            raise UsageError(f"run directory {self.path} already exists; pass --resume to continue "
+                             f"it or --force to start over")
+        foreign = self.foreign()
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+            raise UsageError(f"--force replaces only a run directory, and {self.path} holds what no run "
+                             f"writes: {shown}; nothing was removed (move those away, or choose another --out)")
+        return True
 
-    def clear(self) -> None:
-        """Remove what a previous run wrote (only that), so that a new run starts clean."""
+    def foreign(self) -> list[str]:
+        """The paths under the directory (relative) that a run does not write, or that do not
+        read as a run's (a `config.json` that is no training config, a `run.json` of no run)."""
+        out = []
+        for entry in sorted(self.path.iterdir()):
+            name = entry.name
+            if name in RUN_DIRS and entry.is_dir() and not entry.is_symlink():
+                pattern = WRITTEN[name]
+                out += [f"{name}/{rel}" for rel in _relative_files(entry) if not pattern.fullmatch(rel)]
+            elif name not in (*RUN_FILES, *KEPT_FILES, LOCK) or not entry.is_file() or entry.is_symlink():
+                out.append(name + ("/" if entry.is_dir() else ""))
+        if (self.path / "config.json").is_file() and self._read_config() is None:
+            out.append("config.json (not a training config)")
+        if (self.path / "run.json").is_file() and "spec_hash" not in (self._read_info() or {}):
+            out.append("run.json (not a run's)")
+        return out
+
+    def clear(self) -> list[str]:
+        """Remove what a previous run wrote (only that), so that a new run starts clean; -> what
+        was removed, as names."""
+        removed = []
         for name in RUN_DIRS:
-            shutil.rmtree(self.path / name, ignore_errors=True)
+            if (self.path / name).is_dir():
+                shutil.rmtree(self.path / name)
+                removed.append(name + "/")
         for name in RUN_FILES:
-            (self.path / name).unlink(missing_ok=True)
+            if (self.path / name).is_file():
+                (self.path / name).unlink()
+                removed.append(name)
+        return removed
 
     def write(self, cfg: TrainConfig, compiled, extra: dict | None = None) -> None:
         """The run files: config, the spec's source and what recompiles it identically."""
         self.path.mkdir(parents=True, exist_ok=True)
-        (self.path / "spec.rew").write_text(compiled.spec.source)
+        _write_atomic(self.path / "spec.rew", compiled.spec.source)
         self.write_config(cfg)
-        info = {"spec": compiled.spec.path, "compile_seed": compiled.seed, "spec_hash": compiled.hash,
-                **(extra or {})}
-        (self.path / "run.json").write_text(json.dumps(info, indent=2))
+        info = {"run_id": uuid.uuid4().hex, "spec": compiled.spec.path, "compile_seed": compiled.seed,
+                "spec_hash": compiled.hash, **(extra or {})}
+        _write_atomic(self.path / "run.json", json.dumps(info, indent=2))
 
     def write_config(self, cfg: TrainConfig) -> None:
-        (self.path / "config.json").write_text(cfg.model_dump_json(indent=2))
+        _write_atomic(self.path / "config.json", cfg.model_dump_json(indent=2))
 
     # -- reading -------------------------------------------------------------------------------
 
+    def _read_config(self) -> TrainConfig | None:
+        from pydantic import ValidationError
+
+        try:
+            return TrainConfig.model_validate_json((self.path / "config.json").read_bytes())
+        except (OSError, ValueError, ValidationError):
+            return None
+
+    def _read_info(self) -> dict | None:
+        try:
+            info = json.loads((self.path / "run.json").read_bytes())
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
     @property
     def config(self) -> TrainConfig:
-        return TrainConfig.model_validate_json((self.path / "config.json").read_text())
+        cfg = self._read_config()
+        if cfg is None:
+            if not (self.path / "config.json").is_file():
+                raise UsageError(f"{self.path} is not a run directory (no config.json)")
+            raise UsageError(f"{self.path / 'config.json'} does not read as a training config")
+        return cfg
 
     @property
     def info(self) -> dict:
-        return json.loads((self.path / "run.json").read_text())
+        info = self._read_info()
+        if info is None or not isinstance(info.get("spec_hash"), str) or not isinstance(info.get("spec"), str) \
+                or not isinstance(info.get("compile_seed"), int):
+            raise UsageError(f"{self.path / 'run.json'} does not read as a run's (spec, compile_seed, "
+                             f"spec_hash)" if (self.path / "run.json").is_file() else
+                             f"{self.path} is not a run directory (no run.json)")
+        return info
+
+    @property
+    def run_id(self) -> str | None:
+        """The id `write` gave the run (None for runs written before ids existed)."""
+        return (self._read_info() or {}).get("run_id")
 
     def latest(self) -> Path | None:
-        """The newest complete checkpoint, or None."""
+        """The newest complete checkpoint, or None (not verified: see `open_checkpoint`)."""
         return checkpoint.latest(self.checkpoints)
 
+    def open_checkpoint(self, read, steps: set[str] | None = None):
+        """`read(path)` of the newest checkpoint (of those named in `steps`) that is this run's and
+        verifies and reads; -> (path, what `read` returned). Each newer one that fails
+        (`checkpoint.Damaged`) is skipped with a `DamagedCheckpoint` warning naming it; none
+        left is a UsageError naming them all."""
+        if not (self.path / "config.json").is_file():
+            raise UsageError(f"{self.path} is not a run directory (no config.json)")
+        run_id, damaged = self.run_id, []
+        for path in reversed(checkpoint.complete(self.checkpoints)):
+            if steps is not None and path.name not in steps:
+                continue
+            try:
+                owner = (checkpoint.manifest(path) or {}).get("owner", {}).get("run_id")
+                if run_id and owner and owner != run_id:
+                    raise checkpoint.Damaged(f"{path} was written by another run (id {owner}, this run's "
+                                             f"is {run_id})")
+                result = read(path)
+            except checkpoint.Damaged as err:
+                damaged.append(str(err))
+                continue
+            for problem in damaged:
+                warnings.warn(DamagedCheckpoint(f"skipped a damaged checkpoint: {problem}; using "
+                                                f"{path.name} (env step {_step(path)})"), stacklevel=2)
+            return path, result
+        if damaged:
+            raise UsageError(f"{self.path} has no intact checkpoint: " + "; ".join(damaged))
+        raise UsageError(f"{self.path} is not a run directory with a checkpoint")
+
     def require_checkpoint(self) -> Path:
-        last = self.latest()
-        if last is None or not (self.path / "config.json").exists():
-            raise UsageError(f"{self.path} is not a run directory with a checkpoint")
-        return last
+        """The newest checkpoint whose files verify against their manifest."""
+        return self.open_checkpoint(checkpoint.verify)[0]
+
+    def counters(self) -> dict:
+        """The counters of the newest checkpoint whose counters verify (`meta.json`)."""
+        return self.open_checkpoint(lambda p: checkpoint.read_meta(p, COUNTERS))[1]
 
     def compiled(self):
         """The spec the run keeps, recompiled and checked to be the one it was trained on; for a
@@ -317,7 +510,7 @@ class RunDir:
         import rewardlang
 
         info = self.info
-        source = (self.path / "spec.rew").read_text()
+        source = self.spec_source()
         compiled = rewardlang.compile(rewardlang.loads(source, info["spec"]), seed=info["compile_seed"])
         if compiled.hash != info["spec_hash"]:
             raise UsageError(f"the run's spec compiles to {compiled.hash[:12]}, the run was trained on "
@@ -325,6 +518,15 @@ class RunDir:
         if "reward" in info:
             compiled = switch_nominal(compiled, info["reward"])
         return compiled
+
+    def spec_source(self) -> str:
+        """The text of the run's `spec.rew` (UsageError if it does not read)."""
+        from rewardlang import files
+
+        try:
+            return files.read_text(self.path / "spec.rew")
+        except OSError as err:
+            raise UsageError(f"{self.path / 'spec.rew'}: {err.strerror or err}") from None
 
     def target_cond(self):
         """The conditioning of a finetuned run's target, a row or a continuous family's vector (a
@@ -335,8 +537,27 @@ class RunDir:
     def setup(self, cfg: TrainConfig | None = None) -> Setup:
         return make_setup(self.compiled(), cfg or self.config, self.target_cond())
 
-    def load(self, setup: Setup, path: Path | None = None):
-        """-> (agent state, state sections, meta) of checkpoint `path` (default: the newest)."""
+    def load(self, setup: Setup):
+        """-> (agent state, state sections, meta) of the newest intact checkpoint; `meta["checkpoint"]`
+        names it."""
         template = setup.init_agent(jax.random.key(0))
-        agent, arrays, meta = checkpoint.load(path or self.require_checkpoint(), template)
-        return agent, sections(arrays), meta
+        path, (agent, arrays, meta) = self.open_checkpoint(lambda p: checkpoint.load(p, template))
+        return agent, sections(arrays), {**meta, "checkpoint": path.name}
+
+
+COUNTERS = ("env_steps", "agent_steps", "updates", "episodes", "last_eval")
+
+
+def _step(path: Path) -> int:
+    return int(path.name.removeprefix(checkpoint.PREFIX))
+
+
+def _relative_files(root: Path) -> list[str]:
+    """Every file and empty directory under `root`, as '/'-separated paths relative to it."""
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        rel = Path(dirpath).relative_to(root)
+        out += [(rel / f).as_posix() for f in filenames]
+        if not dirnames and not filenames and dirpath != str(root):
+            out.append(rel.as_posix())
+    return out

@@ -31,9 +31,11 @@ usage error that says how to resume them one by one.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -41,8 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcrl_backend import checkpoint
-from rcrl_backend.config import TrainConfig
-from rcrl_backend.errors import Diverged, Interrupted, UsageError
+from rcrl_backend.config import MAX_SEED, TrainConfig
+from rcrl_backend.errors import DamagedCheckpoint, Diverged, Interrupted, UsageError
 from rcrl_backend.loop import Trainer, _fmt, _progress
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.run import RunDir, default_run_dir, load_compiled, make_setup
@@ -63,13 +65,20 @@ def default_out(spec: Path, family: str | None) -> Path:
     return single.with_name(single.name.removesuffix("-s0"))
 
 
+MAX_SEEDS = 256  # runs in one process: each holds its own replay, envs and agent
+
+
 def parse(text: str) -> list[int]:
     """"0,1,2,3" or "0-3" (ranges and lists mix: "0-2,7") -> distinct seeds in order."""
     seeds: list[int] = []
     try:
         for part in text.split(","):
             lo, sep, hi = part.strip().partition("-")
-            seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+            lo, hi = int(lo), int(hi) if sep else int(lo)
+            if len(seeds) + hi - lo + 1 > MAX_SEEDS:
+                raise UsageError(f"--seeds {text} names more than {MAX_SEEDS} seeds; one process trains at "
+                                 f"most {MAX_SEEDS} (a sweep spreads more over processes and machines)")
+            seeds += list(range(lo, hi + 1))
     except ValueError:
         raise UsageError(f"--seeds takes seeds like 0,1,2,3 or 0-3; got '{text}'") from None
     check(seeds)
@@ -79,8 +88,11 @@ def parse(text: str) -> list[int]:
 def check(seeds: list[int]) -> None:
     if not seeds:
         raise UsageError("--seeds needs at least one seed")
-    if len(set(seeds)) != len(seeds) or any(s < 0 for s in seeds):
-        raise UsageError(f"--seeds takes distinct nonnegative seeds; got {', '.join(map(str, seeds))}")
+    if len(seeds) > MAX_SEEDS:
+        raise UsageError(f"--seeds names {len(seeds)} seeds; one process trains at most {MAX_SEEDS}")
+    if len(set(seeds)) != len(seeds) or any(not 0 <= s <= MAX_SEED for s in seeds):
+        shown = ", ".join(map(str, seeds[:10])) + (" ..." if len(seeds) > 10 else "")
+        raise UsageError(f"--seeds takes distinct seeds in 0..{MAX_SEED}; got {shown}")
 
 
 def train(spec: Path, cfg: TrainConfig, seeds: list[int], out: Path, *, force: bool = False,
@@ -89,42 +101,57 @@ def train(spec: Path, cfg: TrainConfig, seeds: list[int], out: Path, *, force: b
     """New runs of `cfg`, one per seed in `out/s<seed>`, trained together; -> their directories."""
     check(seeds)
     runs, setups = seed_dirs(out, seeds), []
-    for seed, run in zip(seeds, runs):
+    for seed in seeds:
         seed_cfg = cfg.model_copy(update={"seed": seed})
-        compiled = load_compiled(spec, seed)
-        setups.append(make_setup(compiled, seed_cfg))
-        run.prepare(force)
-    for run, setup in zip(runs, setups):
-        run.write(setup.cfg, setup.compiled)
-    trainers = [Trainer(setup, run, progress=False) for setup, run in zip(setups, runs)]
-    _run(trainers, resumed=False, progress=progress, stop=stop, vectorize=vectorize)
+        setups.append(make_setup(load_compiled(spec, seed), seed_cfg))
+    with contextlib.ExitStack() as held:
+        for run in runs:
+            held.enter_context(run.writing())
+        for run in runs:
+            run.prepare(force)
+        for run, setup in zip(runs, setups):
+            run.write(setup.cfg, setup.compiled)
+        trainers = [Trainer(setup, run, progress=False) for setup, run in zip(setups, runs)]
+        _run(trainers, resumed=False, progress=progress, stop=stop, vectorize=vectorize)
     return [run.path for run in runs]
 
 
-def resume(out: Path, seeds: list[int], steps: int | None = None, *, progress: bool = True,
+def resume(out: Path, seeds: list[int], config_of=None, *, progress: bool = True,
            stop: threading.Event | None = None, vectorize: bool | None = None) -> list[Path]:
-    """Continue the runs `out/s<seed>` together from the newest checkpoint step they all have."""
+    """Continue the runs `out/s<seed>` together from the newest checkpoint step they all have
+    intact. `config_of(run)` is the config each resumes with (default: its own)."""
     check(seeds)
     runs = seed_dirs(out, seeds)
-    names = []
-    for run in runs:
-        if run.latest() is None or not (run.path / "config.json").exists():
-            raise UsageError(f"nothing to resume in {run.path}: no complete checkpoint")
-        names.append({p.name for p in checkpoint.complete(run.checkpoints)})
-    shared = set.intersection(*names)
-    if not shared:
-        newest = ", ".join(f"{run.path.name}: {max(n)}" for run, n in zip(runs, names))
-        raise UsageError(f"the seeds share no checkpoint step ({newest}); resume them one by one "
-                         f"(--seed S --resume --out {Path(out)}/sS)")
-    trainers = []
-    for run in runs:
-        cfg = run.config if steps is None else run.config.model_copy(update={"steps": steps})
-        setup = run.setup(cfg)
-        run.write_config(setup.cfg)
-        trainer = Trainer(setup, run, progress=False, policy_warmup=run.target_cond() is not None)
-        trainer.restore(run.checkpoints / max(shared))
-        trainers.append(trainer)
-    _run(trainers, resumed=True, progress=progress, stop=stop, vectorize=vectorize)
+    with contextlib.ExitStack() as held:
+        for run in runs:
+            held.enter_context(run.writing(create=False))
+        names = []
+        for run in runs:
+            if run.latest() is None or not (run.path / "config.json").exists():
+                raise UsageError(f"nothing to resume in {run.path}: no complete checkpoint")
+            names.append({p.name for p in checkpoint.complete(run.checkpoints)})
+        shared = set.intersection(*names)
+        if not shared:
+            newest = ", ".join(f"{run.path.name}: {max(n)}" for run, n in zip(runs, names))
+            raise UsageError(f"the seeds share no checkpoint step ({newest}); resume them one by one "
+                             f"(--seed S --resume --out {Path(out)}/sS)")
+        trainers = []
+        for run in runs:
+            setup = run.setup(config_of(run) if config_of else run.config)
+            trainers.append(Trainer(setup, run, progress=False, policy_warmup=run.target_cond() is not None))
+        for step in sorted(shared, reverse=True):  # the newest step at which every seed is intact
+            try:
+                for run, trainer in zip(runs, trainers):
+                    run.open_checkpoint(trainer.restore, steps={step})
+                break
+            except UsageError as err:
+                warnings.warn(DamagedCheckpoint(f"{err}; trying the seeds' previous shared checkpoint"))
+        else:
+            raise UsageError(f"the seeds in {out} share no intact checkpoint step; resume them one by one "
+                             f"(--seed S --resume --out {Path(out)}/sS)")
+        for run, trainer in zip(runs, trainers):
+            run.write_config(trainer.cfg)
+        _run(trainers, resumed=True, progress=progress, stop=stop, vectorize=vectorize)
     return [run.path for run in runs]
 
 

@@ -29,12 +29,13 @@ import contextlib
 import itertools
 import json
 import logging
+import math
 import re
 import threading
 import traceback
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Annotated, Any, Callable
+from typing import Annotated, Any, Callable, Iterator
 
 from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator,
                       model_validator)
@@ -158,32 +159,70 @@ class SweepFile(BaseModel):
     def _no_axes(cls, value):
         return _without_axes(value)
 
+    @field_validator("out")
+    @classmethod
+    def _out_is_a_directory(cls, value):
+        if value.exists() and not value.is_dir():
+            raise ValueError(f"{value} exists and is not a directory")
+        return value
+
     @model_validator(mode="after")
     def _names_distinct(self):
-        names = [t.name for t in self.trials()]
-        if len(set(names)) < len(names):
-            raise ValueError("two trials get the same name: grid values that read the same "
-                             "(e.g. 1 and '1') cannot be told apart")
+        """Trial names join one part per axis (no part holds a '-'), so they are distinct when each
+        axis's parts are: checked per grid field, without listing the trials."""
+        for key, values in self.overrides.items():
+            slugs = [_slug(v) for v in values]
+            if len(set(slugs)) < len(slugs):
+                raise ValueError(f"overrides.{key}: two values name trials alike ({', '.join(slugs)}): grid "
+                                 f"values that read the same (e.g. 1 and '1') cannot be told apart")
         return self
 
-    def trials(self) -> list["Trial"]:
-        """Every trial, in a stable order (spec, variant, family, grid point, seed)."""
+    @property
+    def count(self) -> int:
+        """How many trials the sweep has (without listing them)."""
+        grid = math.prod(len(v) for v in self.overrides.values())
+        return sum(len(e.families or self.families) for e in self.specs) * len(self.variants) * grid * len(self.seeds)
+
+    def points(self) -> Iterator["Point"]:
+        """Every trial's coordinates, in a stable order (spec, variant, family, grid point, seed),
+        one at a time: a sweep of millions is counted and checked without holding them all."""
+        keys = list(self.overrides)
+        axes = [[(v, f"{k}={_slug(v)}") for v in values] for k, values in self.overrides.items()]
+        for entry, (vname, variant) in itertools.product(self.specs, self.variants.items()):
+            head = f"{_spec_name(entry.spec)}-{vname}"
+            for family, cell, seed in itertools.product(entry.families or self.families, itertools.product(*axes),
+                                                        self.seeds):
+                parts = tuple(part for _, part in cell)
+                name = "-".join([head, family or "baseline", f"s{seed}", *parts])
+                yield Point(name, (str(entry.spec), vname, family, *parts), entry.spec, vname, variant, family,
+                            dict(zip(keys, (v for v, _ in cell))), seed)
+
+    def trial(self, point: "Point") -> "Trial":
         from rcrl_backend.config import merge
 
-        keys = list(self.overrides)
-        out = []
-        for entry, (vname, variant) in itertools.product(self.specs, self.variants.items()):
-            spec = entry.spec
-            for family, point, seed in itertools.product(entry.families or self.families,
-                                                         itertools.product(*self.overrides.values()), self.seeds):
-                grid = dict(zip(keys, point))
-                name = "-".join([_spec_name(spec), vname, family or "baseline", f"s{seed}",
-                                 *(f"{k}={_slug(v)}" for k, v in grid.items())])
-                out.append(Trial(name=name, spec=str(spec.resolve()), variant=vname, agent=variant.agent,
-                                 preset=variant.preset, config=merge(self.config, variant.config),
-                                 family=family, seed=seed, overrides=grid, steps=self.steps,
-                                 run=str((self.out / name).resolve())))
-        return out
+        name = point.name
+        return Trial(name=name, spec=str(point.spec.resolve()), variant=point.vname, agent=point.variant.agent,
+                     preset=point.variant.preset, config=merge(self.config, point.variant.config),
+                     family=point.family, seed=point.seed, overrides=point.grid, steps=self.steps,
+                     run=str((self.out / name).resolve()))
+
+    def trials(self) -> list["Trial"]:
+        """Every trial, in the order of `points`."""
+        return [self.trial(p) for p in self.points()]
+
+
+@dataclass(frozen=True)
+class Point:
+    """Where a trial sits in the sweep's grid, and the name that gives it."""
+
+    name: str
+    setting: tuple  # its coordinates but the seed: trials that differ only in their seeds share it
+    spec: Path
+    vname: str
+    variant: Variant
+    family: str | None
+    grid: dict
+    seed: int
 
 
 @dataclass(frozen=True)
@@ -209,15 +248,15 @@ class Trial:
 
 def load(path: Path | str) -> SweepFile:
     """A sweep file; a bad one is a UsageError that names the field (`variants.prc.preset: ...`)."""
-    import yaml
+    from rewardlang import files
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = files.yaml_data(path)
     except OSError as err:
         raise UsageError(f"{path}: {err.strerror or err}") from None
-    except yaml.YAMLError as err:
-        raise UsageError(f"{path}: not valid YAML: {err}") from None
+    except ValueError as err:
+        raise UsageError(f"{path}: {err}") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: expected a mapping (out, steps, specs, families, variants, seeds, ...)")
     data.setdefault("out", str(Path("runs") / path.stem))
@@ -230,13 +269,83 @@ def load(path: Path | str) -> SweepFile:
 
 def state(trial: Trial) -> tuple[str, int]:
     """(what a run would do, env steps so far): "new", "resume" (a checkpoint short of the
-    trial's steps), "finished", or "changed" (its run was started with other settings)."""
-    meta = _newest_checkpoint(trial)
+    trial's steps), "finished", "changed" (its run was started with other settings) or "damaged"
+    (its run has checkpoints, none of them intact)."""
+    try:
+        meta = _newest_checkpoint(trial)
+    except UsageError:
+        return "damaged", 0
     if meta is None:
         return "new", 0
     if changes(trial):
         return "changed", meta["env_steps"]
     return ("finished" if meta["env_steps"] >= trial.steps else "resume"), meta["env_steps"]
+
+
+LISTED = 50  # trials a dry run lists (it counts them all)
+CHECKED = 200  # distinct settings a dry run checks in full; past that, each new axis value once
+
+
+def preview(sweep: SweepFile, listed: int = LISTED) -> dict:
+    """What running the sweep would do, checked as the run checks it and with nothing written.
+
+    Each trial's setting (all but its seed) is checked by `check`, the code the run itself starts
+    with: the first CHECKED distinct settings, and past them every setting that holds a value of an
+    axis not checked yet, so that every value of every axis is. -> {"count", "rows" (the first
+    `listed` trials: name, what a run would do), "todo" (counts of each), "failed" (trial name ->
+    why), "checked" (settings checked), "settings" (distinct settings)}.
+    """
+    present = {p.name for p in sweep.out.iterdir()} if sweep.out.is_dir() else set()
+    checked: dict[tuple, str | None] = {}
+    values_seen: set[tuple] = set()
+    rows, todo, failed, settings = [], {}, {}, set()
+    for point in sweep.points():
+        name = point.name
+        key = point.setting
+        settings.add(key)
+        values = set(enumerate(key[:3])) | set(key[3:])
+        checking = key not in checked and (len(checked) < CHECKED or not values <= values_seen)
+        existing = name in present
+        trial = sweep.trial(point) if existing or checking or len(rows) < listed else None
+        what, steps = state(trial) if existing else ("new", 0)
+        if what == "new" and checking:
+            checked[key] = check(trial)
+            values_seen |= values
+        problem = {"new": lambda: checked.get(key), "changed": lambda: _changed_message(trial),
+                   "damaged": lambda: _damaged_message(trial)}.get(what, lambda: None)()
+        if len(rows) < listed:
+            short = problem and ({"changed": "settings changed", "damaged": "no intact checkpoint"}.get(what)
+                                 or problem.splitlines()[0][:80])
+            rows.append((name, f"fail: {short}" if problem else
+                         {"new": "start", "resume": f"resume at {steps}", "finished": "skip"}[what]))
+        if problem:
+            failed[name] = problem
+            what = "fail"
+        todo[what] = todo.get(what, 0) + 1
+    return {"count": sweep.count, "rows": rows, "todo": todo, "failed": failed, "checked": len(checked),
+            "settings": len(settings)}
+
+
+def check(trial: Trial) -> str | None:
+    """Why a new `trial` would fail to start, or None: what `rcrl_backend.train` checks before it
+    writes anything (`api.plan`), on the trial's own directory."""
+    from rcrl_backend import api
+    from rewardlang.diagnostics import SpecError
+
+    try:
+        api.plan(trial.spec, family=trial.family, agent=trial.agent, preset=trial.preset, steps=trial.steps,
+                 seed=trial.seed, out=trial.run, config=trial.config, force=True, **trial.overrides)
+    except (SpecError, UsageError, OSError) as err:
+        return str(err)
+    return None
+
+
+def _damaged_message(trial: Trial) -> str:
+    try:
+        _newest_checkpoint(trial)
+    except UsageError as err:
+        return f"{err}; remove the damaged checkpoints (or the run directory) to start it over"
+    return ""
 
 
 def _settings(trial: Trial) -> dict:
@@ -266,13 +375,14 @@ def _flat(mapping: dict, prefix: str = "") -> dict:
 
 
 def _newest_checkpoint(trial: Trial) -> dict | None:
-    """The counters of the trial's newest complete checkpoint (None: nothing to resume)."""
-    from rcrl_backend import checkpoint
+    """The counters of the trial's newest intact checkpoint (None: nothing to resume; UsageError:
+    checkpoints, none of them intact)."""
+    from rcrl_backend.run import RunDir
 
-    last = checkpoint.latest(Path(trial.run) / "checkpoints")
-    if last is None or not (Path(trial.run) / "config.json").exists():
+    run = RunDir(Path(trial.run))
+    if run.latest() is None or not (run.path / "config.json").exists():
         return None
-    return json.loads((last / "meta.json").read_text())
+    return run.counters()
 
 
 def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
@@ -297,6 +407,8 @@ def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
                           stop=stop, **trial.overrides)
             elif todo == "changed":
                 raise UsageError(_changed_message(trial))
+            elif todo == "damaged":
+                raise UsageError(_damaged_message(trial))
             status = {"new": "done", "resume": "resumed", "finished": "skipped"}[todo]
         except (Interrupted, KeyboardInterrupt) as err:
             print(f"interrupted: {err}", flush=True)
@@ -315,7 +427,10 @@ def run_trial(trial: Trial, stop: threading.Event | None = None) -> dict:
 
 def outcome(trial: Trial, status: str, error: str | None = None) -> dict:
     """A trial's entry in the summary and in sweep.json: its status and its newest checkpoint."""
-    meta = _newest_checkpoint(trial) or {"env_steps": 0, "last_eval": None}
+    try:
+        meta = _newest_checkpoint(trial) or {"env_steps": 0, "last_eval": None}
+    except UsageError:
+        meta = {"env_steps": 0, "last_eval": None}
     return {"name": trial.name, "status": status, "env_steps": meta["env_steps"],
             "last_eval": _finite(meta["last_eval"]),
             "run": trial.run, "log": str(trial.log), "error": error}
@@ -349,6 +464,7 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
         todo = {t.name: state(t)[0] for t in trials}
         results = {t.name: outcome(t, "skipped") for t in trials if todo[t.name] == "finished"}
         results |= {t.name: outcome(t, "failed", _changed_message(t)) for t in trials if todo[t.name] == "changed"}
+        results |= {t.name: outcome(t, "failed", _damaged_message(t)) for t in trials if todo[t.name] == "damaged"}
         task = ray.remote(trial_fn)
         by_ref = {task.options(num_cpus=cpus, num_gpus=sweep.gpus_per_trial, max_retries=0, name=t.name)
                   .remote(t): t for t in trials if t.name not in results}

@@ -45,6 +45,12 @@ def _run(fn, *args, **kwargs) -> None:
         where = f"{err.filename}: " if err.filename else ""
         typer.echo(f"error: {where}{err.strerror or err}", err=True)
         raise typer.Exit(EXIT_USAGE)
+    except RuntimeError as err:
+        if not str(err).startswith("Unable to initialize backend"):  # JAX: a platform JAX_PLATFORMS names
+            raise
+        typer.echo(f"error: {str(err).splitlines()[0]} (JAX_PLATFORMS={os.environ.get('JAX_PLATFORMS', '')!r})",
+                   err=True)
+        raise typer.Exit(EXIT_USAGE)
     raise typer.Exit(code or EXIT_OK)
 
 
@@ -164,11 +170,31 @@ def _jax_environment_error() -> str | None:
     return None
 
 
+# What MuJoCo and dm_control accept as MUJOCO_GL (both refuse anything else on import).
+GL_BACKENDS = ("egl", "osmesa", "glfw")
+GL_VALUES = (*GL_BACKENDS, "", "0", "1", "disable", "disabled", "enable", "enabled", "false", "off", "on", "true")
+STATIC = ("check", "compile")  # commands that never render
+
+
+def _gl_environment_error(argv: list[str]) -> str | None:
+    """What is wrong with MUJOCO_GL, for a command that may render; a static command runs with
+    rendering disabled instead (it needs no OpenGL at all)."""
+    value = os.environ.get("MUJOCO_GL")
+    if value is None or value in GL_VALUES:
+        return None
+    if argv and argv[0] in STATIC:
+        os.environ["MUJOCO_GL"] = "disable"
+        return None
+    return (f"MUJOCO_GL={value!r} is not an OpenGL backend MuJoCo knows ({', '.join(GL_BACKENDS)}, or "
+            f"'disable'); unset it to let rewardlang choose, or set one of them")
+
+
 def main() -> None:
     """Console-script entry point."""
-    bad_environment = _jax_environment_error()
+    jax_error = _jax_environment_error()
+    bad_environment = f"{jax_error} (set in the environment)" if jax_error else _gl_environment_error(sys.argv[1:])
     if bad_environment:
-        typer.echo(f"error: {bad_environment} (set in the environment)", err=True)
+        typer.echo(f"error: {bad_environment}", err=True)
         sys.exit(EXIT_USAGE)
     try:
         if not _wants_json(sys.argv[1:]):

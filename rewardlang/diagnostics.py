@@ -80,6 +80,7 @@ from dataclasses import dataclass
 from typing import Iterable
 
 from rewardlang.ast import Span
+from rewardlang.files import read_bytes
 
 ERROR, WARNING = "error", "warning"
 
@@ -150,9 +151,11 @@ def render(diag: Diagnostic, source: str | None = None) -> str:
     if text is not None:
         s = diag.span
         width = (s.end_col - s.col) if s.end_line == s.line else len(text) - s.col + 1
+        col = _display_col(text, s.col)
+        text, col, width = _window(text, col, max(1, width))
         gutter = f"{s.line:>4} | "
         lines.append(gutter + text)
-        lines.append(" " * (len(gutter) + _display_col(text, s.col)) + "^" * max(1, width))
+        lines.append(" " * (len(gutter) + col) + "^" * width)
     if diag.hint:
         lines.append(f"  hint: {diag.hint}")
     return "\n".join(lines)
@@ -169,6 +172,21 @@ def _source_line(span: Span, source: str | None) -> str | None:
     return _INVISIBLE.sub(" ", all_lines[span.line - 1].expandtabs(1))
 
 
+SHOWN = 120  # characters of a source line shown around the caret
+
+
+def _window(text: str, col: int, width: int) -> tuple[str, int, int]:
+    """(text, col, width) cut to about SHOWN characters around the span, with an ellipsis at each
+    cut: a line of megabytes is shown as the part that matters."""
+    if len(text) <= SHOWN:
+        return text, col, width
+    width = min(width, SHOWN // 2)
+    start = max(0, min(col - SHOWN // 3, len(text) - SHOWN))
+    shown = text[start:start + SHOWN]
+    head, tail = ("..." if start else ""), ("..." if start + SHOWN < len(text) else "")
+    return head + shown + tail, col - start + len(head), width
+
+
 def _display_col(text: str, col: int) -> int:
     return min(col - 1, len(text))
 
@@ -177,8 +195,7 @@ def _read(path: str) -> str | None:
     if path.startswith("<"):
         return None
     try:
-        with open(path, encoding="utf-8", errors="replace") as f:
-            return f.read()
+        return read_bytes(path).decode("utf-8", errors="replace")
     except OSError:
         return None
 

@@ -14,6 +14,7 @@ from rewardlang.check import check
 from rewardlang.check.declarations import instance
 from rewardlang.check.scope import collect
 from rewardlang.diagnostics import SpecError, error
+from rewardlang.files import read_bytes
 from rewardlang.parser import parse, parse_reward_instance, point
 from rewardlang.spec import RewardInstance, Spec
 
@@ -34,7 +35,7 @@ def _loads(text: str, path: str) -> Spec:
 
 def load(path: str | Path) -> Spec:
     """Parse and check a `.rew` file."""
-    data = Path(path).read_bytes()
+    data = read_bytes(path)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -265,9 +265,10 @@ def _syntax_diagnostic(exc: UnexpectedInput, text: str, path: str) -> Diagnostic
 
 
 def _token_word(tok: Token) -> str:
+    value = tok.value if len(tok.value) <= 40 else tok.value[:40] + "..."  # the caret shows the rest
     if tok.type in ("NAME", "NUMBER", "STRING"):
-        return f"{_WORDS[tok.type][2:]} {tok.value!r}"
-    return f"{tok.value!r}"
+        return f"{_WORDS[tok.type][2:]} {value!r}"
+    return f"{value!r}"
 
 
 def _token_hint(tok: Token, exc: UnexpectedToken, expected: str) -> str:

@@ -284,9 +284,11 @@ def test_gym_references_apply_only_where_the_return_is_the_envs_own(tmp_path, co
     assert doc["tasks"]["hopper"]["variants"]["simbav2 baseline"]["final_return"] == [500.0, 80.0]
 
 
-def test_a_broken_sweep_file_is_a_usage_error_naming_it(tmp_path, compiled):
+def test_a_broken_sweep_file_is_skipped_with_a_note_naming_it(tmp_path, compiled):
     run = _write_run(tmp_path / "run", compiled["cheetah"], [(0, {"return": 1.0})])
     (run / "eval").mkdir()
     (run / "eval" / "sweep-target_speed.json").write_text('{"family": "target_speed", "members": [')
     result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "r")])
-    assert result.exit_code == 2 and "sweep-target_speed.json: not an eval sweep file" in result.output
+    assert result.exit_code == 0, result.output
+    assert "sweep-target_speed.json: not an eval sweep file" in result.output
+    assert "sweep-target_speed.json: not an eval sweep file" in (tmp_path / "r" / "report.md").read_text()

@@ -187,13 +187,19 @@ def test_a_finetuned_run_resumes_and_force_starts_a_directory_over(trained, tmp_
     assert evals[-1]["return"] != evals[-1]["env_return"]  # still judged under the target, not the env's reward
     ft.evaluate(episodes=1, members=2)
     (ft.path / "notes.txt").write_text("mine")
-    result = CliRunner().invoke(app, ["train", CHEETAH, "--preset", "cpu-small", "--steps", "100", "--config",
-                                      str(_config_file(tmp_path)), "--force", "--out", str(ft.path)])
+    again = ["train", CHEETAH, "--preset", "cpu-small", "--steps", "100", "--config", str(_config_file(tmp_path)),
+             "--force", "--out", str(ft.path)]
+    result = CliRunner().invoke(app, again)  # the user's file: --force removes nothing
+    assert result.exit_code == 2 and "notes.txt" in result.output and "nothing was removed" in result.output
+    assert ft.state["env_steps"] == 300 and (ft.path / "eval").is_dir()
+    (ft.path / "notes.txt").unlink()
+    result = CliRunner().invoke(app, again)
     assert result.exit_code == 0, result.output
+    assert "removed the previous run's checkpoints/" in result.output
     assert sorted(p.name for p in (ft.path / "checkpoints").glob("step_*")) == ["step_000000000100"]
     assert max(r["step"] for r in ft.metrics()) == 100
     assert "finetune_of" not in json.loads((ft.path / "run.json").read_text())
-    assert not (ft.path / "eval").exists() and (ft.path / "notes.txt").read_text() == "mine"
+    assert not (ft.path / "eval").exists()
 
 
 def _config_file(tmp_path: Path) -> Path:

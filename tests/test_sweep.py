@@ -108,10 +108,12 @@ def test_the_dry_run_lists_every_trial_and_what_a_run_would_do(swept):
     path, root, _ = swept
     before = sorted(p.name for p in root.rglob("*"))
     result = _sweep(path, "--dry-run")
-    assert result.exit_code == 0, result.output
-    assert _rows(result.output) == {"cheetah_run-tiny-baseline-s0": ["skip"], "cheetah_run-tiny-prc-s0": ["skip"],
-                                    "cheetah_run-typo-baseline-s0": ["start"], "cheetah_run-typo-prc-s0": ["start"],
-                                    "broken-tiny-baseline-s0": ["start"], "broken-typo-baseline-s0": ["start"]}
+    assert result.exit_code == 1, result.output  # the trials the run failed, the dry run fails too
+    rows = {name: cells[0].split(":")[0] for name, cells in _rows(result.output).items() if cells[0]}
+    assert rows == {"cheetah_run-tiny-baseline-s0": "skip", "cheetah_run-tiny-prc-s0": "skip",
+                    "cheetah_run-typo-baseline-s0": "fail", "cheetah_run-typo-prc-s0": "fail",
+                    "broken-tiny-baseline-s0": "fail", "broken-typo-baseline-s0": "fail"}
+    assert "would fail: broken-tiny-baseline-s0:" in result.output and "unknown reward 'missing_run'" in result.output
     assert sorted(p.name for p in root.rglob("*")) == before
 
 

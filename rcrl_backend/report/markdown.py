@@ -26,7 +26,7 @@ def _runs(doc: dict) -> list[str]:
         evals = str(r["evals"]) if r["evals"] else "no eval records"
         out.append(f"| `{r['path']}` | {r['variant']} | {r['seed']} | {', '.join(r['tasks'])} | {evals} | "
                    f"{r['last_step'] if r['last_step'] is not None else '—'} | {', '.join(r['sweeps']) or '—'} |")
-    return out + [""]
+    return out + [""] + [f"Note: {n}." for n in doc["notes"]] + ([""] if doc["notes"] else [])
 
 
 def _how(doc: dict) -> list[str]:

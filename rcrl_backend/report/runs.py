@@ -20,7 +20,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from rcrl_backend.errors import UsageError
-from rcrl_backend.metrics import read_jsonl
+from rewardlang.diagnostics import SpecError
+from rcrl_backend.metrics import read_records
 from rcrl_backend.run import RunDir
 
 REPLICATE_FIELDS = ("seed",)  # config fields that tell replicates apart, never variants
@@ -40,6 +41,7 @@ class Run:
     home: str  # the task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned
     sweeps: list[dict] = field(default_factory=list)  # the RUN/eval/sweep-*.json documents
     variant: str = ""
+    problems: list[str] = field(default_factory=list)  # what did not read and was skipped
 
     @property
     def path(self) -> Path:
@@ -54,8 +56,10 @@ def is_run(path: Path) -> bool:
     return (path / "config.json").is_file() and (path / "run.json").is_file() and (path / "spec.rew").is_file()
 
 
-def load(paths: list[Path]) -> list[Run]:
-    """The runs at `paths` (variants not yet named: `assign_variants`); UsageError naming every path that is not a run."""
+def load(paths: list[Path], notes: list[str] | None = None) -> list[Run]:
+    """The runs at `paths`, each once (variants not yet named: `assign_variants`); UsageError
+    naming every path that is not a run. A run given twice (by two paths to one directory, or a
+    copy of a run directory: the same run id) is read once, with a line in `notes`."""
     missing = [str(p) for p in paths if not Path(p).exists()]
     if missing:
         raise UsageError(f"no such file or directory: {', '.join(missing)}")
@@ -67,7 +71,22 @@ def load(paths: list[Path]) -> list[Run]:
                          f"train`): {', '.join(map(str, bad))}{hint}")
     if not paths:
         raise UsageError("no run directories given")
-    return [_read(RunDir(Path(p))) for p in dict.fromkeys(Path(p) for p in paths)]
+    notes = [] if notes is None else notes
+    seen: dict[object, Path] = {}
+    unique = []
+    for path in map(Path, paths):
+        run = RunDir(path)
+        keys = [path.resolve()] + ([("id", run.run_id)] if run.run_id else [])
+        first = next((seen[k] for k in keys if k in seen), None)
+        if first is not None:
+            how = "the same directory" if keys[0] in seen else "a copy of the same run (one run id)"
+            notes.append(f"{path} is {how} as {first}: counted once")
+            continue
+        seen.update(dict.fromkeys(keys, path))
+        unique.append(run)
+    runs = [_read(run) for run in unique]
+    notes += [problem for r in runs for problem in r.problems]
+    return runs
 
 
 def _read(run: RunDir) -> Run:
@@ -80,10 +99,16 @@ def _read(run: RunDir) -> Run:
         spec_path = info["spec"]
     except (json.JSONDecodeError, KeyError, TypeError):
         raise UsageError(f"{run.path}: run.json does not name the run's spec") from None
-    ref = spec_of((run.path / "spec.rew").read_text(), spec_path).env
+    try:
+        ref = spec_of(run.spec_source(), spec_path).env
+    except SpecError as err:
+        raise UsageError(f"{run.path / 'spec.rew'} does not check ({err})") from None
     metrics = run.path / "metrics.jsonl"
-    evals = sorted((r for r in read_jsonl(metrics) if r["kind"] == "eval"), key=lambda r: r["step"]) \
-        if metrics.exists() else []
+    records, malformed = read_records(metrics) if metrics.is_file() else ([], 0)
+    evals = [r for r in records if r["kind"] == "eval"]
+    good = [r for r in evals if _numbers(r)]
+    malformed += len(evals) - len(good)
+    evals = sorted(good, key=lambda r: r["step"])
     stem = Path(spec_path).stem
     finetuned = "reward" in info
     home = f"{stem}:{info['reward']}" if finetuned else stem
@@ -96,16 +121,28 @@ def _read(run: RunDir) -> Run:
         own = dict.fromkeys(curves, not finetuned and _env_reward(evals))
     base = " ".join([cfg.agent.name, f"rcrl:{cfg.family}" if cfg.family else "baseline"]
                     + ([f"tasks:{cfg.tasks}"] if cfg.tasks else []) + (["finetuned"] if finetuned else []))
-    sweeps = [_sweep(p) for p in sorted((run.path / "eval").glob("sweep-*.json"))]
+    problems = [f"{metrics}: {malformed} malformed line(s) or eval record(s) skipped"] if malformed else []
+    sweeps = []
+    for path in sorted((run.path / "eval").glob("sweep-*.json")):
+        try:
+            sweeps.append(_sweep(path))
+        except UsageError as err:
+            problems.append(f"{err}: skipped")
     return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")),
-               curves, own, home, sweeps)
+               curves, own, home, sweeps, problems=problems)
+
+
+def _numbers(record: dict) -> bool:
+    """An eval record whose returns are numbers (a damaged one is skipped and counted)."""
+    returns = [v for k, v in record.items() if k in ("return", "env_return") or k.startswith("return/")]
+    return "return" in record and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in returns)
 
 
 def _sweep(path: Path) -> dict:
     """An eval sweep document (`rcrl_backend.evaluate.sweep`); fields it does not know are kept."""
     try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
+        doc = json.loads(path.read_bytes())
+    except ValueError as err:
         raise UsageError(f"{path}: not an eval sweep file ({err})") from None
     members = doc.get("members") if isinstance(doc, dict) else None
     if not isinstance(doc.get("family") if isinstance(doc, dict) else None, str) or not isinstance(members, list) \
