@@ -237,17 +237,17 @@ def _resumed_config(run: RunDir, spec: Path | None, agent, preset, config, optio
                              f"{given[:12]}, the run's spec.rew to {info['spec_hash'][:12]}; resume without "
                              f"editing the spec, or train a new run")
     asked = {k: v for k, v in options.items() if v is not None}
-    resumed = stored.model_copy(update={k: v for k, v in asked.items() if k in RESUMABLE})
     if agent is None and preset is None and config is None and asked.keys() <= set(RESUMABLE):
-        return resumed
+        return stored.model_copy(update=asked)
     if agent is not None and agent != stored.agent.name:
         raise UsageError(f"{run.path} was trained with --agent {stored.agent.name}, not {agent}; a resume "
                          f"continues the run as it was (train a new run for another agent)")
     base = None if preset is not None else stored.model_dump(mode="json")
-    wanted = _config(stored.agent.name, preset, config, {"seed": stored.seed, **asked}, base=base)
+    wanted = _config(stored.agent.name, preset, config, {"seed": stored.seed, "steps": stored.steps, **asked},
+                     base=base)
+    resumed = stored.model_copy(update={k: getattr(wanted, k) for k in RESUMABLE})
     compiled = run.compiled()
-    now, then = (make_setup(compiled, c.model_copy(update={"steps": resumed.steps}), run.target_cond()).cfg
-                 for c in (wanted, resumed))
+    now, then = (make_setup(compiled, c, run.target_cond()).cfg for c in (wanted, resumed))
     a, b = _flat(then.model_dump(mode="json")), _flat(now.model_dump(mode="json"))
     changed = [f"{k}: {a.get(k, '(unset)')} -> {b.get(k, '(unset)')}" for k in sorted(a.keys() | b.keys())
                if k not in RESUMABLE and a.get(k) != b.get(k)]

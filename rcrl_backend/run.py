@@ -426,10 +426,16 @@ class RunDir:
     # -- reading -------------------------------------------------------------------------------
 
     def _read_config(self) -> TrainConfig | None:
+        """The run's config; None if it does not read as one `write_config` wrote (that file names
+        the agent, the steps and the seed, whatever else it holds)."""
         from pydantic import ValidationError
 
         try:
-            return TrainConfig.model_validate_json((self.path / "config.json").read_bytes())
+            data = json.loads((self.path / "config.json").read_bytes())
+            if not isinstance(data, dict) or not {"agent", "steps", "seed"} <= data.keys() \
+                    or "name" not in (data["agent"] if isinstance(data["agent"], dict) else {}):
+                return None
+            return TrainConfig.model_validate(data)
         except (OSError, ValueError, ValidationError):
             return None
 

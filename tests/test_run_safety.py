@@ -105,7 +105,8 @@ def test_force_never_removes_what_no_run_wrote(run, tmp_path, config_file, plant
     result = invoke("train", CHEETAH, "--preset", "cpu-small", "--config", config_file, "--steps", 100,
                     "--force", "--out", target)
     assert result.exit_code == 2, result.output
-    assert planted.split("/")[-1] in result.output and "nothing was removed" in result.output
+    named = planted if planted.startswith(("eval/", "checkpoints/")) else planted.split("/")[0]
+    assert named in result.output and "nothing was removed" in result.output
     assert snapshot(target) == before
 
 
@@ -114,7 +115,8 @@ def test_force_on_a_run_says_what_it_removed_and_keeps_a_sweeps_log(run, config_
     result = invoke("train", CHEETAH, "--preset", "cpu-small", "--config", config_file, "--steps", 100,
                     "--force", "--out", run)
     assert result.exit_code == 0, result.output
-    assert "removed the previous run's checkpoints/, tb/, eval/" in " ".join(result.output.split())
+    removed = " ".join(result.output.split()).split("removed the previous run's ")[1].split(" from ")[0]
+    assert {"checkpoints/", "tb/", "config.json", "metrics.jsonl"} <= set(removed.split(", "))
     assert steps_of(run) == ["step_000000000100"] and (run / "trial.log").read_text() == "a sweep's log\n"
 
 
@@ -131,7 +133,7 @@ def test_force_refuses_an_input_that_lives_in_the_directory_it_would_clear(run, 
 
 def test_a_run_has_one_writer_readers_still_work_and_a_killed_writers_lock_is_not_stale(run, config_file):
     writer = subprocess.Popen([str(Path(sys.executable).parent / "rewardlang"), "train", CHEETAH, "--resume",
-                               "--steps", 100_000, "--out", run], cwd=ROOT,
+                               "--steps", "100000", "--out", str(run)], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 120
@@ -201,7 +203,7 @@ def test_a_resume_asked_for_other_settings_names_them_and_changes_nothing(run, t
 
 def test_a_resume_with_an_edited_spec_names_both_hashes(run, tmp_path):
     edited = tmp_path / "cheetah_run.rew"
-    edited.write_text(Path(CHEETAH).read_text().replace("bounds=(10.0, inf)", "bounds=(9.0, inf)"))
+    edited.write_text(Path(CHEETAH).read_text().replace("bounds=(10, inf)", "bounds=(9, inf)"))
     assert edited.read_text() != Path(CHEETAH).read_text()
     before = snapshot(run)
     result = invoke("train", edited, "--resume", "--steps", 300, "--out", run)
@@ -341,8 +343,8 @@ def test_a_replay_larger_than_the_machine_is_a_usage_error(tmp_path):
 
 
 def test_an_eval_sweep_too_large_to_hold_is_a_usage_error(source):
-    result = invoke("eval", source, "--family", "target_speed", "--members", 10**9, "--out", source.parent / "x")
-    assert result.exit_code == 2 and "at most" in result.output
+    result = invoke("eval", source, "--family", "target_speed", "--episodes", 10**9, "--out", source.parent / "x")
+    assert result.exit_code == 2 and "at most 4096" in result.output
 
 
 def test_the_largest_seed_trains(tmp_path, config_file):

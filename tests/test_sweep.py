@@ -109,7 +109,7 @@ def test_the_dry_run_lists_every_trial_and_what_a_run_would_do(swept):
     before = sorted(p.name for p in root.rglob("*"))
     result = _sweep(path, "--dry-run")
     assert result.exit_code == 1, result.output  # the trials the run failed, the dry run fails too
-    rows = {name: cells[0].split(":")[0] for name, cells in _rows(result.output).items() if cells[0]}
+    rows = {name: cells[0].split(":")[0] for name, cells in _rows(result.output).items() if name}
     assert rows == {"cheetah_run-tiny-baseline-s0": "skip", "cheetah_run-tiny-prc-s0": "skip",
                     "cheetah_run-typo-baseline-s0": "fail", "cheetah_run-typo-prc-s0": "fail",
                     "broken-tiny-baseline-s0": "fail", "broken-typo-baseline-s0": "fail"}
