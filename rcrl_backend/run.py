@@ -486,7 +486,10 @@ class RunDir:
             if steps is not None and path.name not in steps:
                 continue
             try:
-                owner = (checkpoint.manifest(path) or {}).get("owner", {}).get("run_id")
+                found = checkpoint.manifest(path)
+                if run_id and found is None:  # this run was written with manifests
+                    raise checkpoint.Damaged(f"{path / checkpoint.MANIFEST} is missing")
+                owner = (found or {}).get("owner", {}).get("run_id")
                 if run_id and owner and owner != run_id:
                     raise checkpoint.Damaged(f"{path} was written by another run (id {owner}, this run's "
                                              f"is {run_id})")

@@ -237,6 +237,7 @@ DAMAGE = {
     "meta.json {}": lambda c: (c / "meta.json").write_text("{}"),
     "no meta.json": lambda c: (c / "meta.json").unlink(),
     "a manifest that is not one": lambda c: (c / "manifest.json").write_text("[1, 2]"),
+    "no manifest": lambda c: (c / "manifest.json").unlink(),
 }
 
 
@@ -296,6 +297,34 @@ def test_a_damaged_run_file_is_a_usage_error_naming_it(run, tmp_path, file, cont
                  ["report", run, "-o", tmp_path / "report"]):
         result = invoke(*args)
         assert result.exit_code == 2 and file in result.output, (args, result.output)
+
+
+def test_seeds_resume_together_from_the_newest_step_intact_in_every_seed(tmp_path, config_file):
+    out = tmp_path / "group"
+    result = invoke("train", CHEETAH, "--preset", "cpu-small", "--config", config_file, "--steps", 200,
+                    "--seeds", "0,1", "--out", out)
+    assert result.exit_code == 0, result.output
+    DAMAGE["random bytes in agent.npz"](out / "s1" / "checkpoints" / "step_000000000200")
+    result = invoke("train", CHEETAH, "--seeds", "0,1", "--resume", "--steps", 300, "--out", out)
+    assert result.exit_code == 0, result.output
+    assert "skipped" in result.output or "previous shared checkpoint" in result.output
+    for seed in ("s0", "s1"):
+        assert [r["step"] for r in rcrl_backend.Run(out / seed).metrics("eval")] == [200, 300]
+
+
+def test_a_sweep_trial_whose_run_has_no_intact_checkpoint_fails_untouched(run, tmp_path):
+    import yaml
+
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump({"out": str(tmp_path / "out"), "steps": 300, "specs": [CHEETAH], "seeds": [0]}))
+    trial = tmp_path / "out" / "cheetah_run-default-baseline-s0"
+    shutil.copytree(run, trial)
+    for step in steps_of(trial):
+        (trial / "checkpoints" / step / "meta.json").write_text("{}")
+    before = snapshot(trial)
+    result = invoke("sweep", sweep, "--dry-run")
+    assert result.exit_code == 1 and "fail: no intact checkpoint" in result.output, result.output
+    assert snapshot(trial) == before
 
 
 def test_malformed_metrics_lines_are_skipped_and_counted(run, tmp_path):
