@@ -74,6 +74,8 @@ class Run:
 
     def _resume(self, config_of, progress: bool, stop) -> "Run":
         """Resume under the lock, with the config `config_of()` gives (read under the lock)."""
+        if not self.path.is_dir():
+            raise UsageError(f"nothing to resume in {self.path}: no such run directory")
         with self.dir.writing(create=False):
             if self.dir.latest() is None or not (self.path / "config.json").exists():
                 raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")

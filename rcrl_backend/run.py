@@ -282,7 +282,10 @@ def load_compiled(path: Path, seed: int):
     if path.is_dir():
         from rewardlang.compiler import load_artifact
 
-        return load_artifact(path)
+        try:
+            return load_artifact(path)
+        except (ValueError, KeyError, TypeError, IndexError) as err:  # SpecError (E703) goes up
+            raise UsageError(f"{path} is not a compile artifact that reads ({type(err).__name__}: {err})") from None
     return rewardlang.compile(rewardlang.load(path), seed=seed)
 
 
@@ -481,10 +484,14 @@ class RunDir:
         left is a UsageError naming them all."""
         if not (self.path / "config.json").is_file():
             raise UsageError(f"{self.path} is not a run directory (no config.json)")
-        run_id, damaged = self.run_id, []
-        for path in reversed(checkpoint.complete(self.checkpoints)):
-            if steps is not None and path.name not in steps:
-                continue
+        run_id, damaged, tried = self.run_id, [], set()
+        while True:  # listed anew each time: a writer may rotate checkpoints while this reads them
+            left = [p for p in reversed(checkpoint.complete(self.checkpoints))
+                    if p.name not in tried and (steps is None or p.name in steps)]
+            if not left:
+                break
+            path = left[0]
+            tried.add(path.name)
             try:
                 found = checkpoint.manifest(path)
                 if run_id and found is None:  # this run was written with manifests
@@ -495,7 +502,8 @@ class RunDir:
                                              f"is {run_id})")
                 result = read(path)
             except checkpoint.Damaged as err:
-                damaged.append(str(err))
+                if path.exists():  # else its writer dropped it as older than the ones it keeps
+                    damaged.append(str(err))
                 continue
             for problem in damaged:
                 warnings.warn(DamagedCheckpoint(f"skipped a damaged checkpoint: {problem}; using "
@@ -504,10 +512,6 @@ class RunDir:
         if damaged:
             raise UsageError(f"{self.path} has no intact checkpoint: " + "; ".join(damaged))
         raise UsageError(f"{self.path} is not a run directory with a checkpoint")
-
-    def require_checkpoint(self) -> Path:
-        """The newest checkpoint whose files verify against their manifest."""
-        return self.open_checkpoint(checkpoint.verify)[0]
 
     def counters(self) -> dict:
         """The counters of the newest checkpoint whose counters verify (`meta.json`)."""

@@ -122,6 +122,9 @@ def resume(out: Path, seeds: list[int], config_of=None, *, progress: bool = True
     intact. `config_of(run)` is the config each resumes with (default: its own)."""
     check(seeds)
     runs = seed_dirs(out, seeds)
+    missing = [str(run.path) for run in runs if not run.path.is_dir()]
+    if missing:
+        raise UsageError(f"nothing to resume in {', '.join(missing)}: no such run directory")
     with contextlib.ExitStack() as held:
         for run in runs:
             held.enter_context(run.writing(create=False))

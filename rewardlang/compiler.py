@@ -22,6 +22,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from rewardlang import deep
+from rewardlang.files import read_text
 from rewardlang import ir as IR
 from rewardlang import spec as S
 from rewardlang.analysis import (Analysis, PsiSlot, StoredLayout, analyze, combination,
@@ -289,7 +290,7 @@ def _load_artifact(directory: str | Path) -> CompiledSpec:
     if len(paths) != 1:
         raise FileNotFoundError(f"expected exactly one *{ARTIFACT_SUFFIX} in {directory}, "
                                 f"found {len(paths)}")
-    doc = json.loads(paths[0].read_text())
+    doc = json.loads(read_text(paths[0]))
     spec = _reparsed(doc) or IR.decode_spec(doc["ir"], doc["source"], doc["path"], doc["spans"])
     compiled = compile(spec, seed=doc["ir"]["seed"])
     if compiled.hash != doc["hash"]:

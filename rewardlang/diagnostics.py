@@ -172,7 +172,7 @@ def _source_line(span: Span, source: str | None) -> str | None:
     return _INVISIBLE.sub(" ", all_lines[span.line - 1].expandtabs(1))
 
 
-SHOWN = 120  # characters of a source line shown around the caret
+SHOWN = 160  # characters of a source line shown around the caret
 
 
 def _window(text: str, col: int, width: int) -> tuple[str, int, int]:

@@ -30,7 +30,7 @@ from typer.testing import CliRunner
 import rewardlang
 from adversarial.evaluate import assert_runs
 from rewardlang.cli import app
-from rewardlang.diagnostics import SpecError, render
+from rewardlang.diagnostics import SHOWN, SpecError, render
 
 CORPUS = Path(__file__).parent / "adversarial"
 FILES = sorted(CORPUS.glob("*/*.rew"))
@@ -71,7 +71,16 @@ def assert_rendered_at_its_line(diag, source: str) -> None:
     assert int(shown.group(1)) == diag.span.line
     line = source_lines(source)[diag.span.line - 1].expandtabs(1)
     shown_as_space = re.sub("[\f\v\x1c-\x1f\x85\u2028\u2029]", " ", line)  # would move a terminal's cursor
-    assert shown.group(2) == shown_as_space, out[0]
+    if len(shown_as_space) <= SHOWN:
+        assert shown.group(2) == shown_as_space, out[0]
+        return
+    inner = shown.group(2).removeprefix("...")  # a long line: the part around the caret, cut with ellipses
+    start = len(shown.group(2)) - len(inner)
+    inner = inner.removesuffix("...")
+    assert len(inner) == SHOWN and inner in shown_as_space, out[0]
+    caret = out[2].index("^") - (len(out[1]) - len(shown.group(2)))
+    offset = shown_as_space.index(inner)
+    assert shown_as_space[offset + caret - start] == shown_as_space[diag.span.col - 1], out[0]
 
 
 def outcome(path: Path):

@@ -486,3 +486,11 @@ def test_a_dry_run_of_200000_trials_prints_the_count_first_and_lists_a_few(tmp_p
     lines = result.output.splitlines()
     assert lines[0].startswith("200000 trials") and result.output.count("cheetah_run-a-") <= 60
     assert "start 200000" in result.output
+
+
+def test_a_damaged_compile_artifact_is_a_usage_error(tmp_path):
+    assert invoke("compile", CHEETAH, "-o", tmp_path / "art").exit_code == 0
+    (tmp_path / "art" / "cheetah_run.ir.json").write_text("garbage{")
+    result = invoke("train", tmp_path / "art", "--steps", 100, "--out", tmp_path / "run")
+    assert result.exit_code == 2 and "not a compile artifact" in result.output
+    assert not (tmp_path / "run").exists()

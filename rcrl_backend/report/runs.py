@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydantic import ValidationError
 
 from rcrl_backend.errors import UsageError
 from rewardlang.diagnostics import SpecError
@@ -90,15 +89,9 @@ def load(paths: list[Path], notes: list[str] | None = None) -> list[Run]:
 
 
 def _read(run: RunDir) -> Run:
-    try:
-        cfg = run.config
-    except (ValidationError, ValueError) as err:
-        raise UsageError(f"{run.path}: config.json does not read as a training config: {err}") from None
-    try:
-        info = run.info
-        spec_path = info["spec"]
-    except (json.JSONDecodeError, KeyError, TypeError):
-        raise UsageError(f"{run.path}: run.json does not name the run's spec") from None
+    """The run as the report sees it; UsageError naming a run file that does not read."""
+    cfg, info = run.config, run.info
+    spec_path = info["spec"]
     try:
         ref = spec_of(run.spec_source(), spec_path).env
     except SpecError as err:
