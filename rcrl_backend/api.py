@@ -311,8 +311,18 @@ def _config(agent: str | None, preset: str | None, config, options: dict, base: 
     try:
         return TrainConfig(**config_mod.merge(base, over)) if base is not None else \
             config_mod.build(agent, preset, over)
-    except (ValueError, ValidationError) as err:  # ValidationError is a ValueError; both read well
+    except ValidationError as err:
+        raise UsageError(f"bad configuration: {'; '.join(map(_problem, err.errors()))}") from None
+    except ValueError as err:
         raise UsageError(f"bad configuration: {err}") from None
+
+
+def _problem(error: dict) -> str:
+    """One of pydantic's errors as `field: what is wrong (got value)`."""
+    where = ".".join(map(str, error["loc"])) or "config"
+    value = error.get("input")
+    got = "" if isinstance(value, (dict, list)) else f" (got {repr(value)[:60]})"
+    return f"{where}: {error['msg'].removeprefix('Value error, ')}{got}"
 
 
 def _console():

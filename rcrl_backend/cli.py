@@ -271,7 +271,7 @@ def _print_trials(plan, sweeps) -> bool:
                   highlight=False)
     for name, problem in list(preview["failed"].items())[:10]:
         console.print(f"would fail: {name}: {problem}", markup=False, highlight=False, soft_wrap=True)
-    return not preview["failed"]
+    return not preview["todo"].get("fail")
 
 
 def _print_outcomes(results: list[dict], index: Path) -> None:

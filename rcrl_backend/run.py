@@ -303,9 +303,16 @@ def sections(arrays: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
+def _pending(name: str) -> str:
+    return f".{name}.tmp"
+
+
+PENDING = tuple(_pending(name) for name in RUN_FILES)  # what a kill inside `_write_atomic` leaves
+
+
 def _write_atomic(path: Path, text: str) -> None:
     """Replace `path` by `text` in one rename: a reader sees the old file or the new one, whole."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(_pending(path.name))
     tmp.write_text(text)
     os.replace(tmp, path)
 
@@ -354,7 +361,8 @@ class RunDir:
             os.write(fd, f"process {os.getpid()} on {os.uname().nodename}\n".encode())
             yield self
         finally:
-            os.unlink(lock)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(lock)
             os.close(fd)
             if made and not any(self.path.iterdir()):
                 self.path.rmdir()
@@ -392,7 +400,7 @@ class RunDir:
             if name in RUN_DIRS and entry.is_dir() and not entry.is_symlink():
                 pattern = WRITTEN[name]
                 out += [f"{name}/{rel}" for rel in _relative_files(entry) if not pattern.fullmatch(rel)]
-            elif name not in (*RUN_FILES, *KEPT_FILES, LOCK) or not entry.is_file() or entry.is_symlink():
+            elif name not in (*RUN_FILES, *KEPT_FILES, LOCK, *PENDING) or not entry.is_file() or entry.is_symlink():
                 out.append(name + ("/" if entry.is_dir() else ""))
         if (self.path / "config.json").is_file() and self._read_config() is None:
             out.append("config.json (not a training config)")
@@ -408,7 +416,7 @@ class RunDir:
             if (self.path / name).is_dir():
                 shutil.rmtree(self.path / name)
                 removed.append(name + "/")
-        for name in RUN_FILES:
+        for name in (*RUN_FILES, *PENDING):
             if (self.path / name).is_file():
                 (self.path / name).unlink()
                 removed.append(name)

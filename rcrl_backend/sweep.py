@@ -289,38 +289,41 @@ CHECKED = 200  # distinct settings a dry run checks in full; past that, each new
 def preview(sweep: SweepFile, listed: int = LISTED) -> dict:
     """What running the sweep would do, checked as the run checks it and with nothing written.
 
-    Each trial's setting (all but its seed) is checked by `check`, the code the run itself starts
-    with: the first CHECKED distinct settings, and past them every setting that holds a value of an
-    axis not checked yet, so that every value of every axis is. -> {"count", "rows" (the first
-    `listed` trials: name, what a run would do), "todo" (counts of each), "failed" (trial name ->
-    why), "checked" (settings checked), "settings" (distinct settings)}.
+    A new trial is checked by `check`, the code the run itself starts with. Trials that differ only
+    in their seed share a setting, and a setting is checked once: the first CHECKED settings, and
+    past them every one that holds an axis value not checked yet (so that every value of every axis
+    is); a trial whose directory exists already is checked on its own. -> {"count", "rows" (the
+    first `listed` trials: name, what a run would do), "todo" (how many would start, resume, skip,
+    fail), "failed" (the first `listed` failures: trial name -> why), "checked", "settings"}.
     """
     present = {p.name for p in sweep.out.iterdir()} if sweep.out.is_dir() else set()
     checked: dict[tuple, str | None] = {}
     values_seen: set[tuple] = set()
     rows, todo, failed, settings = [], {}, {}, set()
     for point in sweep.points():
-        name = point.name
-        key = point.setting
+        key, existing = point.setting, point.name in present
         settings.add(key)
         values = set(enumerate(key[:3])) | set(key[3:])
-        checking = key not in checked and (len(checked) < CHECKED or not values <= values_seen)
-        existing = name in present
-        trial = sweep.trial(point) if existing or checking or len(rows) < listed else None
+        first = key not in checked and (len(checked) < CHECKED or not values <= values_seen)
+        trial = sweep.trial(point) if existing or first or len(rows) < listed else None
         what, steps = state(trial) if existing else ("new", 0)
-        if what == "new" and checking:
-            checked[key] = check(trial)
-            values_seen |= values
-        problem = {"new": lambda: checked.get(key), "changed": lambda: _changed_message(trial),
-                   "damaged": lambda: _damaged_message(trial)}.get(what, lambda: None)()
-        if len(rows) < listed:
-            short = problem and ({"changed": "settings changed", "damaged": "no intact checkpoint"}.get(what)
-                                 or problem.splitlines()[0][:80])
-            rows.append((name, f"fail: {short}" if problem else
-                         {"new": "start", "resume": f"resume at {steps}", "finished": "skip"}[what]))
-        if problem:
-            failed[name] = problem
-            what = "fail"
+        problem = None
+        if what == "new" and (first or existing):
+            problem = check(trial)
+            if first:
+                checked[key], values_seen = problem, values_seen | values
+        elif what == "new":
+            problem = checked.get(key)
+        elif what in ("changed", "damaged"):
+            problem = _changed_message(trial) if what == "changed" else _damaged_message(trial)
+        if len(rows) < listed and problem:
+            label = {"changed": "settings changed", "damaged": "no intact checkpoint"}.get(what)
+            rows.append((point.name, f"fail: {label or problem.splitlines()[0][:80]}"))
+        elif len(rows) < listed:
+            rows.append((point.name, {"new": "start", "resume": f"resume at {steps}", "finished": "skip"}[what]))
+        if problem and len(failed) < listed:
+            failed[point.name] = problem
+        what = "fail" if problem else what
         todo[what] = todo.get(what, 0) + 1
     return {"count": sweep.count, "rows": rows, "todo": todo, "failed": failed, "checked": len(checked),
             "settings": len(settings)}
