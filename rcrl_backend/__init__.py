@@ -4,7 +4,7 @@
 first use, so that importing the package (as the command line does) loads no JAX.
 """
 
-__all__ = ["Run", "train"]
+__all__ = ["Run", "RunGroup", "train"]
 
 
 def __getattr__(name: str):

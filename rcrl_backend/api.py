@@ -32,13 +32,20 @@ from rcrl_backend.run import COUNTERS, RunDir, Setup, default_run_dir, load_comp
 
 
 class Run:
-    """A run directory written by `train` or `finetune`, with what can be done to it."""
+    """A run directory written by `train` or `finetune`, with what can be done to it. Iterating
+    it gives its runs (itself), as iterating a `RunGroup` gives its seeds' runs."""
 
     def __init__(self, path: Path | str):
         self.dir = RunDir(Path(path))
 
     def __repr__(self) -> str:
         return f"Run({str(self.path)!r})"
+
+    def __iter__(self):
+        return iter([self])
+
+    def __len__(self) -> int:
+        return 1
 
     @property
     def path(self) -> Path:
@@ -140,6 +147,56 @@ class Run:
         return Run(run.path)
 
 
+class RunGroup(Run):
+    """The runs of one `train(seeds=[...])`, `OUT/s<seed>`, with a run's interface: each question
+    a `Run` answers for itself, a group answers for every seed, as a list in seed order; `resume`
+    continues them together."""
+
+    def __init__(self, runs: list[Run]):
+        self.runs = list(runs)
+        self.dir = RunDir(self.runs[0].path.parent)
+
+    def __repr__(self) -> str:
+        return f"RunGroup({[str(r.path) for r in self.runs]!r})"
+
+    def __iter__(self):
+        return iter(self.runs)
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def __getitem__(self, i: int) -> Run:
+        return self.runs[i]
+
+    @property
+    def config(self) -> list[TrainConfig]:
+        return [r.config for r in self.runs]
+
+    @property
+    def state(self) -> list[dict]:
+        return [r.state for r in self.runs]
+
+    def metrics(self, kind: str | None = None) -> list[list[dict]]:
+        return [r.metrics(kind) for r in self.runs]
+
+    def evaluate(self, family: str | None = None, **options) -> list[dict]:
+        return [r.evaluate(family, **options) for r in self.runs]
+
+    def resume(self, steps: int | None = None, *, progress: bool = True,
+               stop: threading.Event | None = None) -> "RunGroup":
+        seeds = [r.config.seed for r in self.runs]
+        config_of = (lambda run: run.config) if steps is None else \
+            (lambda run: run.config.model_copy(update={"steps": steps}))
+        seed_group.resume(self.path, seeds, config_of, progress=progress, stop=stop)
+        return self
+
+    def finetune(self, reward: str, steps: int, **options) -> "RunGroup":
+        """Each seed's run finetuned (into its default directory, or `out/s<seed>`)."""
+        out = options.pop("out", None)
+        return RunGroup([r.finetune(reward, steps, out=out and Path(out) / r.path.name, **options)
+                         for r in self.runs])
+
+
 def _member_vector(setup: Setup, psi, reward: str) -> list[float]:
     """The standardized vector a run conditioned on a continuous family acts under for `psi`: the
     family's own (`Family.condition`), or the run's nominal one when psi is not a member. Outside
@@ -164,7 +221,7 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
           preset: str | None = None, steps: int | None = None, seed: int | None = None,
           out: Path | str | None = None, config: Path | str | dict | None = None, resume: bool = False,
           force: bool = False, progress: bool = True, stop: threading.Event | None = None,
-          seeds: list[int] | None = None, **overrides) -> Run | list[Run]:
+          seeds: list[int] | None = None, **overrides) -> Run:
     """Train on a spec's env and nominal reward, conditioned on `family` (None: the baseline).
 
     `agent` names the backbone (default simbav2), `preset` one of its presets (default its
@@ -175,7 +232,7 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
     (continue its newest intact checkpoint: the spec and every setting passed must be the run's,
     except `steps` and the operational fields `RESUMABLE`, which apply).
     `seeds` (instead of `seed`) trains one run per seed in this process, in `out/s<seed>` (default
-    runs/<spec>-<family>/s<seed>), and returns their list (see `rcrl_backend.seeds`).
+    runs/<spec>-<family>/s<seed>), and returns them as a `RunGroup` (see `rcrl_backend.seeds`).
     """
     spec = Path(spec)
     if resume and force:
@@ -187,13 +244,13 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
         out = Path(out) if out else seed_group.default_out(spec, family)
         if resume:
             asked = lambda run: _resumed_config(run, spec, agent, preset, config, options)  # noqa: E731
-            return [Run(p) for p in seed_group.resume(out, seeds, asked, progress=progress, stop=stop)]
+            return RunGroup([Run(p) for p in seed_group.resume(out, seeds, asked, progress=progress, stop=stop)])
         cfg = _config(agent, preset, config, options)
         for run in seed_group.seed_dirs(out, seeds):
             if run.check_new(force):
                 _inputs_outside(run, spec=spec, config=config)
-        return [Run(p) for p in seed_group.train(spec, cfg, seeds, out, force=force, progress=progress,
-                                                 stop=stop)]
+        return RunGroup([Run(p) for p in seed_group.train(spec, cfg, seeds, out, force=force, progress=progress,
+                                                          stop=stop)])
     if resume:
         run = Run(Path(out) if out else default_run_dir(spec, family, seed or 0))
         options["seed"] = seed

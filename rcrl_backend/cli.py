@@ -3,9 +3,10 @@
 This is the only place where the backend's typed errors become exit codes and where process-wide
 state is touched: the Ctrl-C handler (the first Ctrl-C stops the run after a checkpoint, a second
 one at once) and JAX's persistent compilation cache. Imports nothing heavy at module level (JAX and
-the envs load inside the command bodies), so that `rewardlang check` starts fast. Exit codes: 0 ok,
-1 spec error (for `sweep`: a trial failed), 2 usage error, 3 training diverged, 130 interrupted by
-Ctrl-C (after a checkpoint). In a sweep the Ray workers run each trial as `train` does.
+the envs load inside the command bodies), so that `rewardlang check` starts fast. The exit codes
+are `rewardlang.errors`'s (for `sweep`, 1: a trial failed). `register` is this package's entry point
+in the group `rewardlang.commands`, which `rewardlang`'s command line reads without importing the
+backend. In a sweep the Ray workers run each trial as `train` does.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Optional
 
 import typer
 
-EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 2, 3, 130
+from rewardlang.errors import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_SPEC_ERROR, EXIT_USAGE
 
 
 def _command(body) -> int:
@@ -163,7 +164,7 @@ def register(app: typer.Typer, run, existing) -> None:
                                    eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                    explore_family=explore_family or None, alpha=alpha, tasks=tasks,
                                    no_condition=no_condition or None, obs=obs, seeds=seed_list)
-            for each in result if isinstance(result, list) else [result]:
+            for each in result:
                 _done(each)
 
         run(lambda: _command(body))
@@ -237,7 +238,7 @@ def register(app: typer.Typer, run, existing) -> None:
                 raise Interrupted("sweep interrupted; the trials kept their checkpoints: rerun the same "
                                   "command to resume them", plan.out)
 
-        run(lambda: _command(body) or (1 if failed else 0))
+        run(lambda: _command(body) or (EXIT_SPEC_ERROR if failed else 0))
 
 
 def _sweep_trial(trial):

@@ -1,6 +1,8 @@
-"""The typed errors of the backend's commands; only the command line turns them into exit codes.
+"""The typed errors of the backend's commands; only the command line turns them into exit codes
+(`rewardlang.errors` holds the codes).
 
-`UsageError` (exit 2): a command was called wrongly (a missing run, a bad option or config value).
+`UsageError` (exit 2, the language's own): a command was called wrongly (a missing run, a bad
+option or config value).
 `Diverged` (exit 3): a loss or a parameter became non-finite; nothing after the last good
 checkpoint was saved. `Interrupted` (exit 130): the run stopped on request after saving a
 checkpoint, from which `resume` continues.
@@ -10,9 +12,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rewardlang.errors import UsageError
 
-class UsageError(Exception):
-    """A command was called wrongly; the message says what to change."""
+__all__ = ["UsageError", "Diverged", "Interrupted", "DamagedCheckpoint"]
+
+
 
 
 class Diverged(Exception):

@@ -1,7 +1,9 @@
 """The `rewardlang` command line: one typer app, each command a thin shell over a library call.
 
-Exit codes: 0 ok, 1 spec error (diagnostics printed with carets), 2 usage error. Library code raises
-`SpecError`; only this module turns it into output and an exit code, so no traceback reaches a user.
+Exit codes are `rewardlang.errors`'s. Library code raises `SpecError` and `UsageError`; only this
+module (and the commands it registers) turns them into output and an exit code, so no traceback
+reaches a user. Commands of other packages (the trainer's `train`, `eval`, ...) register through
+the `rewardlang.commands` entry point group: this module never imports them by name.
 """
 
 from __future__ import annotations
@@ -15,8 +17,7 @@ from typing import Optional
 import typer
 
 from rewardlang.diagnostics import SpecError, print_diagnostics
-
-EXIT_OK, EXIT_SPEC_ERROR, EXIT_USAGE = 0, 1, 2
+from rewardlang.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_SPEC_ERROR, EXIT_USAGE, UsageError
 
 app = typer.Typer(
     name="rewardlang",
@@ -52,10 +53,6 @@ def _run(fn, *args, **kwargs) -> None:
                    err=True)
         raise typer.Exit(EXIT_USAGE)
     raise typer.Exit(code or EXIT_OK)
-
-
-class UsageError(Exception):
-    """A command was called wrongly (missing file, bad option value): exit code 2."""
 
 
 def _existing(path: Path) -> Path:
@@ -153,10 +150,16 @@ def validate(
                               plot=plot and _output_file(plot, "--plot")))
 
 
-# train / eval / finetune live in the backend; they are registered here, the only module above both.
-from rcrl_backend.cli import register as _register_backend_commands  # noqa: E402
+def _register_commands() -> None:
+    """Add the commands other installed packages declare (entry points in the group
+    `rewardlang.commands`: `register(app, run, existing)`), each once."""
+    from importlib.metadata import entry_points
 
-_register_backend_commands(app, _run, _existing)
+    for _, point in sorted({ep.value: ep for ep in entry_points(group="rewardlang.commands")}.items()):
+        point.load()(app, _run, _existing)
+
+
+_register_commands()
 
 
 def _jax_environment_error() -> str | None:
@@ -202,7 +205,7 @@ def main() -> None:
             return
         code = app(standalone_mode=False)
     except KeyboardInterrupt:
-        sys.exit(130)
+        sys.exit(EXIT_INTERRUPTED)
     except Exception as exc:
         if not _is_usage_error(exc):
             raise

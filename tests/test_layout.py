@@ -76,13 +76,41 @@ def test_only_the_agents_package_names_a_backbone():
 
 def test_the_language_core_never_imports_the_trainer():
     graph = _graph()
-    core = [n for n in graph if n.startswith("rewardlang") and n != "rewardlang.cli"]
+    core = [n for n in graph if n.startswith("rewardlang")]  # its command line included: see the next test
     assert not {n: d for n in core if (d := {m for m in graph[n] if m.startswith("rcrl_backend")})}
     # and at run time: compiling a spec loads no module of the backend
     code = ("import sys, rewardlang; rewardlang.compile(rewardlang.load('specs/dmc/cheetah_run.rew')); "
             "print(sorted(m for m in sys.modules if m.startswith('rcrl_backend')))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_backends_commands_reach_the_command_line_through_an_entry_point():
+    from importlib.metadata import entry_points
+
+    from rewardlang.cli import app
+
+    points = {ep.value for ep in entry_points(group="rewardlang.commands")}
+    assert points == {"rcrl_backend.cli:register"}
+    assert {"train", "eval", "finetune", "sweep", "report"} <= {c.name or c.callback.__name__ for c in app.registered_commands}
+
+
+def test_one_usage_error_and_the_exit_codes_in_one_module():
+    defined = {}
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and node.name == "UsageError":
+                defined.setdefault("UsageError", []).append(name)
+            targets = node.targets if isinstance(node, ast.Assign) else []
+            for target in targets:
+                for leaf in ast.walk(target):
+                    if isinstance(leaf, ast.Name) and leaf.id.startswith("EXIT_"):
+                        defined.setdefault(leaf.id, []).append(name)
+    assert defined and all(where == ["rewardlang.errors"] for where in defined.values()), defined
+    import rcrl_backend.errors
+    import rewardlang.errors
+
+    assert rcrl_backend.errors.UsageError is rewardlang.errors.UsageError
 
 
 def test_importing_the_backend_or_its_command_line_loads_no_jax():
@@ -125,3 +153,15 @@ def test_only_the_command_line_touches_process_wide_state():
                 if target in ("signal.signal", "jax.config.update") or target.endswith("config.update"):
                     offenders.append(f"{name}: {target}")
     assert not offenders
+
+
+def test_train_returns_one_type_whatever_its_arguments():
+    """A run, or a group of seeds' runs with a run's interface (and both iterate over their runs)."""
+    import inspect
+
+    from rcrl_backend import api
+
+    assert inspect.signature(api.train).return_annotation == "Run"
+    assert issubclass(api.RunGroup, api.Run)
+    public = {n for n, v in vars(api.Run).items() if not n.startswith("_") or n in ("__iter__", "__len__")}
+    assert public <= set(dir(api.RunGroup))

@@ -150,3 +150,16 @@ def test_a_stopped_group_saves_every_seed_before_it_raises_interrupted(tmp):
                   progress=False, stop=stop)
     for seed in ("s0", "s1"):
         assert _counters(tmp / "stopped" / seed)["env_steps"] == 0
+
+
+def test_training_seeds_from_python_returns_a_group_with_a_runs_interface(tmp):
+    group = api.train(CHEETAH, preset="cpu-small", config=TINY, steps=200, seeds=[0, 1], out=tmp / "group",
+                      progress=False)
+    assert isinstance(group, api.RunGroup) and [r.path.name for r in group] == ["s0", "s1"] and len(group) == 2
+    assert [s["env_steps"] for s in group.state] == [200, 200]
+    assert [c.seed for c in group.config] == [0, 1]
+    group.resume(300, progress=False)
+    assert [s["env_steps"] for s in group.state] == [300, 300]
+    assert [len(m) for m in group.metrics("eval")] == [2, 2]
+    single = api.train(CHEETAH, preset="cpu-small", config=TINY, steps=100, out=tmp / "one", progress=False)
+    assert list(single) == [single] and len(single) == 1

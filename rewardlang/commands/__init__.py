@@ -7,8 +7,7 @@ import json
 import sys
 
 from rewardlang.diagnostics import SpecError
-
-EXIT_SPEC_ERROR, EXIT_USAGE = 1, 2
+from rewardlang.errors import EXIT_SPEC_ERROR, EXIT_USAGE
 
 
 def unreadable(path, exc: OSError) -> int:
