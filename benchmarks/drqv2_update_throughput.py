@@ -42,7 +42,7 @@ import numpy as np
 import rewardlang
 from rcrl_backend import agents, config, rcrl, run
 from rcrl_backend.agents import drqv2
-from rcrl_backend.conv import PAD, random_shift
+from rcrl_backend.agents.drqv2.conv import PAD, random_shift
 from rcrl_backend.cli import configure_jax
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -76,7 +76,7 @@ def configure_jax() -> None:
     XLA runs a program on one CPU device as a sequence of operations, each spread over the cores as
     well as it goes; the pixel encoder's row copies and narrow matrix products spread poorly. Split
     over one device per core, each running its share of the batch as a program of its own, they run
-    side by side (`rcrl_backend.conv`). Work written for one device runs on the first, as before.
+    side by side (`rcrl_backend.agents.drqv2.conv`). Work written for one device runs on the first, as before.
     The count can only be set before JAX starts, and is left alone when chosen already
     (`JAX_NUM_CPU_DEVICES`, `--xla_force_host_platform_device_count` in `XLA_FLAGS`).
     """
@@ -84,7 +84,7 @@ def configure_jax() -> None:
 
     import jax
 
-    from rcrl_backend.conv import cores
+    from rcrl_backend.devices import cores
 
     chosen = jax.config.jax_num_cpu_devices >= 0 or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
     if not chosen:

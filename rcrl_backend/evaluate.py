@@ -16,14 +16,14 @@ import numpy as np
 
 from rcrl_backend.errors import UsageError
 from rcrl_backend.normalize import ObsNormalizer
+from rcrl_backend.replay import agent_step_reward
 from rcrl_backend.run import EVAL_SEED, RunDir
 
 
 def masked_reward_np(compiled, psi: np.ndarray, stored: np.ndarray, n_valid: np.ndarray) -> np.ndarray:
     """psi (..., p) per transition, stored (..., R, k) -> (...) agent-step rewards, padding rows zero."""
     rows = compiled.reward_np(np.asarray(psi)[..., None, :], stored)
-    mask = np.arange(stored.shape[-2]) < np.asarray(n_valid)[..., None]
-    return np.where(mask, rows, 0.0).sum(-1)
+    return agent_step_reward(rows, np.arange(stored.shape[-2]) < np.asarray(n_valid)[..., None], np)
 
 
 def rollout(backbone, agent_state, env, compiled, obs_norm, cond, psi: np.ndarray, seeds) -> dict:

@@ -74,13 +74,12 @@ class Trainer:
         else:
             self.replay = TaskReplay(cfg.buffer_capacity, s.env_tasks, lambda capacity: self._replay(capacity, 1))
         self.obs_norm = ObsNormalizer(obs_dim, cfg.normalize_obs)
-        own_normalizer = getattr(self.backbone, "reward_normalizer", None)  # a backbone's own statistics
-        self.reward_norm = own_normalizer(s) if own_normalizer else RewardNormalizer(
-            len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max, cfg.normalize_reward)
-        # statistics that change only when an episode ends compute the members' rewards then, in one call
-        self.rewards_per_episode = getattr(self.reward_norm, "per_episode", False)
+        self.member_rewards = rcrl.member_rewards(s.compiled, s.family, s.members)
+        self.reward_norm = self.backbone.reward_normalizer(s) or RewardNormalizer(
+            len(s.members), cfg.num_envs, cfg.agent.discount, cfg.agent.g_max, cfg.normalize_reward,
+            rewards_of=self.member_rewards)
         # rows with identical rewards on the collected data are merged once updates start (`tasks`)
-        self.merges_rows = (getattr(self.backbone, "multitask", False) and s.family is not None
+        self.merges_rows = (self.backbone.multitask and s.family is not None
                             and s.family.size is not None and rcrl.relabels(s.family, cfg.agent))
         self.member_rep: np.ndarray | None = None
         self.rng = np.random.default_rng(cfg.seed)
@@ -89,7 +88,6 @@ class Trainer:
         self.key = key
         self.agent = s.init_agent(init_key)
         self.update = self.backbone.make_update(s.compiled, s.family, cfg.agent)
-        self.member_rewards = rcrl.member_rewards(s.compiled, s.family, s.members)
         self.act_cond = s.acting_conds(cfg.num_envs)
         self.env_steps = self.agent_steps = self.updates = self.episodes = 0
         self.last_eval = float("nan")
@@ -198,15 +196,10 @@ class Trainer:
                         step.truncated)
         t3 = time.perf_counter()
         mask, done = row_mask(step.n_valid, self.setup.repeat), step.terminated | step.truncated
-        if self.rewards_per_episode:
-            rewards = self.reward_norm.observe(step.stored, mask, done, truncated=step.truncated)
-        else:
-            rewards = np.asarray(self.member_rewards(step.stored, mask), np.float64)
+        rewards = self.reward_norm.observe(step.stored, mask, done, truncated=step.truncated)
         if not np.isfinite(rewards).all():
             member = int(np.flatnonzero(~np.isfinite(rewards).all(axis=1))[0])
             raise Diverged(f"the reward of member {member} is non-finite on a collected transition")
-        if not self.rewards_per_episode:
-            self.reward_norm.update(rewards, done, truncated=step.truncated)
         t4 = time.perf_counter()
         self.obs = step.obs
         self.agent_steps += 1

@@ -14,6 +14,8 @@ Both are plain NumPy state updated at collection time, saved with checkpoints vi
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
 
 EPS = 1e-8
@@ -68,16 +70,42 @@ class ObsNormalizer:
         self.rms.load_state_dict(state)
 
 
-class RewardNormalizer:
-    """Per-member return-based reward scales for M members and N parallel envs."""
+class RewardStatistics(Protocol):
+    """What the loop reads of a run's reward statistics, whichever keeps them: each agent step's
+    stored values go in (`observe`, which returns the members' rewards it computed), divisors come
+    out (`scale`), and the state goes into checkpoints."""
 
-    def __init__(self, num_members: int, num_envs: int, gamma: float, g_max: float, enabled: bool = True):
+    def observe(self, stored: np.ndarray, mask: np.ndarray, done: np.ndarray,
+                truncated: np.ndarray | None = None) -> np.ndarray:
+        """One agent step of N envs: stored (N, R, k), mask (N, R), done (N,) terminated or
+        truncated, truncated (N,); -> the (M, T) member rewards it computed (T columns)."""
+
+    def scale(self) -> np.ndarray: ...
+
+    def state_dict(self) -> dict[str, np.ndarray]: ...
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
+
+
+class RewardNormalizer:
+    """Per-member return-based reward scales for M members and N parallel envs. `observe` computes
+    the members' rewards of every step (`rewards_of`: stored (N, R, k), mask (N, R) -> (M, N))."""
+
+    def __init__(self, num_members: int, num_envs: int, gamma: float, g_max: float, enabled: bool = True,
+                 *, rewards_of=None):
+        self.rewards_of = rewards_of
         self.enabled = enabled
         self.gamma = float(gamma)
         self.g_max = float(g_max)
         self.ret = np.zeros((num_members, num_envs), np.float64)  # running discounted return G
         self.rms = RunningMeanStd((num_members,))
         self.ret_max = np.zeros((num_members,), np.float64)  # running max |G|
+
+    def observe(self, stored: np.ndarray, mask: np.ndarray, done: np.ndarray,
+                truncated: np.ndarray | None = None) -> np.ndarray:
+        rewards = np.asarray(self.rewards_of(stored, mask), np.float64)
+        self.update(rewards, done, truncated)
+        return rewards
 
     def update(self, rewards: np.ndarray, done: np.ndarray, truncated: np.ndarray | None = None) -> None:
         """rewards (M, N): every member's agent-step reward; done (N,): terminated or truncated
@@ -125,8 +153,6 @@ class ReturnRangeNormalizer:
     env step: `observe` keeps each env's stored rows of the episode in flight, which checkpoints
     save, so a resumed run finishes its episodes with the same statistics.
     """
-
-    per_episode = True
 
     def __init__(self, num_members: int, num_envs: int, gamma: float, rewards_of, enabled: bool = True,
                  pairs: np.ndarray | None = None):

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rcrl_backend.replay import agent_step_reward
+
 
 @dataclass(frozen=True)
 class Conditioning:
@@ -78,8 +80,7 @@ def make_relabel(compiled, family, cfg):
     reward = reward_function(compiled, family)
 
     def reward_of(psi, stored, mask):
-        rows = reward(psi[..., None, :], stored)
-        return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)
+        return agent_step_reward(reward(psi[..., None, :], stored), mask)
 
     if not relabels(family, cfg):
 
@@ -124,7 +125,6 @@ def member_rewards(compiled, family, members: np.ndarray):
 
     @jax.jit
     def rewards(stored, mask):
-        rows = reward(psi, stored[None])
-        return jnp.where(mask[None] > 0, rows, 0.0).sum(-1)
+        return agent_step_reward(reward(psi, stored[None]), mask[None])
 
     return rewards

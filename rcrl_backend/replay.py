@@ -193,6 +193,15 @@ def row_mask(n_valid: np.ndarray, repeat: int) -> np.ndarray:
     return (np.arange(repeat)[None, :] < np.asarray(n_valid)[:, None]).astype(np.float32)
 
 
+def agent_step_reward(rows, mask=None, xp=None):
+    """The reward of an agent step: its rows' rewards (..., R), one per repeated env step, summed
+    over the real ones (`mask` (..., R) > 0; None: all real), exact for any nonlinear reward.
+    Relabelling (JAX, the default `xp`) and evaluation (`xp=np`, in float64) both call it."""
+    if xp is None:
+        import jax.numpy as xp
+    return (rows if mask is None else xp.where(mask > 0, rows, 0.0)).sum(-1)
+
+
 class TaskReplay:
     """One buffer per task for multi-task training (env i collects task i), as BRC keeps them:
     every task holds as many transitions, and `sample` draws equally many from each (the remainder

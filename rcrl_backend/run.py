@@ -156,12 +156,12 @@ def _observations(cfg: TrainConfig, binding) -> TrainConfig:
     the camera, no observation normalization, and an offscreen OpenGL backend chosen."""
     if cfg.obs == "state":
         return cfg.model_copy(update={"buffer_capacity": cfg.buffer_capacity or STATE_CAPACITY})
-    if binding.kind != "dmc":
+    if not binding.renders:
         raise UsageError(f"{binding.id}: --obs pixels renders dm_control tasks; this env is {binding.kind}'s "
                          f"(train it with --obs state)")
     pixels.select_gl()
-    if "pixels" not in getattr(cfg.backbone, "observations", ("state",)):
-        readers = [n for n in agents.names() if "pixels" in getattr(agents.get(n), "observations", ())]
+    if "pixels" not in cfg.backbone.observations:
+        readers = [n for n in agents.names() if "pixels" in agents.get(n).observations]
         raise UsageError(f"agent '{cfg.agent.name}' reads state vectors; --obs pixels needs an agent that "
                          f"reads frames ({', '.join(readers) or 'none is registered'})")
     camera = cfg.pixels_camera
@@ -203,7 +203,7 @@ def make_setup(compiled, cfg: TrainConfig, target_cond=None) -> Setup:
     agent_steps = math.ceil(cfg.steps / (cfg.num_envs * repeat))
     first_update = math.ceil(agent_cfg.warmup_steps / cfg.num_envs)
     agent_cfg = agent_cfg.resolve(
-        episodic=binding.kind == "gym", action_repeat=repeat,
+        episodic=binding.episodic, action_repeat=repeat,
         max_episode_steps=cfg.max_episode_steps, agent_steps=max(agent_steps - first_update + 1, 1),
     )
     cond = rcrl.conditioning(family, agent_cfg)
@@ -237,8 +237,8 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_co
     if cfg.family not in (None, cfg.tasks):
         raise UsageError(f"multi-task relabelling uses the tasks themselves: pass --family {cfg.tasks} "
                          f"or no --family (got --family {cfg.family})")
-    if not getattr(cfg.backbone, "multitask", False):
-        multi = [n for n in agents.names() if getattr(agents.get(n), "multitask", False)]
+    if not cfg.backbone.multitask:
+        multi = [n for n in agents.names() if agents.get(n).multitask]
         raise UsageError(f"agent '{cfg.agent.name}' trains one task; --tasks needs a multi-task agent "
                          f"({', '.join(multi)})")
     if cfg.explore_family:
@@ -257,7 +257,7 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_co
     agent_steps = math.ceil(cfg.steps / (len(rows) * repeat))
     first_update = math.ceil(agent_cfg.warmup_steps / len(rows))
     agent_cfg = agent_cfg.resolve(
-        episodic=binding.kind == "gym", action_repeat=repeat,
+        episodic=binding.episodic, action_repeat=repeat,
         max_episode_steps=cfg.max_episode_steps, agent_steps=max(agent_steps - first_update + 1, 1),
     )
     cond = rcrl.Conditioning() if agent_cfg.no_condition else rcrl.Conditioning(

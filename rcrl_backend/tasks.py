@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcrl_backend import rcrl
+from rcrl_backend.replay import agent_step_reward
 
 
 def merge_identical(rewards: np.ndarray, acting_rows) -> np.ndarray:
@@ -62,7 +63,7 @@ def make_relabel(compiled, family, cfg):
         nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
 
         def nominal_only(key, stored, mask, own, rep):
-            reward = _sum_rows(compiled.reward(nominal_psi[None, None, :], stored), mask)
+            reward = agent_step_reward(compiled.reward(nominal_psi[None, None, :], stored), mask)
             return reward, jnp.zeros(stored.shape[:1], jnp.int32), jnp.ones(stored.shape[:1], bool)
 
         return nominal_only
@@ -84,7 +85,7 @@ def make_relabel(compiled, family, cfg):
             row = jnp.where(is_own, own_row, alt).astype(jnp.int32)
         else:
             is_own, row = jnp.ones((batch,), bool), own_row.astype(jnp.int32)
-        return _sum_rows(reward_fn(members[row][:, None, :], stored), mask), row, is_own
+        return agent_step_reward(reward_fn(members[row][:, None, :], stored), mask), row, is_own
 
     return relabel
 
@@ -102,7 +103,3 @@ def _draw_other(key, rep, own_row):
     j = j + (own_in & (j >= jnp.searchsorted(order, own_row)))  # step over the own row
     return jnp.where(count > 0, order[j], own_row)
 
-
-def _sum_rows(rows, mask):
-    """Agent-step reward: the sum over the real env steps of a repeat."""
-    return (rows if mask is None else jnp.where(mask > 0, rows, 0.0)).sum(-1)

@@ -9,7 +9,7 @@ import rewardlang
 from rcrl_backend import rcrl
 from rcrl_backend.agents.simbav2 import SimbaV2Config, heuristic_discount, preset
 from rcrl_backend.agents.simbav2 import act, init_agent, is_finite, make_update
-from rcrl_backend.networks import SPHERE_KERNEL
+from rcrl_backend.agents.simbav2.networks import SPHERE_KERNEL
 
 SPEC = """
 env gym("HalfCheetah-v5")

@@ -12,7 +12,7 @@ import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import brc
 from rcrl_backend.agents.protocol import Spaces
-from rcrl_backend.bronet import Critic
+from rcrl_backend.agents.brc.bronet import Critic
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.normalize import ReturnRangeNormalizer
 from rcrl_backend.replay import row_mask
@@ -192,7 +192,7 @@ def test_a_vmapped_brc_ensemble_trains_like_the_member_by_member_one(compiled, c
 def test_the_input_layer_gives_the_dense_layer_of_the_concatenated_input():
     """Part by part, and a small embedding table mapped once per row, are the same arithmetic as
     BroNet's Dense layer on concat(obs, action, embedding rows)."""
-    from rcrl_backend.bronet import TableRows, task_embedding
+    from rcrl_backend.agents.brc.bronet import TableRows, task_embedding
 
     keys = jax.random.split(jax.random.key(0), 4)
     obs, action = jax.random.normal(keys[0], (6, 5)), jax.random.normal(keys[1], (6, 2))

@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from rcrl_backend.conv import cores
+from rcrl_backend.devices import cores
 
 
 def _cpu_devices(before: str = "", **env) -> int:

@@ -12,8 +12,8 @@ import rcrl_backend
 import rewardlang
 from rcrl_backend import agents, config, rcrl
 from rcrl_backend.agents import drqv2
-from rcrl_backend.conv import Encoder, batch_mesh, conv2d_relu, random_shift
-from rcrl_backend.conv import resolve as conv_resolve
+from rcrl_backend.agents.drqv2.conv import Encoder, batch_mesh, conv2d_relu, random_shift
+from rcrl_backend.agents.drqv2.conv import resolve as conv_resolve
 
 CARTPOLE = Path(__file__).parent.parent / "specs" / "dmc" / "cartpole_swingup.rew"
 LINEAR = """

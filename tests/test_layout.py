@@ -63,8 +63,11 @@ def test_no_module_of_either_package_is_part_of_an_import_cycle():
 def test_only_the_agents_package_names_a_backbone():
     from rcrl_backend import agents
 
-    backbones = {f"rcrl_backend.agents.{n}" for n in agents.names()}
-    users = {name: deps & backbones for name, deps in _graph().items()
+    graph = _graph()
+    packages = tuple(f"rcrl_backend.agents.{n}" for n in agents.names())
+    backbones = {m for m in graph if m.startswith(packages)}  # each backbone's package: agent, networks, encoder
+    assert all((ROOT / p.replace(".", "/") / "__init__.py").exists() for p in packages), "one package per backbone"
+    users = {name: deps & backbones for name, deps in graph.items()
              if not name.startswith("rcrl_backend.agents")}
     for script in ("learning.py", "train_throughput.py", "reward_throughput.py"):
         tree = ast.parse((ROOT / "benchmarks" / script).read_text())
@@ -165,3 +168,19 @@ def test_train_returns_one_type_whatever_its_arguments():
     assert issubclass(api.RunGroup, api.Run)
     public = {n for n, v in vars(api.Run).items() if not n.startswith("_") or n in ("__iter__", "__len__")}
     assert public <= set(dir(api.RunGroup))
+
+
+def test_the_protocol_declares_every_optional_feature_and_nothing_probes_for_one():
+    from rcrl_backend import agents
+
+    base = agents.Agent
+    assert base.observations == ("state",) and base.multitask is False and base().reward_normalizer(None) is None
+    assert all(isinstance(agents.get(n), base) for n in agents.names())
+    features = {"reward_normalizer", "multitask", "observations", "per_episode"}
+    probes = []
+    for name, path in _modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and ast.unparse(node.func) in ("getattr", "hasattr") and \
+                    any(isinstance(a, ast.Constant) and a.value in features for a in node.args):
+                probes.append(f"{name}: {ast.unparse(node)}")
+    assert not probes

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rcrl_backend.networks import (SPHERE_KERNEL, Actor, Critic, HyperEmbedder, HyperLERPBlock,
+from rcrl_backend.agents.simbav2.networks import (SPHERE_KERNEL, Actor, Critic, HyperEmbedder, HyperLERPBlock,
                                    Scaler, l2normalize, project_to_sphere)
 
 

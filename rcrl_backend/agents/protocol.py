@@ -14,7 +14,7 @@ a saved `config.json` finds its backbone again.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Literal, Protocol
+from typing import Any, Callable, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -94,28 +94,36 @@ class AgentConfig(BaseModel):
         return self
 
 
-class Agent(Protocol):
-    """One backbone. `presets` map a name to overrides of the whole `TrainConfig` (agent fields
-    under "agent"); the first is the backbone's default. `reward_statistics` says which reward
-    scales the loop keeps: one per member of a finite family ("per_member"), the nominal's only
-    ("nominal"), or none (rewards used as they are).
+class Agent:
+    """One backbone: a backbone's class subclasses this and registers (`@register("name")`).
 
-    Optional: `observations` (default `("state",)`) says what the backbone reads; one that lists
-    "pixels" gets (H, W, 3 S) uint8 frame stacks with `--obs pixels`. `reward_normalizer(setup)` returns the backbone's own reward statistics (an object
-    like `normalize.RewardNormalizer`, default that one), and `multitask = True` says the update
-    reads `batch["task"]` (the family row each transition was collected under, `--tasks`) and
-    `batch["member_rep"]` (rows merged for identical rewards, `rcrl_backend.tasks`)."""
+    Required: `config` (its `AgentConfig` subclass), `presets` (a name -> overrides of the whole
+    `TrainConfig`, agent fields under "agent"; the first is the default), `reward_statistics` (which
+    reward scales the loop keeps: one per member of a finite family, "per_member"; the nominal's
+    only, "nominal"; or none, "none": rewards used as they are), and the four methods below.
+
+    Optional, declared here with their defaults (the loop reads them, and probes for nothing):
+    `observations` says what the backbone reads (one that lists "pixels" gets (H, W, 3 S) uint8
+    frame stacks with `--obs pixels`); `multitask = True` says its update reads `batch["task"]` (the
+    family row each transition was collected under, `--tasks`) and `batch["member_rep"]` (rows
+    merged for identical rewards, `rcrl_backend.tasks`); `reward_normalizer(setup)` returns its own
+    reward statistics (a `normalize.RewardStatistics`), None for the loop's `RewardNormalizer`.
+    """
 
     name: ClassVar[str]
     config: ClassVar[type[AgentConfig]]
     presets: ClassVar[dict[str, dict]]
     reward_statistics: ClassVar[Literal["per_member", "nominal", "none"]]
+    observations: ClassVar[tuple[str, ...]] = ("state",)
+    multitask: ClassVar[bool] = False
 
     def init(self, key, spaces: Spaces, cond, cfg: AgentConfig) -> Any:
         """The initial state pytree; `cond` is the `rcrl.Conditioning` of the run."""
+        raise NotImplementedError
 
     def act(self, state, obs, cond, key, deterministic: bool = False):
         """Actions in [-1, 1] for normalized observations (..., obs_dim); `cond` broadcasts."""
+        raise NotImplementedError
 
     def make_update(self, compiled, family, cfg: AgentConfig, *, donate: bool = True) -> Callable:
         """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: batch holds
@@ -123,20 +131,28 @@ class Agent(Protocol):
         (B, A), terminated (B,), stored (B, R, k), mask (B, R); with `cfg.nstep` = n > 1, stored
         (B, n, R, k), mask (B, n, R) and steps (B,) (see `rcrl_backend.replay`); reward_scale (M,)
         divisors indexed like the members."""
+        raise NotImplementedError
 
     def transfer(self, fresh, trained) -> Any:
         """Finetuning: `fresh` with the learned weights of `trained` (optimizers stay fresh)."""
+        raise NotImplementedError
+
+    def reward_normalizer(self, setup):
+        """The backbone's own reward statistics for the run `setup`; None: the loop's default."""
+        return None
 
 
 _REGISTRY: dict[str, Agent] = {}
 
 
 def register(name: str) -> Callable[[type], type]:
-    """Class decorator: register one instance of the class as backbone `name`."""
+    """Class decorator: register one instance of the class (an `Agent`) as backbone `name`."""
 
     def add(cls: type) -> type:
         if name in _REGISTRY:
             raise ValueError(f"backbone '{name}' is registered twice")
+        if not issubclass(cls, Agent):
+            raise TypeError(f"backbone '{name}': {cls.__name__} does not subclass agents.Agent")
         cls.name = name
         _REGISTRY[name] = cls()
         return cls

@@ -64,6 +64,8 @@ class Binding:
     action_low: np.ndarray  # per element of action_shape
     action_high: np.ndarray
     default_action_repeat: int
+    episodic: bool  # episodes end when the env says so (terminated), not only at a time limit
+    renders: bool  # frames of it can be rendered offscreen as pixel observations
 
     def __init__(self, probe: BoundEnv) -> None:
         self._probe = probe

@@ -329,6 +329,8 @@ def _probe(domain: str, task: str, span: ast.Span) -> DmcEnv:
 class DmcBinding(Binding):
     kind = "dmc"
     default_action_repeat = 2
+    episodic = False
+    renders = True
 
     def __init__(self, domain: str, task: str, span: ast.Span | None = None) -> None:
         self._domain, self._task = domain, task

@@ -251,6 +251,8 @@ class GymEnv(BoundEnv):
 class GymBinding(Binding):
     kind = "gym"
     default_action_repeat = 1
+    episodic = True
+    renders = False
 
     def __init__(self, env_id: str, span: ast.Span | None = None) -> None:
         span = span or ast.Span.unknown()

@@ -22,7 +22,6 @@ the padded image's centres, its shifts whole pixels), so what it samples is this
 it is a `dynamic_slice` per sample, on the uint8 image before it is scaled.
 """
 
-import os
 from functools import partial
 from typing import Literal
 
@@ -31,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from rcrl_backend.devices import cores
 
 PAD = 4
 RELU_GAIN = float(np.sqrt(2.0))  # torch's calculate_gain("relu"), the reference's conv init
@@ -45,11 +46,6 @@ def resolve(impl: Impl) -> Literal["xla", "im2col"]:
     if impl != "auto":
         return impl
     return "im2col" if jax.default_backend() == "cpu" else "xla"
-
-
-def cores() -> int:
-    """The CPU cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def batch_mesh(batch: int) -> Mesh | None:

@@ -1,6 +1,6 @@
 """DrQ-v2 (Yarats et al., 2021) with RCRL conditioning, as pure functions.
 
-From pixels (obs (..., 84, 84, 3 * frames) uint8) a conv encoder (`rcrl_backend.conv`) feeds both
+From pixels (obs (..., 84, 84, 3 * frames) uint8) a conv encoder (`rcrl_backend.agents.drqv2.conv`) feeds both
 networks; from states (obs (..., d)) there is no encoder. Each network has its own trunk
 (Linear -> LayerNorm -> tanh, `feature_dim` wide) on [encoder features, conditioning]: the
 conditioning (a family's standardized vector, or an embedding row for a finite family) is
@@ -34,8 +34,8 @@ import optax
 from pydantic import Field
 
 from rcrl_backend import rcrl
-from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
-from rcrl_backend.conv import Encoder, Impl as ConvImpl, random_shift
+from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
+from rcrl_backend.agents.drqv2.conv import Encoder, Impl as ConvImpl, random_shift
 from rcrl_backend.policy import inputs
 
 
@@ -338,7 +338,7 @@ def make_update(compiled, family, cfg: DrQv2Config, *, donate: bool = True):
 
 
 @register("drqv2")
-class DrQv2:
+class DrQv2(Agent):
     """The registered backbone: DrQ-v2, rewards used as they are."""
 
     config = DrQv2Config

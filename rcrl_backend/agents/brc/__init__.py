@@ -1,6 +1,6 @@
 """BRC (Nauman et al., 2025, "Bigger, Regularized, Categorical") with RCRL conditioning, as pure functions.
 
-BroNet actor and critic (`rcrl_backend.bronet`), an ensemble of categorical critics on
+BroNet actor and critic (`rcrl_backend.agents.brc.bronet`), an ensemble of categorical critics on
 [-v_max, v_max] whose target is the mean of the members' distributions, SAC's actor and
 temperature, AdamW on the networks. One update does, in the reference's order: a critic step
 (next actions from the current actor and temperature), Polyak averaging of the target critic, an
@@ -30,9 +30,9 @@ from pydantic import Field
 from rcrl_backend import distributional as dist
 from rcrl_backend import ensemble, rcrl, tasks
 from rcrl_backend.policy import squash
-from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
+from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
-from rcrl_backend.bronet import Actor, Critic, task_embedding
+from rcrl_backend.agents.brc.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
 EPS = 1e-8
@@ -289,7 +289,7 @@ def make_update(compiled, family, cfg: BRCConfig, *, donate: bool = True):
 
 
 @register("brc")
-class BRC:
+class BRC(Agent):
     """The registered backbone: BRC with one return-range statistic per family member."""
 
     config = BRCConfig

@@ -25,9 +25,9 @@ from pydantic import Field
 from rcrl_backend import distributional as dist
 from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import inputs, squash
-from rcrl_backend.agents.protocol import AgentConfig, Spaces, register
+from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
-from rcrl_backend.networks import Actor, Critic, project_to_sphere
+from rcrl_backend.agents.simbav2.networks import Actor, Critic, project_to_sphere
 
 
 
@@ -297,7 +297,7 @@ def make_update(compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
 
 
 @register("simbav2")
-class SimbaV2:
+class SimbaV2(Agent):
     """The registered backbone: SimbaV2 with one reward statistic per family member."""
 
     config = SimbaV2Config
