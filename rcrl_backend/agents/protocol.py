@@ -72,9 +72,11 @@ class AgentConfig(BaseModel):
 
     @property
     def update_batch_size(self) -> int:
-        """How many transitions the loop samples per update."""
+        """How many transitions the loop samples per update. Without relabelling (alpha forced to
+        1: no family) a split batch is its nominal part alone, so the baseline of a 256 + 256 run
+        trains on the backbone's own batch of 256."""
         if self.split_batch:
-            return self.nominal_batch + self.conditioned_batch
+            return self.nominal_batch if self.alpha == 1.0 else self.nominal_batch + self.conditioned_batch
         return self.batch_size
 
     @property

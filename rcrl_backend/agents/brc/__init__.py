@@ -65,12 +65,6 @@ class BRCConfig(AgentConfig):
     target_entropy_coef: float = -0.5
     utd: int | None = Field(None, ge=1, description="updates per agent step; None = 2, BRC's (resolve)")
 
-    @property
-    def update_batch_size(self) -> int:
-        """Without relabelling (alpha forced to 1) a split batch is its nominal part alone."""
-        if self.split_batch and self.alpha == 1.0:
-            return self.nominal_batch
-        return super().update_batch_size
 
     def resolve(self, *, episodic: bool, action_repeat: int, max_episode_steps: int,
                 agent_steps: int) -> "BRCConfig":
@@ -155,8 +149,6 @@ def _features(conditioning: rcrl.Conditioning, table, value, batch_shape):
     if conditioning.kind == "embedding":
         return task_embedding(table, jnp.broadcast_to(jnp.asarray(value, jnp.int32), batch_shape))
     return rcrl.features(conditioning, table, value, batch_shape)
-
-
 
 
 def _policy(cfg, action_dim, actor_params, obs, feat, key, deterministic=False):

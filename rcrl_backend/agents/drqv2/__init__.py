@@ -61,13 +61,6 @@ class DrQv2Config(AgentConfig):
                             "(lax.conv), `im2col` (cache-sized matrix products, faster on a CPU), `auto` "
                             "(im2col on the CPU backend, xla on any other); same parameters either way")
 
-    @property
-    def update_batch_size(self) -> int:
-        """Without relabelling (alpha forced to 1) a split batch is its nominal part alone."""
-        if self.split_batch and self.alpha == 1.0:
-            return self.nominal_batch
-        return super().update_batch_size
-
 
 _RUN = {"action_repeat": 2}
 PRESETS: dict[str, dict] = {  # `drqv2`: the paper's; `drqv2-cpu`: thousands of agent steps in minutes

@@ -30,7 +30,6 @@ from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.agents.simbav2.networks import Actor, Critic, project_to_sphere
 
 
-
 def heuristic_discount(effective_episode_length: float) -> float:
     """SimbaV2's discount heuristic (from TD-MPC2); length = max episode steps / action repeat."""
     horizon = effective_episode_length / 5.0
@@ -70,13 +69,6 @@ class SimbaV2Config(AgentConfig):
     def resolved(self) -> bool:
         return None not in (self.lr_decay_steps, self.num_critics, self.discount, self.utd)
 
-    @property
-    def update_batch_size(self) -> int:
-        """Without relabelling (alpha forced to 1) a split batch is its nominal part alone: the
-        baseline of a 256 + 256 run is SimbaV2's batch of 256."""
-        if self.split_batch and self.alpha == 1.0:
-            return self.nominal_batch
-        return super().update_batch_size
 
     def resolve(self, *, episodic: bool, action_repeat: int, max_episode_steps: int,
                 agent_steps: int) -> "SimbaV2Config":
@@ -150,7 +142,6 @@ def _optimizer(cfg: SimbaV2Config) -> optax.GradientTransformation:
     return optax.adam(optax.linear_schedule(cfg.lr_init, cfg.lr_end, cfg.lr_decay_steps))
 
 
-
 @partial(jax.jit, static_argnums=(0, 2))
 def _init_params(net, key, input_dim: int):
     """One network's parameters, already on the sphere (jitted once per architecture)."""
@@ -185,7 +176,6 @@ def _policy(state, actor_params, obs, cond_feat, key):
     net = _actor_net(state.cfg, state.action_dim)
     mean, log_std = net.apply({"params": actor_params}, inputs(obs, cond_feat))
     return squash(mean, log_std, key, False)
-
 
 
 def _critic_log_probs(cfg, params, obs, action, cond_feat):
