@@ -28,10 +28,11 @@ import optax
 from pydantic import Field
 
 from rcrl_backend import distributional as dist
-from rcrl_backend import ensemble, rcrl, tasks
+from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import squash
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
+from rcrl_backend.relabel import relabeller
 from rcrl_backend.agents.brc.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
@@ -235,29 +236,6 @@ def _brc_step(state: BRCState, obs, action, reward, next_obs, terminated, cond, 
     return new_state, metrics
 
 
-def _relabel_fn(compiled, family, cfg):
-    """`relabel(key, batch) -> (reward, scale_row, cond, is_own)` for finite families, no family,
-    or a continuous family (conditioned on its vector, one reward statistic)."""
-    if family is not None and family.size is None:
-        continuous = rcrl.make_relabel(compiled, family, cfg)
-
-        def relabel(key, batch):
-            reward, cond, is_nominal = continuous(key, batch["stored"], jnp.ones((1,)), batch.get("mask"))
-            return reward, jnp.zeros(reward.shape, jnp.int32), cond, is_nominal
-
-        return relabel
-    finite = tasks.make_relabel(compiled, family, cfg)
-    size = 1 if family is None else family.size + 1
-
-    def relabel(key, batch):
-        own = batch.get("task", jnp.zeros(batch["stored"].shape[:1], jnp.int32))
-        rep = batch.get("member_rep", jnp.asarray(tasks.identity(size)))
-        reward, row, is_own = finite(key, batch["stored"], batch.get("mask"), own, rep)
-        return reward, row, row, is_own
-
-    return relabel
-
-
 def make_update(compiled, family, cfg: BRCConfig, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
 
@@ -265,17 +243,17 @@ def make_update(compiled, family, cfg: BRCConfig, *, donate: bool = True):
     collected under (multi-task), and `member_rep` (M,) int32, the merged rows
     (`tasks.merge_identical`); reward_scale (M,) as `ReturnRangeNormalizer.scale` gives it.
     """
-    relabel = _relabel_fn(compiled, family, cfg)
+    relabel = relabeller(compiled, family, cfg, arc=True)  # a finite family's rows are ARC's tasks
 
     def update(state: BRCState, batch, reward_scale, key):
         if state.cfg != cfg:
             raise ValueError("the state was initialized with another config")
         k_relabel, k_step = jax.random.split(key)
-        reward, scale_row, cond, is_own = relabel(k_relabel, batch)
+        r = relabel(k_relabel, batch)
         divisor = reward_divisor(cfg, reward_scale, jnp.exp(state.log_temp), state.action_dim)
-        state, metrics = _brc_step(state, batch["obs"], batch["action"], reward / divisor[scale_row],
-                                   batch["next_obs"], batch["terminated"], cond, k_step)
-        return state, {**metrics, "nominal_fraction": jnp.mean(is_own)}
+        state, metrics = _brc_step(state, batch["obs"], batch["action"], r.reward / divisor[r.scale_row],
+                                   batch["next_obs"], batch["terminated"], r.cond, k_step)
+        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
 
     return jax.jit(update, donate_argnums=(0,) if donate else ())
 

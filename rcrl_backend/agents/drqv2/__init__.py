@@ -36,6 +36,7 @@ from pydantic import Field
 from rcrl_backend import rcrl
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.agents.drqv2.conv import Encoder, Impl as ConvImpl, random_shift
+from rcrl_backend.relabel import relabeller
 from rcrl_backend.policy import inputs
 
 
@@ -287,11 +288,15 @@ def make_returns(compiled, family, cfg: DrQv2Config):
 
     batch as in the n-step contract: stored (B, n, R, k), mask (B, n, R), steps (B,) in 1..n,
     terminated (B,); with n = 1 stored (B, R, k) and mask (B, R) and no steps. One psi is drawn per
-    transition (`rcrl.make_relabel` with one key for every step of the window), the reward of each
+    transition (`rcrl_backend.relabel`, one key for every step of the window), the reward of each
     agent step recomputed from its stored rows, and
     ret = sum_{i < steps} g^i r_i, bootstrap = (1 - terminated) g^steps.
     """
-    relabel = rcrl.make_relabel(compiled, family, cfg)
+    relabel = relabeller(compiled, family, cfg)
+
+    def step_rewards(key, stored, mask, reward_scale):
+        r = relabel(key, {"stored": stored, "mask": mask})
+        return r.reward / reward_scale[r.scale_row], r.cond, r.is_nominal
 
     def returns(key, batch, reward_scale):
         stored = batch["stored"]
@@ -300,8 +305,8 @@ def make_returns(compiled, family, cfg: DrQv2Config):
             mask = jnp.ones(stored.shape[:-1], jnp.float32)
         if stored.ndim == 3:  # one agent step per transition
             stored, mask = stored[:, None], mask[:, None]
-        rewards, cond, is_nominal = jax.vmap(relabel, in_axes=(None, 1, None, 1), out_axes=(1, 0, 0))(
-            key, stored, reward_scale, mask)
+        rewards, cond, is_nominal = jax.vmap(step_rewards, in_axes=(None, 1, 1, None), out_axes=(1, 0, 0))(
+            key, stored, mask, reward_scale)
         steps = jnp.asarray(batch.get("steps", jnp.ones(stored.shape[:1], jnp.int32)))
         i = jnp.arange(stored.shape[1])
         ret = jnp.sum(jnp.where(i < steps[:, None], cfg.discount ** i * rewards, 0.0), axis=1)

@@ -4,7 +4,7 @@ target, a tanh-Gaussian actor, and a temperature learned toward an entropy of -|
 
 It is the smallest backbone behind the protocol, and the worked example of `docs/backbones.md`:
 everything it needs from the rest of the backend is the protocol (`Agent`, `AgentConfig`), the
-conditioning helpers and the relabeller of `rcrl_backend.rcrl`, and the shared policy head
+conditioning helpers of `rcrl_backend.rcrl`, the relabeller of `rcrl_backend.relabel`, and the shared policy head
 (`rcrl_backend.policy`). One update, in CleanRL's order: relabel the batch's stored values into
 rewards and conditioning, a critic step on the TD target of the current actor and the target
 critics, an actor step against the new critics, a temperature step, then Polyak averaging.
@@ -32,6 +32,7 @@ from rcrl_backend import ensemble, rcrl
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.policy import bounded_log_std, inputs, squash
+from rcrl_backend.relabel import relabeller
 
 
 class SACConfig(AgentConfig):
@@ -188,18 +189,18 @@ def sac_step(state: SACState, obs, action, reward, next_obs, terminated, cond, k
 
 def make_update(compiled, family, cfg: SACConfig, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: relabel, then
-    `sac_step` (see `rcrl.make_relabel` for the batch and `reward_scale`)."""
-    relabel = rcrl.make_relabel(compiled, family, cfg)
+    `sac_step` (see `rcrl_backend.relabel`; `reward_scale` holds ones: SAC keeps no statistics)."""
+    relabel = relabeller(compiled, family, cfg)
     expected = rcrl.conditioning(family, cfg)
 
     def update(state: SACState, batch, reward_scale, key):
         if state.cfg != cfg or state.cond != expected:
             raise ValueError("the state was initialized with another config or conditioning")
         k_relabel, k_sac = jax.random.split(key)
-        reward, cond, is_nominal = relabel(k_relabel, batch["stored"], reward_scale, batch.get("mask"))
-        state, metrics = sac_step(state, batch["obs"], batch["action"], reward, batch["next_obs"],
-                                  batch["terminated"], cond, k_sac)
-        return state, {**metrics, "nominal_fraction": jnp.mean(is_nominal)}
+        r = relabel(k_relabel, batch)
+        state, metrics = sac_step(state, batch["obs"], batch["action"], r.reward / reward_scale[r.scale_row],
+                                  batch["next_obs"], batch["terminated"], r.cond, k_sac)
+        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
 
     return jax.jit(update, donate_argnums=(0,) if donate else ())
 
