@@ -63,3 +63,23 @@ def _tasks(compiled, family, cfg):
         return Relabelled(reward, row, row, is_own)
 
     return relabel
+
+
+def plain_update(step, compiled, family, cfg, *, donate: bool = True):
+    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)` of a backbone whose
+    `step(state, obs, action, reward, next_obs, terminated, cond, key) -> (state, metrics)` takes a
+    plain batch: relabel, divide each reward by its statistic (`reward_scale[scale_row]`), step.
+    `state.cfg` and `state.cond` must be what this run's config and family give."""
+    relabel = relabeller(compiled, family, cfg)
+    expected = rcrl.conditioning(family, cfg)
+
+    def update(state, batch, reward_scale, key):
+        if state.cfg != cfg or state.cond != expected:
+            raise ValueError("the state was initialized with another config or conditioning")
+        k_relabel, k_step = jax.random.split(key)
+        r = relabel(k_relabel, batch)
+        state, metrics = step(state, batch["obs"], batch["action"], r.reward / reward_scale[r.scale_row],
+                              batch["next_obs"], batch["terminated"], r.cond, k_step)
+        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
+
+    return jax.jit(update, donate_argnums=(0,) if donate else ())

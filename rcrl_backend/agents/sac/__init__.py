@@ -32,7 +32,7 @@ from rcrl_backend import ensemble, rcrl
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.policy import bounded_log_std, inputs, squash
-from rcrl_backend.relabel import relabeller
+from rcrl_backend.relabel import plain_update
 
 
 class SACConfig(AgentConfig):
@@ -189,20 +189,8 @@ def sac_step(state: SACState, obs, action, reward, next_obs, terminated, cond, k
 
 def make_update(compiled, family, cfg: SACConfig, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: relabel, then
-    `sac_step` (see `rcrl_backend.relabel`; `reward_scale` holds ones: SAC keeps no statistics)."""
-    relabel = relabeller(compiled, family, cfg)
-    expected = rcrl.conditioning(family, cfg)
-
-    def update(state: SACState, batch, reward_scale, key):
-        if state.cfg != cfg or state.cond != expected:
-            raise ValueError("the state was initialized with another config or conditioning")
-        k_relabel, k_sac = jax.random.split(key)
-        r = relabel(k_relabel, batch)
-        state, metrics = sac_step(state, batch["obs"], batch["action"], r.reward / reward_scale[r.scale_row],
-                                  batch["next_obs"], batch["terminated"], r.cond, k_sac)
-        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
-
-    return jax.jit(update, donate_argnums=(0,) if donate else ())
+    `sac_step` (`relabel.plain_update`; `reward_scale` holds ones: SAC keeps no statistics)."""
+    return plain_update(sac_step, compiled, family, cfg, donate=donate)
 
 
 @register("sac")

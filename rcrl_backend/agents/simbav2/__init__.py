@@ -25,7 +25,7 @@ from pydantic import Field
 from rcrl_backend import distributional as dist
 from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import inputs, squash
-from rcrl_backend.relabel import relabeller
+from rcrl_backend.relabel import plain_update
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.agents.simbav2.networks import Actor, Critic, project_to_sphere
@@ -268,22 +268,10 @@ def make_update(compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
 
     batch: mapping with obs, next_obs (B, obs_dim) normalized float32, action (B, A) in [-1, 1],
     terminated (B,) float32, stored (B, R, k) and optionally mask (B, R); reward_scale (M,): the
-    divisors of the reward statistics (`rcrl_backend.relabel`'s `scale_row` indexes them). With `donate`, the input state's buffers are reused for the output, so
-    the old state is consumed.
+    divisors of the reward statistics (`relabel.plain_update`). With `donate`, the input state's
+    buffers are reused for the output, so the old state is consumed.
     """
-    relabel = relabeller(compiled, family, cfg)
-    expected = rcrl.conditioning(family, cfg)
-
-    def update(state: AgentState, batch, reward_scale, key):
-        if state.cfg != cfg or state.cond != expected:
-            raise ValueError("the state was initialized with another config or conditioning")
-        k_relabel, k_sac = jax.random.split(key)
-        r = relabel(k_relabel, batch)
-        state, metrics = _sac_step(state, batch["obs"], batch["action"], r.reward / reward_scale[r.scale_row],
-                                   batch["next_obs"], batch["terminated"], r.cond, k_sac)
-        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
-
-    return jax.jit(update, donate_argnums=(0,) if donate else ())
+    return plain_update(_sac_step, compiled, family, cfg, donate=donate)
 
 
 @register("simbav2")
