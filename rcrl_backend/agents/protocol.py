@@ -109,7 +109,8 @@ class Agent:
     frame stacks with `--obs pixels`); `multitask = True` says its update reads `batch["task"]` (the
     family row each transition was collected under, `--tasks`) and `batch["member_rep"]` (rows
     merged for identical rewards, `rcrl_backend.tasks`); `reward_normalizer(setup)` returns its own
-    reward statistics (a `normalize.RewardStatistics`), None for the loop's `RewardNormalizer`.
+    reward statistics (a `normalize.RewardStatistics`), None for the loop's `RewardNormalizer`;
+    `transfer` (finetuning) carries the learned weights over, as its default says.
     """
 
     name: ClassVar[str]
@@ -136,8 +137,10 @@ class Agent:
         raise NotImplementedError
 
     def transfer(self, fresh, trained) -> Any:
-        """Finetuning: `fresh` with the learned weights of `trained` (optimizers stay fresh)."""
-        raise NotImplementedError
+        """Finetuning: `fresh` with the learned weights of `trained`, its optimizers (and
+        temperature) left fresh. The default carries the `actor`, `critic` (with its embedding
+        table and, for DrQ-v2, its encoder) and `target_critic` fields over."""
+        return fresh.replace(actor=trained.actor, critic=trained.critic, target_critic=trained.target_critic)
 
     def reward_normalizer(self, setup):
         """The backbone's own reward statistics for the run `setup`; None: the loop's default."""

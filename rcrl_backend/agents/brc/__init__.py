@@ -286,7 +286,3 @@ class BRC(Agent):
         rewards_of = rcrl.member_rewards(setup.compiled, setup.family, setup.members)
         return ReturnRangeNormalizer(members, cfg.num_envs, cfg.agent.discount, rewards_of,
                                      cfg.normalize_reward, pairs)
-
-    def transfer(self, fresh: BRCState, trained: BRCState) -> BRCState:
-        """Actor, critic and target critic carry over; optimizers and temperature start fresh."""
-        return fresh.replace(actor=trained.actor, critic=trained.critic, target_critic=trained.target_critic)

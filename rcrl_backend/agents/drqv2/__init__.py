@@ -352,7 +352,3 @@ class DrQv2(Agent):
 
     def make_update(self, compiled, family, cfg: DrQv2Config, *, donate: bool = True):
         return make_update(compiled, family, cfg, donate=donate)
-
-    def transfer(self, fresh: DrQv2State, trained: DrQv2State) -> DrQv2State:
-        """Encoder, actor, critic and target critic carry over; optimizers start fresh."""
-        return fresh.replace(actor=trained.actor, critic=trained.critic, target_critic=trained.target_critic)

@@ -209,7 +209,3 @@ class SAC(Agent):
 
     def make_update(self, compiled, family, cfg: SACConfig, *, donate: bool = True):
         return make_update(compiled, family, cfg, donate=donate)
-
-    def transfer(self, fresh: SACState, trained: SACState) -> SACState:
-        """Actor, critics and target critics carry over; optimizers and temperature start fresh."""
-        return fresh.replace(actor=trained.actor, critic=trained.critic, target_critic=trained.target_critic)

@@ -290,8 +290,3 @@ class SimbaV2(Agent):
 
     def make_update(self, compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
         return make_update(compiled, family, cfg, donate=donate)
-
-    def transfer(self, fresh: AgentState, trained: AgentState) -> AgentState:
-        """Actor, critic and target critic carry over; optimizers and temperature start fresh."""
-        return fresh.replace(actor=trained.actor, critic=trained.critic,
-                             target_critic=trained.target_critic)
