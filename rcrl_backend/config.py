@@ -6,7 +6,7 @@ once (SimbaV2's `simbav2`: the paper's values; `cpu-small`: minutes on 2 CPU cor
 (JSON or YAML) overrides fields of the preset; nested `agent:` keys override agent fields.
 Command-line options override both. Step counts are env steps unless a name says otherwise
 (`agent.warmup_steps`: transitions collected before the first update). `obs: pixels` (dm_control
-specs) makes the agent see stacks of rendered frames (`rcrl_backend.pixels`) instead of the env's
+specs) makes the agent see stacks of rendered frames (`rcrl_backend.envs.pixels`) instead of the env's
 state vector.
 """
 
@@ -41,7 +41,7 @@ class TrainConfig(BaseModel):
     action_repeat: int | None = Field(None, gt=0, description="None = the env's default (dmc 2, gym 1)")
     max_episode_steps: int = Field(1000, gt=0, description="env steps per episode at most")
     buffer_capacity: int | None = Field(None, gt=0, description="transitions; None = 1e6, or 100k for "
-                                        "pixels (about 2.2 GB of 84 x 84 frames, see rcrl_backend.frames)")
+                                        "pixels (about 2.2 GB of 84 x 84 frames, see rcrl_backend.replay.frames)")
     obs: Literal["state", "pixels"] = Field("state", description="what the agent sees: the env's state "
                                             "vector, or stacks of rendered RGB frames (dm_control)")
     pixels_size: int = Field(84, ge=8, description="pixels: frame height and width")

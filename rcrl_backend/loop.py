@@ -38,7 +38,7 @@ import numpy as np
 from rcrl_backend import checkpoint, rcrl, tasks
 from rcrl_backend.errors import Diverged, Interrupted
 from rcrl_backend.evaluate import rollout, summary
-from rcrl_backend.frames import FrameReplay
+from rcrl_backend.replay.frames import FrameReplay
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.normalize import ObsNormalizer, RewardNormalizer
 from rcrl_backend.replay import ReplayBuffer, TaskReplay, row_mask

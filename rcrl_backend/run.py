@@ -33,7 +33,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rcrl_backend import agents, checkpoint, pixels, rcrl
+from rcrl_backend import agents, checkpoint, rcrl
+from rcrl_backend.envs import pixels
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import DamagedCheckpoint, UsageError

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 import rewardlang
-from rcrl_backend import config, pixels
+from rcrl_backend import config
+from rcrl_backend.envs import pixels
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
-from rcrl_backend.frames import FrameReplay
+from rcrl_backend.replay.frames import FrameReplay
 from rcrl_backend.loop import Trainer
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.run import RunDir, make_setup

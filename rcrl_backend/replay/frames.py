@@ -1,7 +1,7 @@
 """A replay of pixel transitions that keeps every rendered frame once.
 
 A pixel observation is a stack of the S newest frames of an episode (oldest first along the
-channels, the first frame repeated at the start, see `rcrl_backend.pixels`), so consecutive
+channels, the first frame repeated at the start, see `rcrl_backend.envs.pixels`), so consecutive
 observations of one env share S - 1 frames and storing stacks would keep every frame 2S times.
 Here each frame is written once into a frame ring (uint8, H x W x 3), and a transition keeps the
 ring indices of its obs and next_obs stacks (2S int64); `sample` gathers the stacks from them.

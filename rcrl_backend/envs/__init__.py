@@ -15,7 +15,7 @@ the episode in flight are kept, so `state_dict` is a few counters and actions: `
 resets each env with its episode's seed and replays those actions, which puts the simulator in
 exactly the state it was in (MuJoCo is deterministic). A resumed run continues bit for bit.
 
-With `pixels` (a `rcrl_backend.pixels.Pixels`, dm_control only) the observations are stacks of
+With `pixels` (a `rcrl_backend.envs.pixels.Pixels`, dm_control only) the observations are stacks of
 rendered frames, (H, W, 3 S) uint8: one frame per agent step, rendered after its last repeated env
 step; a reset stack repeats the episode's first frame. Restoring renders the last S replayed steps
 again, which gives the same frames (the simulator state is the same).

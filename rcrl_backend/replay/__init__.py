@@ -29,7 +29,7 @@ mask (B, R)).
 Observations are stored raw; the trainer normalizes a batch with the current running statistics.
 The memory RCRL adds over a scalar-reward buffer is the stored values only: R * k float32 per
 transition (plus the one-byte row count when R > 1). Pixel observations keep each frame once
-(`rcrl_backend.frames`).
+(`rcrl_backend.replay.frames`).
 """
 
 from __future__ import annotations
