@@ -334,10 +334,13 @@ def _stack(trees: list):
 
 def _lift(jaxprs: list, out_tree):
     """One jitted `update(consts, stacked_state, batch, scale, key)` vmapped over seeds, from the
-    seeds' traced updates: they must be one program up to constants; constants that differ
-    between seeds are stacked and batched, the others shared. -> (update, consts)."""
-    program = str(jaxprs[0].jaxpr)
-    if any(str(j.jaxpr) != program for j in jaxprs[1:]):
+    seeds' traced updates. The seeds share one configuration up to the seed (`SeedGroup` checks
+    it), so their updates are one program whose constants differ (a family's members drawn from
+    each seed); that is checked structurally (the same primitives, constants of the same shapes),
+    not by printing the programs. Constants that differ between seeds are stacked and batched,
+    the others shared. -> (update, consts)."""
+    form = _form(jaxprs[0])
+    if any(_form(j) != form for j in jaxprs[1:]):
         raise UsageError("the seeds' updates are different programs; train them without vectorizing")
     consts, axes = [], []
     for values in zip(*(j.consts for j in jaxprs)):
@@ -353,6 +356,13 @@ def _lift(jaxprs: list, out_tree):
 
     update = jax.jit(jax.vmap(one_seed, in_axes=(axes, 0, 0, 0, 0)), donate_argnums=(1,))
     return update, consts
+
+
+def _form(closed) -> tuple:
+    """What two seeds' traced updates share when they are one program: its primitives in order
+    and its constants' shapes and dtypes."""
+    return (tuple(e.primitive.name for e in closed.jaxpr.eqns),
+            tuple((np.shape(c), str(getattr(c, "dtype", type(c)))) for c in closed.consts))
 
 
 def _equal(a, b) -> bool:

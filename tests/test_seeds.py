@@ -153,7 +153,7 @@ def test_a_stopped_group_saves_every_seed_before_it_raises_interrupted(tmp):
 
 
 def test_training_seeds_from_python_returns_a_group_with_a_runs_interface(tmp):
-    group = api.train(CHEETAH, preset="cpu-small", config=TINY, steps=200, seeds=[0, 1], out=tmp / "group",
+    group = api.train(CHEETAH, preset="cpu-small", config=TINY, steps=200, seeds=[0, 1], out=tmp / "api-group",
                       progress=False)
     assert isinstance(group, api.RunGroup) and [r.path.name for r in group] == ["s0", "s1"] and len(group) == 2
     assert [s["env_steps"] for s in group.state] == [200, 200]
