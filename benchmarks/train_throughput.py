@@ -50,13 +50,23 @@ def make_trainer(compiled, family: str | None, agent: str, preset: str | None, s
 
 def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
     """Run `steps` agent steps of the real loop, add where the time went to `totals`, and
-    return (wall, process CPU) seconds."""
+    return (wall, process CPU) seconds.
+
+    The loop dispatches its updates without waiting for them, so an update's time would show up
+    in whatever next waits for the agent (the next act). Here each agent step's updates are waited
+    for where they are dispatched, and that wait is booked to the updates: every share is timed
+    where its work completes."""
+    import jax
+
     trainer._timers = dict.fromkeys(trainer._timers, 0.0)
     trainer.env.timers = dict.fromkeys(trainer.env.timers, 0.0)
     steps0, updates0, t0, cpu0 = trainer.env_steps, trainer.updates, time.perf_counter(), time.process_time()
     for _ in range(steps):
         trainer.collect(writer)
         trainer.train_updates()
+        t = time.perf_counter()
+        jax.block_until_ready(trainer.agent)
+        trainer._timers["update"] += time.perf_counter() - t
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     env_t, loop_t = trainer.env.timers, trainer._timers
     parts = {
@@ -67,7 +77,7 @@ def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
         "act": loop_t["act"],
         "member rewards + normalizer": loop_t["normalize"],
         "replay add": loop_t["replay"],
-        "updates (sample + jitted update)": loop_t["update"],
+        "updates (sample + jitted update, to completion)": loop_t["update"],
     }
     parts["other loop overhead"] = wall - sum(parts.values())
     for k, v in {**parts, "wall": wall, "env_steps": trainer.env_steps - steps0,
@@ -143,7 +153,7 @@ def main() -> None:
     print(f"| updates/s | {base['updates_per_s']:.1f} | {rcrl['updates_per_s']:.1f} |")
     for part in base["shares"]:
         print(f"| share: {part} | {base['shares'][part]:.1%} | {rcrl['shares'][part]:.1%} |")
-    per_update = totals[1]["updates (sample + jitted update)"] / totals[1]["updates"]
+    per_update = totals[1]["updates (sample + jitted update, to completion)"] / totals[1]["updates"]
     print(f"| host batch (sample + normalize + transfer), ms per update | " + ", ".join(
         f"{t * 1e3:.3f} at batch {size}" for size, t in host.items())
           + f" | of the RCRL update's {per_update * 1e3:.2f} ms: {host[trainer.cfg.agent.update_batch_size] / per_update:.1%} |")
