@@ -292,3 +292,15 @@ def test_a_broken_sweep_file_is_skipped_with_a_note_naming_it(tmp_path, compiled
     assert result.exit_code == 0, result.output
     assert "sweep-target_speed.json: not an eval sweep file" in result.output
     assert "sweep-target_speed.json: not an eval sweep file" in (tmp_path / "r" / "report.md").read_text()
+
+
+def test_a_parameter_shares_units_with_the_signal_its_tolerance_bounds_however_the_call_is_written():
+    import rewardlang
+    from rcrl_backend.report.steering import shared_units
+
+    source = Path("specs/dmc/cheetah_run.rew").read_text() + (
+        "reward kw_at(w: real in [0, 12]) = tolerance(bounds=(w, w), x=speed, margin=10)\n"
+        "reward pos_at(u: real in [0, 12]) = tolerance(speed, (u, u + 1), 10)\n")
+    spec = rewardlang.loads(source, "cheetah_kw.rew")
+    assert shared_units(spec, "w") == {"speed"} and shared_units(spec, "u") == {"speed"}
+    assert shared_units(spec, "v") == {"speed"}

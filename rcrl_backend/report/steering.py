@@ -23,6 +23,7 @@ import numpy as np
 from scipy import stats
 
 from rewardlang import ast
+from rewardlang.check.builtins import bind
 
 SIGNAL = "signal_mean/"
 
@@ -85,11 +86,13 @@ def shared_units(spec, param: str) -> set[str]:
     exprs = [r.expr for r in spec.rewards.values()] + [t.expr for t in spec.terms.values()]
     for expr in exprs:
         for node in _nodes(expr):
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "tolerance" \
-                    and node.args and isinstance(node.args[0], ast.Name) and node.args[0].id in spec.signals:
-                bounds = [k.value for k in node.kwargs if k.name == "bounds"] + list(node.args[1:2])
-                if any(isinstance(n, ast.Name) and n.id == param for b in bounds for n in _nodes(b)):
-                    found.add(node.args[0].id)
+            if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "tolerance"):
+                continue
+            args = bind(node, "tolerance")  # the checker's binding: positional or keyword alike
+            x = args.get("x")
+            if isinstance(x, ast.Name) and x.id in spec.signals and \
+                    any(isinstance(n, ast.Name) and n.id == param for n in _nodes(args["bounds"])):
+                found.add(x.id)
     return found
 
 
