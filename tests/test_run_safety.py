@@ -494,3 +494,15 @@ def test_a_damaged_compile_artifact_is_a_usage_error(tmp_path):
     result = invoke("train", tmp_path / "art", "--steps", 100, "--out", tmp_path / "run")
     assert result.exit_code == 2 and "not a compile artifact" in result.output
     assert not (tmp_path / "run").exists()
+
+
+def test_an_eval_sweep_of_a_billion_continuous_members_is_refused_before_any_allocation(tmp_path):
+    import rewardlang
+    from rcrl_backend import config as config_mod
+    from rcrl_backend.run import RunDir, make_setup
+
+    compiled = rewardlang.compile(rewardlang.load("specs/dmc/walker_walk.rew"), seed=0)
+    setup = make_setup(compiled, config_mod.build("simbav2", "cpu-small", {"family": "prc"}))
+    RunDir(tmp_path / "run").write(setup.cfg, compiled)  # the sweep is sized before anything is read
+    result = invoke("eval", tmp_path / "run", "--family", "cont", "--members", 10**9, "--episodes", 1)
+    assert result.exit_code == 2 and "1000000000 members" in result.output and "at most 4096" in result.output
