@@ -41,7 +41,7 @@ def make_trainers(spec: Path, family: str | None, preset: str, n: int, tmp: Path
                                         "log_every": 10**9, "checkpoint_every": 10**9,
                                         "buffer_capacity": 50_000, "agent": {"warmup_steps": warmup}})
         run = RunDir(tmp / f"s{seed}")
-        trainer = Trainer(make_setup(load_compiled(spec, seed), cfg), run, progress=False)
+        trainer = Trainer(make_setup(load_compiled(spec, seed), cfg), run)
         writer = MetricsWriter(run.path, tensorboard=False)
         while trainer.replay.size < warmup + 2:
             trainer.collect(writer)
@@ -57,7 +57,7 @@ def _finish(trainers, group=None) -> None:
 
     jax.block_until_ready(group.stacked if group is not None and group.vectorize else [t.agent for t in trainers])
     for t in trainers:
-        t._pending.clear()
+        t.pending.clear()
         t._since_log.clear()
     if group is not None:
         group._pending.clear()
@@ -95,11 +95,11 @@ def grouped(group, writers, steps: int) -> None:
 
 
 def measure(trainers, writers, window: int, rounds: int) -> dict:
-    from rcrl_backend.seeds import SeedGroup
+    from rcrl_backend.loop import Loop
 
     modes = {"sequential": lambda k: sequential(trainers, writers, k)}
     if len(trainers) > 1:
-        in_turn, vmapped = SeedGroup(trainers, vectorize=False), SeedGroup(trainers, vectorize=True)
+        in_turn, vmapped = Loop(trainers, vectorize=False), Loop(trainers, vectorize=True)
         modes["group, in turn"] = lambda k: grouped(in_turn, writers, k)
         modes["group, vmapped"] = lambda k: grouped(vmapped, writers, k)
         modes["group, vmapped"](2)  # compile the vmapped act and update outside the timing

@@ -40,7 +40,7 @@ def make_trainer(compiled, family: str | None, agent: str, preset: str | None, s
     if family is None and cfg.agent.split_batch:  # equal batch: the baseline's is nominal + conditioned
         whole = cfg.agent.nominal_batch + cfg.agent.conditioned_batch
         cfg = build(agent, preset, {**over, "agent": {"nominal_batch": whole, "conditioned_batch": whole}})
-    trainer = Trainer(make_setup(compiled, cfg), RunDir(tmp), progress=False)
+    trainer = Trainer(make_setup(compiled, cfg), RunDir(tmp))
     writer = MetricsWriter(tmp, tensorboard=False)
     while trainer.replay.size < cfg.agent.warmup_steps + 3:
         trainer.collect(writer)
@@ -58,7 +58,7 @@ def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
     where its work completes."""
     import jax
 
-    trainer._timers = dict.fromkeys(trainer._timers, 0.0)
+    trainer.timers = dict.fromkeys(trainer.timers, 0.0)
     trainer.env.timers = dict.fromkeys(trainer.env.timers, 0.0)
     steps0, updates0, t0, cpu0 = trainer.env_steps, trainer.updates, time.perf_counter(), time.process_time()
     for _ in range(steps):
@@ -66,9 +66,9 @@ def timed(trainer, writer, steps: int, totals: dict) -> tuple[float, float]:
         trainer.train_updates()
         t = time.perf_counter()
         jax.block_until_ready(trainer.agent)
-        trainer._timers["update"] += time.perf_counter() - t
+        trainer.timers["update"] += time.perf_counter() - t
     wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    env_t, loop_t = trainer.env.timers, trainer._timers
+    env_t, loop_t = trainer.env.timers, trainer.timers
     parts = {
         "env step + extraction": env_t["env"],
         "stored values": env_t["store"],

@@ -26,7 +26,7 @@ from rcrl_backend import seeds as seed_group
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.errors import UsageError
 from rcrl_backend.evaluate import sweep
-from rcrl_backend.loop import Trainer
+from rcrl_backend.loop import Loop, Trainer
 from rcrl_backend.metrics import MetricsWriter, read_jsonl
 from rcrl_backend.run import COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
 
@@ -392,7 +392,7 @@ def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy
               progress: bool = True, stop: threading.Event | None = None) -> Trainer:
     """Build the trainer (restoring it from the newest intact checkpoint, or initializing it),
     train, close the metrics files. The caller holds the run's lock."""
-    trainer = Trainer(setup, run, progress=progress, policy_warmup=policy_warmup)
+    trainer = Trainer(setup, run, policy_warmup=policy_warmup)
     if resume:
         run.open_checkpoint(trainer.restore)
         run.write_config(setup.cfg)  # only once the resume is sure to go ahead
@@ -405,7 +405,7 @@ def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy
         return trainer
     writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume else None)
     try:
-        trainer.run(writer, _console() if progress else None, stop)
+        Loop([trainer]).run([writer], _console() if progress else None, stop)
     finally:
         writer.close()
     return trainer

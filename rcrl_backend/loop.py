@@ -18,14 +18,24 @@ Updates never wait for the host: their metrics stay on the device until a log, e
 checkpoint point (or a non-finite action) brings them over in one transfer, where they are checked.
 So the `update` timer counts batch sampling and dispatch; the wait for the updates falls where
 their result is first needed (acting, on the next step).
-`Trainer.run` returns when the run has its steps; it raises `Diverged` (a non-finite loss or
-parameter: nothing after the last good checkpoint is saved) and `Interrupted` (the `stop` event was
-set: a checkpoint is saved first). It installs no signal handler: whoever wants Ctrl-C to stop a run
+`Loop` is the loop, for one seed or many (`train --seeds`): N trainers of one config and different
+seeds, advanced together one agent step at a time, each writing its own run directory. Their
+updates run in turn (each trainer dispatches its own; on the CPU, where that measured as fast as
+the seeds one after the other) or vmapped in one call (`vectorize`, the default on accelerators):
+the agent states stacked along a leading seed axis, which is then the primary copy (a trainer's
+own `agent` is refreshed from it at evaluation and checkpoint points), one jitted call updating
+and one acting for every seed. In turn, a seed's results equal a single-seed run of that seed bit
+for bit; vmapped, up to floating-point reassociation. A finite family drawn from the seed
+(`perturb(..., size=N)`) is a different constant in each seed's update: the vmapped update traces
+every seed's update once, checks they are one program up to constants, and batches the constants
+that differ. `Loop.run` returns when the runs have their steps; it raises `Diverged` and
+`Interrupted` (see there). It installs no signal handler: whoever wants Ctrl-C to stop a run
 cleanly sets the event from one (the command line does).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import threading
 import time
@@ -36,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcrl_backend import checkpoint, rcrl, tasks
-from rcrl_backend.errors import Diverged, Interrupted
+from rcrl_backend.errors import Diverged, Interrupted, UsageError
 from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.replay.frames import FrameReplay
 from rcrl_backend.metrics import MetricsWriter
@@ -57,11 +67,11 @@ def all_finite(tree) -> bool:
 
 
 class Trainer:
-    """All mutable state of one run, with the loop that advances it."""
+    """All mutable state of one run (one seed), and the steps `Loop` advances it by."""
 
-    def __init__(self, setup: Setup, run_dir: RunDir, progress: bool = True, policy_warmup: bool = False):
+    def __init__(self, setup: Setup, run_dir: RunDir, policy_warmup: bool = False):
         s, cfg = setup, setup.cfg
-        self.setup, self.cfg, self.run_dir, self.show_progress = s, cfg, run_dir, progress
+        self.setup, self.cfg, self.run_dir = s, cfg, run_dir
         self.policy_warmup = policy_warmup  # finetuning explores with the transferred policy
         self.backbone = s.backbone
         obs_dim = s.spaces.obs_dim
@@ -93,9 +103,9 @@ class Trainer:
         self.last_eval = float("nan")
         self.obs = self.env.reset()
         self._since_log: list[dict] = []
-        self._pending: list[dict] = []  # metrics of the updates since the last check, on the device
+        self.pending: list[dict] = []  # metrics of the updates since the last check, on the device
         self._logged_at = -1
-        self._timers = dict.fromkeys(("env", "act", "replay", "normalize", "update", "eval", "checkpoint"), 0.0)
+        self.timers = dict.fromkeys(("env", "act", "replay", "normalize", "update", "eval", "checkpoint"), 0.0)
 
     def _replay(self, capacity: int, num_envs: int) -> ReplayBuffer:
         """A replay of `num_envs` envs' transitions with the backbone's n-step windows; pixel
@@ -137,7 +147,7 @@ class Trainer:
         path = checkpoint.save(self.run_dir.checkpoints, self.env_steps, self.agent, self.state_arrays(),
                                self.meta(), keep=self.cfg.keep_checkpoints,
                                owner={"run_id": self.run_dir.run_id})
-        self._timers["checkpoint"] += time.perf_counter() - t
+        self.timers["checkpoint"] += time.perf_counter() - t
         return path
 
     def restore(self, path: Path) -> None:
@@ -214,7 +224,7 @@ class Trainer:
         if self.cfg.explore_family and step.episodes:
             self._explore_conds(np.array([ep.env_index for ep in step.episodes]))
         for name, dt in (("act", t1 - t0), ("env", t2 - t1), ("replay", t3 - t2), ("normalize", t4 - t3)):
-            self._timers[name] += dt
+            self.timers[name] += dt
         if self.merges_rows and self.member_rep is None and self.replay.size >= self.cfg.agent.warmup_steps:
             self.merge_rows(writer)
 
@@ -244,9 +254,9 @@ class Trainer:
         scale = jnp.asarray(self.reward_norm.scale())
         for _ in range(self.cfg.agent.utd):
             self.agent, metrics = self.update(self.agent, self.sample_batch(), scale, self.next_key())
-            self._pending.append(metrics)
+            self.pending.append(metrics)
             self.updates += 1
-        self._timers["update"] += time.perf_counter() - t
+        self.timers["update"] += time.perf_counter() - t
 
     def sample_batch(self) -> dict:
         """One update batch from the replay, observations normalized."""
@@ -261,7 +271,7 @@ class Trainer:
         """Bring the metrics of the updates since the last check to the host in one transfer (the
         only point where the loop waits for its updates) and raise `Diverged` at the first
         non-finite one; the finite ones join what the next `train` record averages."""
-        pending, self._pending = jax.device_get(self._pending), []
+        pending, self.pending = jax.device_get(self.pending), []
         first = self.updates - len(pending) + 1
         for i, metrics in enumerate(pending):
             metrics = {k: float(v) for k, v in metrics.items()}
@@ -283,7 +293,7 @@ class Trainer:
         record = summary(result)
         self.last_eval = record["return"]
         writer.write("eval", self.env_steps, record)
-        self._timers["eval"] += time.perf_counter() - t
+        self.timers["eval"] += time.perf_counter() - t
         return record
 
     def _evaluate_tasks(self, writer: MetricsWriter, t: float) -> dict:
@@ -300,7 +310,7 @@ class Trainer:
             record[f"return/{self.setup.family.labels[r]}"] = float(result["return"][each == r].mean())
         self.last_eval = record["return"]
         writer.write("eval", self.env_steps, record)
-        self._timers["eval"] += time.perf_counter() - t
+        self.timers["eval"] += time.perf_counter() - t
         return record
 
     def mark(self, now: float) -> None:
@@ -319,7 +329,7 @@ class Trainer:
         scale = self.reward_norm.scale()
         values |= {"updates": self.updates, "episodes": self.episodes, "buffer_size": self.replay.size,
                    "reward_scale/nominal": float(scale[0]), "reward_scale/mean": float(scale.mean())}
-        timers = dict(self._timers)
+        timers = dict(self.timers)
         timers["env_other"] = timers.pop("env") - sum(self.env.timers.values())  # loop and bookkeeping
         timers |= {"env_step": self.env.timers["env"], "store": self.env.timers["store"],
                    "term_sums": self.env.timers["terms"], "render": self.env.timers["render"]}
@@ -329,48 +339,8 @@ class Trainer:
         writer.write("train", self.env_steps, values)
         self._since_log = []
         self._logged_at = self.env_steps
-        self._timers = dict.fromkeys(self._timers, 0.0)
+        self.timers = dict.fromkeys(self.timers, 0.0)
         self.env.timers = dict.fromkeys(self.env.timers, 0.0)
-
-    # -- the loop ------------------------------------------------------------------------------
-
-    def run(self, writer: MetricsWriter, console=None, stop: threading.Event | None = None) -> None:
-        """Train until `cfg.steps` env steps (see the module docstring for what it raises)."""
-        cfg = self.cfg
-        stop = stop or threading.Event()
-        start, steps0, updates0 = time.perf_counter(), self.env_steps, self.updates
-        self.mark(start)
-        progress = _progress(console) if self.show_progress else None
-        task = progress.add_task("train", total=cfg.steps, completed=self.env_steps,
-                                 sps=0.0, ups=0.0, ev=_fmt(self.last_eval)) if progress else None
-        try:
-            if progress:
-                progress.start()
-            if cfg.eval_at_start and self.env_steps == 0:
-                self.evaluate(writer)
-            while self.env_steps < cfg.steps and not stop.is_set():
-                before = self.env_steps
-                self.collect(writer)
-                self.train_updates()
-                self.at_points(self.due(before), writer)
-                if progress:
-                    elapsed = max(time.perf_counter() - start, 1e-9)
-                    progress.update(task, completed=self.env_steps, sps=(self.env_steps - steps0) / elapsed,
-                                    ups=(self.updates - updates0) / elapsed, ev=_fmt(self.last_eval))
-            if stop.is_set():
-                path = self.save()
-                raise Interrupted(f"interrupted at env step {self.env_steps}; saved {path}; "
-                                  f"continue with --resume", path)
-            self.finish(writer)
-            if progress:
-                progress.update(task, ev=_fmt(self.last_eval))
-        except Diverged as err:
-            last = self.run_dir.latest()
-            kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
-            raise Diverged(f"training diverged at env step {self.env_steps} ({err}); {kept}") from None
-        finally:
-            if progress:
-                progress.stop()
 
     def due(self, before: int) -> tuple[str, ...]:
         """The periodic points the last agent step crossed, coming from env step `before`."""
@@ -411,3 +381,207 @@ def _progress(console):
 
 def _fmt(value: float) -> str:
     return f"{value:.1f}" if math.isfinite(value) else "-"
+
+
+def vectorized_by_default() -> bool:
+    """vmap the seeds' updates on an accelerator, run them in turn on the CPU (see the docstring)."""
+    return jax.default_backend() != "cpu"
+
+
+class Loop:
+    """The training loop over N >= 1 trainers of one config and different seeds, advanced one
+    agent step at a time (see the module docstring)."""
+
+    def __init__(self, trainers: list[Trainer], vectorize: bool | None = None):
+        self.trainers = trainers
+        cfgs = {t.cfg.model_copy(update={"seed": 0}).model_dump_json() for t in trainers}
+        if len(cfgs) != 1:
+            raise UsageError("the seeds of one group need the same configuration")
+        steps = {t.env_steps for t in trainers}
+        if len(steps) != 1:
+            raise UsageError(f"the seeds of one group start at one env step; got {sorted(steps)}")
+        want = vectorized_by_default() if vectorize is None else vectorize
+        self.vectorize = want and len(trainers) > 1
+        self.stacked = None  # the primary agent states when vectorized: leaves (seeds, ...)
+        self._pending: list[dict] = []  # stacked metrics of the vmapped updates since the last check
+        self._updates: dict = {}  # vmapped updates, one per batch structure
+        if self.vectorize:
+            backbone = trainers[0].backbone
+            self.stacked = _stack([t.agent for t in trainers])
+            self._act = jax.jit(jax.vmap(lambda s, o, c, k: backbone.act(s, o, c, k, False)))
+
+    # -- one agent step of every seed ----------------------------------------------------------
+
+    def collect(self, writers: list[MetricsWriter]) -> None:
+        if not self.vectorize:
+            for i, (t, w) in enumerate(zip(self.trainers, writers)):
+                self._seeded(i, t.collect, w)
+            return
+        t0 = time.perf_counter()
+        inputs = [t.policy_input() for t in self.trainers]
+        if inputs[0] is None:
+            actions = [t.random_action() for t in self.trainers]
+        else:
+            obs, cond, key = (jnp.stack([x[j] for x in inputs]) for j in range(3))
+            actions = list(np.asarray(self._act(self.stacked, obs, cond, key)))
+            if not np.isfinite(actions).all():  # the collect below raises: with the loss that did it
+                self._deliver()
+        dt = time.perf_counter() - t0
+        for i, (t, w, action) in enumerate(zip(self.trainers, writers, actions)):
+            t.timers["act"] += dt
+            self._seeded(i, t.collect, w, action)
+
+    def train_updates(self) -> None:
+        lead = self.trainers[0]
+        if not self.vectorize:
+            for t in self.trainers:
+                t.train_updates()
+            return
+        if lead.replay.size < lead.cfg.agent.warmup_steps:
+            return
+        t0 = time.perf_counter()
+        scales = jnp.asarray(np.stack([t.reward_norm.scale() for t in self.trainers]))
+        for _ in range(lead.cfg.agent.utd):
+            batches = [t.sample_batch() for t in self.trainers]
+            keys = [t.next_key() for t in self.trainers]
+            update, consts = self._update_for(batches, scales, keys)
+            batch = {k: np.stack([b[k] for b in batches]) for k in batches[0]}
+            self.stacked, metrics = update(consts, self.stacked, batch, scales, jnp.stack(keys))
+            self._pending.append(metrics)
+            for t in self.trainers:
+                t.updates += 1
+        dt = time.perf_counter() - t0
+        for t in self.trainers:
+            t.timers["update"] += dt
+
+    def _update_for(self, batches, scales, keys):
+        """The vmapped update for this batch structure (built on first use, see the docstring)."""
+        struct = jax.tree.structure(batches[0])
+        if struct not in self._updates:
+            traced = [jax.make_jaxpr(inspect.unwrap(t.update), return_shape=True)(t.agent, b, s, k)
+                      for t, b, s, k in zip(self.trainers, batches, scales, keys)]
+            self._updates[struct] = _lift([j for j, _ in traced], jax.tree.structure(traced[0][1]))
+        return self._updates[struct]
+
+    def _deliver(self) -> None:
+        """Hand each trainer its seed's share of the vmapped updates' metrics (one transfer)."""
+        pending, self._pending = jax.device_get(self._pending), []
+        for i, t in enumerate(self.trainers):
+            t.pending += [{k: v[i] for k, v in m.items()} for m in pending]
+
+    def _unstack(self) -> None:
+        """Each trainer's `agent` from the stacked states (for evaluation and checkpoints)."""
+        if self.vectorize:
+            for i, t in enumerate(self.trainers):
+                t.agent = jax.tree.map(lambda x: x[i], self.stacked)
+            self._deliver()
+
+    def _seeded(self, i: int, fn, *args):
+        """`fn(*args)` for seed i; a divergence names the seed (of several) and its last good
+        checkpoint."""
+        try:
+            return fn(*args)
+        except Diverged as err:
+            t = self.trainers[i]
+            last = t.run_dir.latest()
+            kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+            who = f"seed {t.cfg.seed}" if len(self.trainers) > 1 else "training"
+            raise Diverged(f"{who} diverged at env step {t.env_steps} ({err}); {kept}") from None
+
+    def _each(self, method: str, writers, *args) -> None:
+        self._unstack()
+        for i, (t, w) in enumerate(zip(self.trainers, writers)):
+            self._seeded(i, getattr(t, method), *args, w)
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def run(self, writers: list[MetricsWriter], console=None, stop: threading.Event | None = None) -> None:
+        """Train every seed to `cfg.steps` env steps, with a progress bar on `console`. Raises
+        `Diverged` (a non-finite loss, parameter, action or reward: nothing after the last good
+        checkpoint is saved; of several seeds, it names the seed) and `Interrupted` (`stop` was set:
+        every seed saves a checkpoint first)."""
+        lead, cfg, n = self.trainers[0], self.trainers[0].cfg, len(self.trainers)
+        stop = stop or threading.Event()
+        start, steps0 = time.perf_counter(), lead.env_steps
+        updates0 = sum(t.updates for t in self.trainers)
+        for t in self.trainers:
+            t.mark(start)
+        progress = _progress(console) if console is not None else None
+        task = progress.add_task("train", total=cfg.steps, completed=lead.env_steps, sps=0.0, ups=0.0,
+                                 ev=_fmt(self._mean_eval())) if progress else None
+        try:
+            if progress:
+                progress.start()
+            if cfg.eval_at_start and lead.env_steps == 0:
+                self._each("evaluate", writers)
+            while lead.env_steps < cfg.steps and not stop.is_set():
+                before = lead.env_steps
+                self.collect(writers)
+                self.train_updates()
+                points = lead.due(before)
+                if points:
+                    self._each("at_points", writers, points)
+                if progress:  # rates of all seeds together
+                    elapsed = max(time.perf_counter() - start, 1e-9)
+                    updates = sum(t.updates for t in self.trainers) - updates0
+                    progress.update(task, completed=lead.env_steps, sps=n * (lead.env_steps - steps0) / elapsed,
+                                    ups=updates / elapsed, ev=_fmt(self._mean_eval()))
+            if stop.is_set():
+                self._unstack()
+                paths = [self._seeded(i, t.save) for i, t in enumerate(self.trainers)]
+                how = "--resume" if n == 1 else "--seeds ... --resume"
+                raise Interrupted(f"interrupted at env step {lead.env_steps}; saved {', '.join(map(str, paths))}; "
+                                  f"continue with {how}", paths[0])
+            self._each("finish", writers)
+            if progress:
+                progress.update(task, ev=_fmt(self._mean_eval()))
+        finally:
+            if progress:
+                progress.stop()
+
+    def _mean_eval(self) -> float:
+        return float(np.mean([t.last_eval for t in self.trainers]))
+
+
+def _stack(trees: list):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _lift(jaxprs: list, out_tree):
+    """One jitted `update(consts, stacked_state, batch, scale, key)` vmapped over seeds, from the
+    seeds' traced updates. The seeds share one configuration up to the seed (`Loop` checks
+    it), so their updates are one program whose constants differ (a family's members drawn from
+    each seed); that is checked structurally (the same primitives, constants of the same shapes),
+    not by printing the programs. Constants that differ between seeds are stacked and batched,
+    the others shared. -> (update, consts)."""
+    form = _form(jaxprs[0])
+    if any(_form(j) != form for j in jaxprs[1:]):
+        raise UsageError("the seeds' updates are different programs; train them without vectorizing")
+    consts, axes = [], []
+    for values in zip(*(j.consts for j in jaxprs)):
+        same = all(_equal(values[0], v) for v in values[1:])
+        consts.append(values[0] if same else jnp.stack([jnp.asarray(v) for v in values]))
+        axes.append(None if same else 0)
+    jaxpr = jaxprs[0].jaxpr
+    from jax.extend.core import ClosedJaxpr, jaxpr_as_fun
+
+    def one_seed(consts, state, batch, scale, key):
+        out = jaxpr_as_fun(ClosedJaxpr(jaxpr, consts))(*jax.tree.leaves((state, batch, scale, key)))
+        return jax.tree.unflatten(out_tree, out)
+
+    update = jax.jit(jax.vmap(one_seed, in_axes=(axes, 0, 0, 0, 0)), donate_argnums=(1,))
+    return update, consts
+
+
+def _form(closed) -> tuple:
+    """What two seeds' traced updates share when they are one program: its primitives in order
+    and its constants' shapes and dtypes."""
+    return (tuple(e.primitive.name for e in closed.jaxpr.eqns),
+            tuple((np.shape(c), str(getattr(c, "dtype", type(c)))) for c in closed.consts))
+
+
+def _equal(a, b) -> bool:
+    as_np = lambda x: np.asarray(jax.random.key_data(x)) if jax.dtypes.issubdtype(  # noqa: E731
+        getattr(x, "dtype", np.float32), jax.dtypes.prng_key) else np.asarray(x)
+    a, b = as_np(a), as_np(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)

@@ -111,7 +111,7 @@ def trainer(tmp_path, **over):
     cfg = config.build("brc", "brc-cpu", config.merge(
         {"agent": {**TINY, "warmup_steps": 30}, "tasks": "tasks", "steps": 300}, over))
     setup = make_setup(rewardlang.compile(rewardlang.load(WALKER), seed=0), cfg)
-    return Trainer(setup, RunDir(tmp_path), progress=False)
+    return Trainer(setup, RunDir(tmp_path))
 
 
 def test_each_env_acts_under_its_own_task_and_batches_are_task_balanced(tmp_path):

@@ -133,12 +133,12 @@ def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpo
     setup = make_setup(cartpole, cfg)
     assert setup.cfg.normalize_obs is False and setup.spaces.obs_shape == (16, 16, 9)
     run = RunDir(tmp_path / "run")
-    a = Trainer(setup, run, progress=False)
+    a = Trainer(setup, run)
     writer = MetricsWriter(run.path, tensorboard=False)
     for _ in range(13):
         a.collect(writer)
     path = a.save()
-    b = Trainer(setup, run, progress=False)
+    b = Trainer(setup, run)
     b.restore(path)
     np.testing.assert_array_equal(b.obs, a.obs)
     for _ in range(12):
