@@ -38,6 +38,7 @@ import numpy as np
 
 PREFIX = "step_"
 MANIFEST = "manifest.json"
+COUNTS = ("step", "env_steps", "agent_steps", "updates", "episodes")  # meta.json's nonnegative integers
 FILES = ("agent.npz", "state.npz", "meta.json")
 
 
@@ -95,6 +96,7 @@ def complete(root: Path) -> list[Path]:
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith(PREFIX)
+                  and p.name.removeprefix(PREFIX).isdigit()
                   and ((p / "meta.json").exists() or (p / MANIFEST).exists()))
 
 
@@ -142,8 +144,8 @@ def verify(path: Path, files: tuple[str, ...] = FILES) -> dict | None:
 
 
 def read_meta(path: Path, required: tuple[str, ...] = ()) -> dict:
-    """The counters of checkpoint `path` (meta.json verified, holding the `required` keys); Damaged
-    if they cannot be trusted."""
+    """The counters of checkpoint `path` (meta.json verified, holding the `required` keys, its
+    counts nonnegative integers); Damaged if they cannot be trusted."""
     verify(path, ("meta.json",))
     file = Path(path) / "meta.json"
     try:
@@ -152,6 +154,10 @@ def read_meta(path: Path, required: tuple[str, ...] = ()) -> dict:
         raise Damaged(f"{file} is not valid JSON") from None
     if not isinstance(meta, dict) or any(k not in meta for k in required):
         raise Damaged(f"{file} lacks the checkpoint's counters ({', '.join(required)})")
+    wrong = [k for k in COUNTS if k in meta and (type(meta[k]) is not int or meta[k] < 0)] + \
+        (["last_eval"] if "last_eval" in meta and not isinstance(meta["last_eval"], (int, float)) else [])
+    if wrong:
+        raise Damaged(f"{file}: {', '.join(wrong)} {'is' if len(wrong) == 1 else 'are'} not a count")
     return meta
 
 

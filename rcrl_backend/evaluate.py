@@ -17,7 +17,7 @@ import numpy as np
 from rcrl_backend.errors import UsageError
 from rcrl_backend.normalize import ObsNormalizer
 from rcrl_backend.replay import agent_step_reward
-from rcrl_backend.run import EVAL_SEED, RunDir
+from rcrl_backend.run import EVAL_SEED, RunDir, write_atomic
 
 
 def masked_reward_np(compiled, psi: np.ndarray, stored: np.ndarray, n_valid: np.ndarray) -> np.ndarray:
@@ -137,8 +137,8 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
            "conditioning": "member" if steered else "nominal", "episodes": episodes,
            "continuous": fam.members is None, "rollouts": len(seeds), "members": table,
            "files": [str(stem.with_suffix(s)) for s in (".json", ".csv", ".png")]}
-    stem.with_suffix(".json").write_text(json.dumps(doc, indent=2))
-    stem.with_suffix(".csv").write_text(_csv(table))
+    write_atomic(stem.with_suffix(".csv"), _csv(table))  # a reader (`report`) sees each whole or not at all
+    write_atomic(stem.with_suffix(".json"), json.dumps(doc, indent=2))
     _plot(table, stem.with_suffix(".png"), name, steered)
     return doc
 

@@ -49,7 +49,7 @@ _STEP_FILES = "|".join(re.escape(name) for name in (*checkpoint.FILES, checkpoin
 WRITTEN = {
     "checkpoints": re.compile(rf"{checkpoint.PREFIX}\d+(/({_STEP_FILES}))?|latest|\.latest\.tmp|\.tmp-[^/]+(/.*)?"),
     "tb": re.compile(r"events\.out\.tfevents\.[^/]+"),
-    "eval": re.compile(r"sweep-[^/]+\.(json|csv|png)"),
+    "eval": re.compile(r"\.?sweep-[^/]+\.(json|csv|png)(\.tmp)?"),
 }
 STATE_CAPACITY, PIXEL_CAPACITY = 1_000_000, 100_000  # default replay capacities (transitions)
 MAX_TASKS = 128  # --tasks: one env per member
@@ -308,10 +308,10 @@ def _pending(name: str) -> str:
     return f".{name}.tmp"
 
 
-PENDING = tuple(_pending(name) for name in RUN_FILES)  # what a kill inside `_write_atomic` leaves
+PENDING = tuple(_pending(name) for name in RUN_FILES)  # what a kill inside `write_atomic` leaves
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
     """Replace `path` by `text` in one rename: a reader sees the old file or the new one, whole."""
     tmp = path.with_name(_pending(path.name))
     tmp.write_text(text)
@@ -426,14 +426,14 @@ class RunDir:
     def write(self, cfg: TrainConfig, compiled, extra: dict | None = None) -> None:
         """The run files: config, the spec's source and what recompiles it identically."""
         self.path.mkdir(parents=True, exist_ok=True)
-        _write_atomic(self.path / "spec.rew", compiled.spec.source)
+        write_atomic(self.path / "spec.rew", compiled.spec.source)
         self.write_config(cfg)
         info = {"run_id": uuid.uuid4().hex, "spec": compiled.spec.path, "compile_seed": compiled.seed,
                 "spec_hash": compiled.hash, **(extra or {})}
-        _write_atomic(self.path / "run.json", json.dumps(info, indent=2))
+        write_atomic(self.path / "run.json", json.dumps(info, indent=2))
 
     def write_config(self, cfg: TrainConfig) -> None:
-        _write_atomic(self.path / "config.json", cfg.model_dump_json(indent=2))
+        write_atomic(self.path / "config.json", cfg.model_dump_json(indent=2))
 
     # -- reading -------------------------------------------------------------------------------
 

@@ -506,3 +506,21 @@ def test_an_eval_sweep_of_a_billion_continuous_members_is_refused_before_any_all
     RunDir(tmp_path / "run").write(setup.cfg, compiled)  # the sweep is sized before anything is read
     result = invoke("eval", tmp_path / "run", "--family", "cont", "--members", 10**9, "--episodes", 1)
     assert result.exit_code == 2 and "1000000000 members" in result.output and "at most 4096" in result.output
+
+
+def test_a_run_from_before_manifests_is_read_unverified_and_still_falls_back(run):
+    info = json.loads((run / "run.json").read_text())
+    del info["run_id"]
+    (run / "run.json").write_text(json.dumps(info))
+    for step in steps_of(run):
+        (run / "checkpoints" / step / "manifest.json").unlink()
+    meta = run / "checkpoints" / "step_000000000200" / "meta.json"
+    meta.write_text(json.dumps({**json.loads(meta.read_text()), "env_steps": "abc"}))
+    shutil.copytree(run / "checkpoints" / "step_000000000100", run / "checkpoints" / "step_latest")  # not a step
+    result = invoke("eval", run, "--episodes", 1, "--members", 2)
+    assert result.exit_code == 0, result.output
+    assert "env_steps is not a count" in result.output and "using step_000000000100" in " ".join(result.output.split())
+    from rcrl_backend.errors import DamagedCheckpoint
+
+    with pytest.warns(DamagedCheckpoint, match="step_000000000200"):  # from Python: a warning of its own kind
+        assert rcrl_backend.Run(run).state["env_steps"] == 100
