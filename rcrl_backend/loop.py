@@ -51,7 +51,7 @@ from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.replay.frames import FrameReplay
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.normalize import ObsNormalizer, RewardNormalizer
-from rcrl_backend.replay import ReplayBuffer, TaskReplay, row_mask
+from rcrl_backend.replay import Batch, ReplayBuffer, TaskReplay, row_mask
 from rcrl_backend.run import EVAL_SEED, RunDir, Setup, sections
 
 
@@ -258,7 +258,7 @@ class Trainer:
             self.updates += 1
         self.timers["update"] += time.perf_counter() - t
 
-    def sample_batch(self) -> dict:
+    def sample_batch(self) -> Batch:
         """One update batch from the replay, observations normalized."""
         batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
         batch["obs"] = self.obs_norm(batch["obs"])

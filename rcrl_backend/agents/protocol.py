@@ -129,11 +129,10 @@ class Agent:
         raise NotImplementedError
 
     def make_update(self, compiled, family, cfg: AgentConfig, *, donate: bool = True) -> Callable:
-        """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: batch holds
-        obs, next_obs (B, obs_dim) normalized (pixels: (B, H, W, 3 S) uint8 as rendered), action
-        (B, A), terminated (B,), stored (B, R, k), mask (B, R); with `cfg.nstep` = n > 1, stored
-        (B, n, R, k), mask (B, n, R) and steps (B,) (see `rcrl_backend.replay`); reward_scale (M,)
-        divisors indexed like the members."""
+        """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: `batch` is a
+        `rcrl_backend.replay.Batch` (its fields and shapes are written there), `reward_scale` (M,)
+        the divisors of the reward statistics, indexed like the members. `rcrl_backend.relabel`
+        turns the batch's stored values into rewards and conditioning."""
         raise NotImplementedError
 
     def transfer(self, fresh, trained) -> Any:

@@ -34,6 +34,8 @@ transition (plus the one-byte row count when R > 1). Pixel observations keep eac
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
 
 
@@ -131,9 +133,9 @@ class ReplayBuffer:
         idx[bad] = rng.choice(ok, size=int(bad.sum()))
         return idx
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
         """Uniform sample with replacement: obs, action, next_obs, terminated, stored, mask (and
-        steps with nstep > 1; see the module docstring)."""
+        steps with nstep > 1; see `Batch` and the module docstring)."""
         idx = self._draw(rng, batch_size)
         d = self.data
         if self.nstep == 1:
@@ -188,6 +190,23 @@ class ReplayBuffer:
         self.pos = pos
 
 
+class Batch(TypedDict, total=False):
+    """What `sample` gives and every backbone's update receives (the loop adds `member_rep`).
+
+    B transitions, R env steps per agent step (the action repeat), k stored values per env step,
+    n agent steps per n-step window (`nstep` > 1 only)."""
+
+    obs: np.ndarray  # (B, obs_dim) float32, normalized by the loop; pixels: (B, H, W, 3 S) uint8
+    action: np.ndarray  # (B, A) in [-1, 1]
+    next_obs: np.ndarray  # like obs: after the agent step (n > 1: after the window's last step)
+    terminated: np.ndarray  # (B,) float32: the episode ended by termination (no bootstrap)
+    stored: np.ndarray  # (B, R, k) float32; n > 1: (B, n, R, k)
+    mask: np.ndarray  # (B, R) float32, 1 on the real env steps of a repeat; n > 1: (B, n, R)
+    steps: np.ndarray  # n > 1: (B,) int, the real agent steps of each window (1..n)
+    task: np.ndarray  # multi-task (`TaskReplay`): (B,) int32, the family row each was collected under
+    member_rep: np.ndarray  # ARC: (M,) int32, each family row's representative (`tasks.merge_identical`)
+
+
 def row_mask(n_valid: np.ndarray, repeat: int) -> np.ndarray:
     """(n,) row counts -> (n, R) float32 mask of the real rows."""
     return (np.arange(repeat)[None, :] < np.asarray(n_valid)[:, None]).astype(np.float32)
@@ -224,7 +243,8 @@ class TaskReplay:
             buffer.add(obs[part], action[part], next_obs[part], terminated[part], stored[part], n_valid[part],
                        None if truncated is None else truncated[part])
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+        """A task-balanced batch (`ReplayBuffer.sample` of every task's buffer), with `task`."""
         counts = np.full(len(self.buffers), batch_size // len(self.buffers))
         counts[: batch_size % len(self.buffers)] += 1
         parts = [b.sample(rng, int(n)) for b, n in zip(self.buffers, counts)]
