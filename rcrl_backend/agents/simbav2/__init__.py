@@ -266,9 +266,9 @@ def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond
 def make_update(compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
     """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
 
-    batch: mapping with a `replay.Batch`: obs, next_obs (B, obs_dim) normalized float32, action (B, A) in [-1, 1],
-    terminated (B,) float32, stored (B, R, k) and optionally mask (B, R); reward_scale (M,): the
-    divisors of the reward statistics (`relabel.plain_update`). With `donate`, the input state's
+    batch: a `replay.Batch` (obs, next_obs (B, obs_dim) normalized float32, action (B, A) in
+    [-1, 1], terminated (B,) float32, stored (B, R, k) and optionally mask (B, R)); reward_scale
+    (M,): the divisors of the reward statistics (`relabel.plain_update`). With `donate`, the input state's
     buffers are reused for the output, so the old state is consumed.
     """
     return plain_update(_sac_step, compiled, family, cfg, donate=donate)
