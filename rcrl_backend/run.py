@@ -337,10 +337,14 @@ class RunDir:
         The directory is made if `create` (and removed again if the block leaves it empty)."""
         import fcntl
 
-        made = create and not self.path.exists()
-        if made:
-            self.path.mkdir(parents=True)
-        elif not self.path.is_dir():
+        made = False
+        if create:
+            try:
+                self.path.mkdir(parents=True)
+                made = True
+            except FileExistsError:  # there already, or made by another writer just now
+                pass
+        if not self.path.is_dir():
             raise UsageError(f"{self.path} is not a directory" if self.path.exists() else
                              f"no such run directory: {self.path}")
         lock = self.path / LOCK
@@ -365,8 +369,9 @@ class RunDir:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(lock)
             os.close(fd)
-            if made and not any(self.path.iterdir()):
-                self.path.rmdir()
+            if made:
+                with contextlib.suppress(OSError):  # not empty: the run's files, or another writer's lock
+                    self.path.rmdir()
 
     # -- creating ------------------------------------------------------------------------------
 
@@ -398,6 +403,8 @@ class RunDir:
         out = []
         for entry in sorted(self.path.iterdir()):
             name = entry.name
+            if not os.path.lexists(entry):  # gone since listed: a writer's temporary file renamed into place
+                continue
             if name in RUN_DIRS and entry.is_dir() and not entry.is_symlink():
                 pattern = WRITTEN[name]
                 out += [f"{name}/{rel}" for rel in _relative_files(entry) if not pattern.fullmatch(rel)]

@@ -168,7 +168,7 @@ def test_two_trainings_started_together_leave_one_whole_run(tmp_path, config_fil
     codes = sorted(p.returncode for p in procs)
     assert codes in ([0, 0], [0, 2]), outputs  # the second either waited its turn out or was refused
     if codes == [0, 2]:
-        assert any("is being written by process" in o for o in outputs)
+        assert any("is being written by process" in o for o in outputs), outputs
     seed = json.loads((out / "config.json").read_text())["seed"]
     evals = [r for r in rcrl_backend.Run(out).metrics("eval")]
     assert len(evals) == 1 and steps_of(out) == ["step_000000000100"]
@@ -524,3 +524,16 @@ def test_a_run_from_before_manifests_is_read_unverified_and_still_falls_back(run
 
     with pytest.warns(DamagedCheckpoint, match="step_000000000200"):  # from Python: a warning of its own kind
         assert rcrl_backend.Run(run).state["env_steps"] == 100
+
+
+def test_a_second_writer_of_a_directory_the_first_just_made_is_refused_by_the_lock(tmp_path):
+    from rcrl_backend.errors import UsageError
+    from rcrl_backend.run import RunDir
+
+    first, second = RunDir(tmp_path / "new"), RunDir(tmp_path / "new")
+    with first.writing():
+        with pytest.raises(UsageError, match="is being written by process"):
+            with second.writing():
+                pass
+        assert (tmp_path / "new" / ".lock").exists()
+    assert not (tmp_path / "new").exists()  # made by the first, left empty: removed
