@@ -84,8 +84,7 @@ class Run:
         if not self.path.is_dir():
             raise UsageError(f"nothing to resume in {self.path}: no such run directory")
         with self.dir.writing(create=False):
-            if self.dir.latest() is None or not (self.path / "config.json").exists():
-                raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")
+            self.dir.require_resumable()
             setup = self.dir.setup(config_of())
             _train_in(self.dir, setup, resume=True, policy_warmup=self.dir.target_cond() is not None,
                       progress=progress, stop=stop)

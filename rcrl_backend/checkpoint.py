@@ -181,13 +181,12 @@ def _restore_leaf(path: Path, name: str, value: np.ndarray, like):
     return value
 
 
-def load(path: Path, agent_template, verified: bool = False):
+def load(path: Path, agent_template):
     """-> (agent_state, arrays, meta); `meta["initialized"]` lists the agent leaves the checkpoint
     lacked, which keep the template's values. Raises Damaged for a file that does not verify or
-    read, or an array that does not fit the template (`verified`: the caller checked the files)."""
+    read, or an array that does not fit the template."""
     path = Path(path)
-    if not verified:
-        verify(path)
+    verify(path)
     meta = read_meta(path)
     try:
         return _load(path, agent_template, meta)

@@ -493,6 +493,15 @@ class RunDir:
         """The newest complete checkpoint, or None (not verified: see `open_checkpoint`)."""
         return checkpoint.latest(self.checkpoints)
 
+    @property
+    def resumable(self) -> bool:
+        """Whether there is a run here with a checkpoint to continue from (intact or not)."""
+        return self.latest() is not None and (self.path / "config.json").exists()
+
+    def require_resumable(self) -> None:
+        if not self.resumable:
+            raise UsageError(f"nothing to resume in {self.path}: no complete checkpoint")
+
     def open_checkpoint(self, read, steps: set[str] | None = None):
         """`read(path)` of the newest checkpoint (of those named in `steps`) that is this run's and
         verifies and reads; -> (path, what `read` returned). Each newer one that fails

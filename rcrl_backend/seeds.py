@@ -103,8 +103,7 @@ def resume(out: Path, seeds: list[int], config_of=None, *, progress: bool = True
             held.enter_context(run.writing(create=False))
         names = []
         for run in runs:
-            if run.latest() is None or not (run.path / "config.json").exists():
-                raise UsageError(f"nothing to resume in {run.path}: no complete checkpoint")
+            run.require_resumable()
             names.append({p.name for p in checkpoint.complete(run.checkpoints)})
         shared = set.intersection(*names)
         if not shared:

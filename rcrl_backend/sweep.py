@@ -383,7 +383,7 @@ def _newest_checkpoint(trial: Trial) -> dict | None:
     from rcrl_backend.run import RunDir
 
     run = RunDir(Path(trial.run))
-    if run.latest() is None or not (run.path / "config.json").exists():
+    if not run.resumable:
         return None
     return run.counters()
 
