@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rewardlang
-from rcrl_backend import agents, rcrl
+from rcrl_backend import agents, rcrl, relabel
 from rcrl_backend.agents import brc
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,7 +43,7 @@ class Ours:
 
     def __init__(self, compiled, family, cfg, multitask: bool):
         rng = np.random.default_rng(0)
-        size = cfg.update_batch_size
+        size = cfg.layout.size
         arr = lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)  # noqa: E731
         self.batch = {"obs": arr(size, OBS), "next_obs": arr(size, OBS), "action": jnp.tanh(arr(size, ACT)),
                       "terminated": jnp.zeros(size), "mask": jnp.ones((size, 1)),
@@ -57,7 +57,7 @@ class Ours:
         self.scale = jnp.full((members,), 50.0)
         backbone = agents.get("brc")
         self.state = backbone.init(jax.random.key(0), agents.Spaces((OBS,), ACT), cond, cfg)
-        self.update = backbone.make_update(compiled, family if multitask else None, cfg)
+        self.update = relabel.make_update(backbone, compiled, family if multitask else None, cfg)
         self.count = 0
         self._run(3)
 

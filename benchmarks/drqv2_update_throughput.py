@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rewardlang
-from rcrl_backend import agents, config, rcrl, run
+from rcrl_backend import agents, config, rcrl, relabel, run
 from rcrl_backend.agents import drqv2
 from rcrl_backend.agents.drqv2.conv import PAD, random_shift
 from rcrl_backend.cli import configure_jax
@@ -63,7 +63,7 @@ class Ours:
 
     def __init__(self, compiled, family, cfg, frames):
         rng = np.random.default_rng(0)
-        size, shape = cfg.update_batch_size, (84, 84, 3 * frames)
+        size, shape = cfg.layout.size, (84, 84, 3 * frames)
         self.batch = {"obs": jnp.asarray(rng.integers(0, 256, (size,) + shape, dtype=np.uint8)),
                       "next_obs": jnp.asarray(rng.integers(0, 256, (size,) + shape, dtype=np.uint8)),
                       "action": jnp.asarray(rng.uniform(-1, 1, (size, ACT)), jnp.float32),
@@ -74,7 +74,7 @@ class Ours:
         backbone = agents.get("drqv2")
         cond = rcrl.conditioning(family, cfg)
         self.state = backbone.init(jax.random.key(0), agents.Spaces(shape, ACT), cond, cfg)
-        self.update = backbone.make_update(compiled, family, cfg)
+        self.update = relabel.make_update(backbone, compiled, family, cfg)
         self.count = 0
         self._run(2)
 

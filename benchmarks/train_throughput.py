@@ -142,7 +142,7 @@ def main() -> None:
             writer.close()
     results = [summarize(tot, len(tr.setup.members), fam) for (tr, _), tot, fam in zip(runs, totals, families)]
     trainer = runs[1][0]
-    sizes = dict.fromkeys((trainer.cfg.agent.update_batch_size, *args.host_batch))
+    sizes = dict.fromkeys((trainer.cfg.agent.layout.size, *args.host_batch))
     host = {size: host_batch_cost(trainer, size) for size in sizes}
     base, rcrl = results
     print(f"{args.spec}, preset {args.preset}, {args.window} timed agent steps, jax {jax.__version__}, "
@@ -156,7 +156,7 @@ def main() -> None:
     per_update = totals[1]["updates (sample + jitted update, to completion)"] / totals[1]["updates"]
     print(f"| host batch (sample + normalize + transfer), ms per update | " + ", ".join(
         f"{t * 1e3:.3f} at batch {size}" for size, t in host.items())
-          + f" | of the RCRL update's {per_update * 1e3:.2f} ms: {host[trainer.cfg.agent.update_batch_size] / per_update:.1%} |")
+          + f" | of the RCRL update's {per_update * 1e3:.2f} ms: {host[trainer.cfg.agent.layout.size] / per_update:.1%} |")
     ratios = {kind: statistics.median(r[i] / b[i] for b, r in rounds) for i, kind in enumerate(("wall", "cpu"))}
     print(f"\nRCRL / baseline time, median over {args.rounds} rounds of {chunk} agent steps: "
           f"{ratios['wall']:.3f} wall, {ratios['cpu']:.3f} CPU (per round, wall: "

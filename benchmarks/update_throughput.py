@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import rewardlang
-from rcrl_backend import agents, rcrl
+from rcrl_backend import agents, rcrl, relabel
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,14 +35,14 @@ class Ours:
 
     def __init__(self, backbone, compiled, family, cfg, obs_dim, action_dim, seed=0):
         rng = np.random.default_rng(seed)
-        size, arr = cfg.update_batch_size, lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)
+        size, arr = cfg.layout.size, lambda *s: jnp.asarray(rng.normal(size=s), jnp.float32)
         self.batch = {"obs": arr(size, obs_dim), "next_obs": arr(size, obs_dim),
                       "action": jnp.tanh(arr(size, action_dim)), "terminated": jnp.zeros(size),
                       "stored": arr(size, 2, compiled.stored.size)}
         self.scale = jnp.ones((family.size + 1,) if family is not None else (1,))
         self.state = backbone.init(jax.random.key(seed), agents.Spaces((obs_dim,), action_dim),
                                    rcrl.conditioning(family, cfg), cfg)
-        self.update = backbone.make_update(compiled, family, cfg)
+        self.update = relabel.make_update(backbone, compiled, family, cfg)
         key = jax.random.key(0)
         cost = self.update.lower(self.state, self.batch, self.scale, key).compile().cost_analysis()
         self.flops = float(cost["flops"])

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rcrl_backend import checkpoint, rcrl, tasks
+from rcrl_backend import checkpoint, rcrl, relabel, tasks
 from rcrl_backend.errors import Diverged, Interrupted, UsageError
 from rcrl_backend.evaluate import rollout, summary
 from rcrl_backend.replay.frames import FrameReplay
@@ -97,7 +97,7 @@ class Trainer:
         key, init_key = jax.random.split(key)
         self.key = key
         self.agent = s.init_agent(init_key)
-        self.update = self.backbone.make_update(s.compiled, s.family, cfg.agent)
+        self.update = relabel.make_update(self.backbone, s.compiled, s.family, cfg.agent)  # relabel, then update
         self.act_cond = s.acting_conds(cfg.num_envs)
         self.env_steps = self.agent_steps = self.updates = self.episodes = 0
         self.last_eval = float("nan")
@@ -260,7 +260,7 @@ class Trainer:
 
     def sample_batch(self) -> Batch:
         """One update batch from the replay, observations normalized."""
-        batch = self.replay.sample(self.rng, self.cfg.agent.update_batch_size)
+        batch = self.replay.sample(self.rng, self.cfg.agent.layout.size)
         batch["obs"] = self.obs_norm(batch["obs"])
         batch["next_obs"] = self.obs_norm(batch["next_obs"])
         if self.member_rep is not None:

@@ -1,11 +1,10 @@
-"""Reward-conditioned RL (RCRL): per-transition reward parameterizations, relabelling, conditioning.
+"""Reward-conditioned RL (RCRL): what the networks are conditioned on, and the rewards a run selects.
 
 Each transition of an update batch gets psi ~ alpha * delta(psi*) + (1 - alpha) * p_Psi (or a fixed
-nominal part followed by a conditioned part), its reward is recomputed from the stored values with the
-compiled reward function, divided by that parameterization's running reward scale, and the networks
-see a representation of psi: a learned embedding row (finite families) or the family's standardized
-vector (continuous families). Without a family, with alpha = 1, or with `no_condition`, the networks
-get no extra input, which is plain SimbaV2.
+nominal part followed by a conditioned part; `rcrl_backend.relabel` draws it and recomputes the
+reward), and the networks see a representation of psi: a learned embedding row (finite families)
+or the family's standardized vector (continuous families). Without a family, with alpha = 1, or
+with `no_condition`, the networks get no extra input, which is the plain backbone.
 """
 
 from dataclasses import dataclass
@@ -28,8 +27,8 @@ class Conditioning:
 
 
 def relabels(family, cfg) -> bool:
-    """Whether updates draw alternative parameterizations at all."""
-    return family is not None and (cfg.split_batch or cfg.alpha < 1.0)
+    """Whether updates draw alternative parameterizations at all (`rcrl_backend.relabel`)."""
+    return family is not None and cfg.layout.relabels
 
 
 def conditioning(family, cfg) -> Conditioning:
@@ -66,55 +65,6 @@ def reward_function(compiled, family):
     """`compiled.reward` evaluating only the `selectable_rewards`: equal on every psi the run uses,
     and cheaper when the spec defines rewards the run never selects."""
     return compiled.reward_for(selectable_rewards(compiled, family))
-
-
-def make_relabel(compiled, family, cfg):
-    """Build `relabel(key, stored, reward_scale, mask=None) -> (reward, cond, is_nominal)`.
-
-    stored: (B, R, k) values of each repeated env step; mask (B, R): 1 on real rows, 0 on padding
-    after an episode that ended inside a repeat (None: all real); reward_scale: (M,) divisors, one
-    per member of a finite family (row 0 the nominal) or (1,) otherwise. The reward of an agent
-    step is the sum of the compiled reward over its real env steps, exact for any nonlinear reward.
-    """
-    nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
-    reward = reward_function(compiled, family)
-
-    def reward_of(psi, stored, mask):
-        return agent_step_reward(reward(psi[..., None, :], stored), mask)
-
-    if not relabels(family, cfg):
-
-        def nominal_only(key, stored, reward_scale, mask=None):
-            batch = stored.shape[0]
-            reward = reward_of(nominal_psi, stored, mask) / reward_scale[0]
-            return reward, jnp.zeros((batch,), jnp.int32), jnp.ones((batch,), bool)
-
-        return nominal_only
-
-    finite = family.size is not None
-    nominal_cond = jnp.asarray(family.nominal_cond, jnp.int32 if finite else jnp.float32)
-
-    def draw(key, batch):
-        """Which rows are nominal, and an alternative (psi, cond) for every row."""
-        k_mix, k_alt = jax.random.split(key)
-        if cfg.split_batch:
-            is_nominal = jnp.arange(batch) < cfg.nominal_batch
-        else:
-            is_nominal = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
-        return is_nominal, family.sample(k_alt, batch)
-
-    def relabel(key, stored, reward_scale, mask=None):
-        is_nominal, (alt_psi, alt_cond) = draw(key, stored.shape[0])
-        psi = jnp.where(is_nominal[:, None], nominal_psi, alt_psi)
-        if finite:
-            cond = jnp.where(is_nominal, nominal_cond, alt_cond.astype(jnp.int32))
-            scale = reward_scale[cond]
-        else:
-            cond = jnp.where(is_nominal[:, None], nominal_cond, alt_cond)
-            scale = reward_scale[0]
-        return reward_of(psi, stored, mask) / scale, cond, is_nominal
-
-    return relabel
 
 
 def member_rewards(compiled, family, members: np.ndarray):

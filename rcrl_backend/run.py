@@ -250,11 +250,8 @@ def _multitask_setup(compiled, cfg: TrainConfig, binding, repeat: int, target_co
         raise UsageError(f"--tasks {cfg.tasks} runs one env per task ({len(rows)}); "
                          f"got --num-envs {cfg.num_envs}")
     agent_cfg = cfg.agent
-    if cfg.family is None:  # each transition keeps its own task: no relabelling
+    if cfg.family is None:  # each transition keeps its own task: no relabelling (`BatchLayout`)
         agent_cfg = agent_cfg.model_copy(update={"alpha": 1.0})
-        if agent_cfg.split_batch:
-            agent_cfg = agent_cfg.model_copy(update={
-                "batch_size": agent_cfg.nominal_batch, "nominal_batch": None, "conditioned_batch": None})
     agent_steps = math.ceil(cfg.steps / (len(rows) * repeat))
     first_update = math.ceil(agent_cfg.warmup_steps / len(rows))
     agent_cfg = agent_cfg.resolve(

@@ -20,9 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rcrl_backend import rcrl
-from rcrl_backend.replay import agent_step_reward
-
 
 def merge_identical(rewards: np.ndarray, acting_rows) -> np.ndarray:
     """rewards (M, N): every row's reward on N collected transitions -> (M,) int32 representative
@@ -50,47 +47,7 @@ def identity(size: int) -> np.ndarray:
     return np.arange(size, dtype=np.int32)
 
 
-def make_relabel(compiled, family, cfg):
-    """Build `relabel(key, stored, mask, own, rep) -> (reward, row, is_own)`.
-
-    stored (B, R, k) and mask (B, R) as in `rcrl_backend.replay` (mask None: all rows real); own
-    (B,) int32: the row each transition was collected under (0 on a single task); rep (M,) int32:
-    each row's representative (`merge_identical`, or `identity`). reward (B,) is unnormalized;
-    row (B,) is the representative it was computed for, the conditioning and reward-scale index.
-    Alternatives are the representatives among rows 1.. other than the transition's own.
-    """
-    if family is None or family.size is None:
-        nominal_psi = jnp.asarray(compiled.nominal_psi, jnp.float32)
-
-        def nominal_only(key, stored, mask, own, rep):
-            reward = agent_step_reward(compiled.reward(nominal_psi[None, None, :], stored), mask)
-            return reward, jnp.zeros(stored.shape[:1], jnp.int32), jnp.ones(stored.shape[:1], bool)
-
-        return nominal_only
-
-    members = jnp.asarray(family.members, jnp.float32)
-    reward_fn = compiled.reward_for(family.rewards)
-    relabelling = rcrl.relabels(family, cfg)
-
-    def relabel(key, stored, mask, own, rep):
-        batch = stored.shape[0]
-        own_row = rep[own]
-        if relabelling:
-            k_mix, k_alt = jax.random.split(key)
-            if cfg.split_batch:
-                is_own = jnp.arange(batch) < cfg.nominal_batch
-            else:
-                is_own = jax.random.uniform(k_mix, (batch,)) < cfg.alpha
-            alt = _draw_other(k_alt, rep, own_row)
-            row = jnp.where(is_own, own_row, alt).astype(jnp.int32)
-        else:
-            is_own, row = jnp.ones((batch,), bool), own_row.astype(jnp.int32)
-        return agent_step_reward(reward_fn(members[row][:, None, :], stored), mask), row, is_own
-
-    return relabel
-
-
-def _draw_other(key, rep, own_row):
+def draw_other(key, rep, own_row):
     """(B,) rows drawn uniformly among the representatives among rows 1.. other than each own row
     (the own row where there is none). O(B + M log M): one sorted list of the representatives, and
     one uniform position in it per transition that skips the own row, instead of a (B, M) draw."""

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import rewardlang
-from rcrl_backend import rcrl
+from rcrl_backend import agents, rcrl, relabel
 from rcrl_backend.agents.simbav2 import SimbaV2Config, heuristic_discount, preset
-from rcrl_backend.agents.simbav2 import act, init_agent, is_finite, make_update
+from rcrl_backend.agents.simbav2 import act, init_agent, is_finite
 from rcrl_backend.agents.simbav2.networks import SPHERE_KERNEL
 
 SPEC = """
@@ -50,8 +50,8 @@ class Agent:
     def __init__(self, compiled, family=None, **overrides):
         self.family, self.cfg = family, tiny(**overrides)
         self.cond = rcrl.conditioning(family, self.cfg)
-        self.update = make_update(compiled, family, self.cfg)
-        self.batch = make_batch(compiled, self.cfg.update_batch_size)
+        self.update = relabel.make_update(agents.get("simbav2"), compiled, family, self.cfg)
+        self.batch = make_batch(compiled, self.cfg.layout.size)
         self.scale = jnp.ones((family.size + 1,) if family and family.size else (1,))
 
     def init(self, seed=0):
@@ -103,8 +103,8 @@ def test_simbav2_preset_is_the_published_configuration():
     assert (cfg.actor_blocks, cfg.actor_width, cfg.critic_blocks, cfg.critic_width) == (1, 128, 2, 512)
     assert (cfg.num_atoms, cfg.v_min, cfg.v_max, cfg.c_shift) == (101, -5.0, 5.0, 3.0)
     assert (cfg.lr_init, cfg.lr_end, cfg.batch_size, cfg.utd, cfg.alpha) == (1e-4, 5e-5, 256, None, 0.5)
-    assert preset("simbav2-rcrl-split").update_batch_size == 512
-    assert preset("simbav2-rcrl-split", alpha=1.0).update_batch_size == 256  # a baseline: SimbaV2's 256
+    assert preset("simbav2-rcrl-split").layout.size == 512
+    assert preset("simbav2-rcrl-split", alpha=1.0).layout.size == 256  # a baseline: SimbaV2's 256
     with pytest.raises(ValueError):
         SimbaV2Config(nominal_batch=256)
 

@@ -9,9 +9,9 @@ import pytest
 
 import rcrl_backend
 import rewardlang
-from rcrl_backend import agents, config, rcrl
+from rcrl_backend import agents, config, rcrl, relabel
 from rcrl_backend.agents import brc
-from rcrl_backend.agents.protocol import Spaces
+from rcrl_backend.agents.protocol import BatchLayout, Spaces
 from rcrl_backend.agents.brc.bronet import Critic
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.normalize import ReturnRangeNormalizer
@@ -69,8 +69,8 @@ def test_the_gpu_preset_is_the_papers_table_with_a_vmapped_ensemble():
 
 def test_a_baseline_brc_batch_is_its_nominal_part():
     cfg = brc.BRCConfig(nominal_batch=1024, conditioned_batch=1024)
-    assert cfg.update_batch_size == 2048
-    assert cfg.model_copy(update={"alpha": 1.0}).update_batch_size == 1024
+    assert cfg.layout == BatchLayout(2048, 1024, 0.0)
+    assert cfg.model_copy(update={"alpha": 1.0}).layout == BatchLayout(1024, 1024, 1.0)
 
 
 def test_bronet_critic_is_an_input_layer_residual_blocks_and_an_atom_head():
@@ -95,8 +95,8 @@ def test_brc_protocol_init_act_update(compiled, collected, family):
     cond_row = np.zeros(3, np.int32)
     action = backbone.act(state, jnp.asarray(collected[0][:3]), cond_row, jax.random.key(1))
     assert action.shape == (3, 6) and np.all(np.abs(np.asarray(action)) <= 1.0)
-    update = backbone.make_update(compiled, fam, cfg)
-    batch = batch_of(collected, cfg.update_batch_size)
+    update = relabel.make_update(backbone, compiled, fam, cfg)
+    batch = batch_of(collected, cfg.layout.size)
     before = jax.tree.map(np.asarray, state.actor)
     for i in range(3):
         state, metrics = update(state, batch, jnp.full((members,), 3.0), jax.random.key(i))
@@ -180,9 +180,9 @@ def test_a_vmapped_brc_ensemble_trains_like_the_member_by_member_one(compiled, c
     for mode in ("loop", "vmap"):
         cfg = tiny(ensemble=mode)
         state = brc.init_agent(jax.random.key(4), 24, 6, rcrl.conditioning(fam, cfg), cfg)
-        update = brc.make_update(compiled, fam, cfg)
+        update = relabel.make_update(agents.get("brc"), compiled, fam, cfg)
         for i in range(3):
-            state, _ = update(state, batch_of(collected, cfg.update_batch_size), jnp.full((len(fam.members),), 3.0),
+            state, _ = update(state, batch_of(collected, cfg.layout.size), jnp.full((len(fam.members),), 3.0),
                               jax.random.key(i))
         states.append(state)
     for a, b in zip(*(jax.tree.leaves((s.actor, s.critic, s.target_critic, s.log_temp)) for s in states)):

@@ -10,7 +10,7 @@ import pytest
 
 import rcrl_backend
 import rewardlang
-from rcrl_backend import agents, config, rcrl
+from rcrl_backend import agents, config, rcrl, relabel
 from rcrl_backend.agents import drqv2
 from rcrl_backend.agents.drqv2.conv import Encoder, batch_mesh, conv2d_relu, random_shift
 from rcrl_backend.agents.drqv2.conv import resolve as conv_resolve
@@ -49,6 +49,18 @@ def random_batch(compiled, obs_shape, batch, n=3, repeat=2, seed=0):
             "mask": np.ones((batch, n, repeat), np.float32), "steps": np.full(batch, n, np.int32)}
 
 
+def returns(compiled, family, cfg, key, batch):
+    """(ret, bootstrap, cond, is_nominal) the relabeller gives a DrQ-v2 batch."""
+    n = batch["stored"].shape[0]
+    filler = {name: jnp.zeros((n, 1)) for name in ("obs", "action", "next_obs")}
+    out = relabel.relabeller(compiled, family, cfg.layout, cfg.discount)(key, {**filler, **batch})
+    return out["reward"], out["discount"], out["cond"], out["is_nominal"]
+
+
+def update_of(compiled, family, cfg, **kw):
+    return relabel.make_update(agents.get("drqv2"), compiled, family, cfg, **kw)
+
+
 def test_drqv2_preset_is_the_papers_table():
     table = config.build("drqv2", "drqv2")
     cfg = table.agent.resolve(episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=10)
@@ -57,7 +69,7 @@ def test_drqv2_preset_is_the_papers_table():
     assert (cfg.nominal_batch, cfg.conditioned_batch, cfg.alpha) == (256, 256, 0.5)
     assert (cfg.lr, cfg.tau, cfg.std_clip, cfg.actor_update_every) == (1e-4, 0.01, 0.3, 2)
     assert (cfg.std_init, cfg.std_final, cfg.std_steps) == (1.0, 0.1, 500_000)
-    assert cfg.model_copy(update={"alpha": 1.0}).update_batch_size == 256
+    assert cfg.model_copy(update={"alpha": 1.0}).layout.size == 256
     assert list(agents.get("drqv2").presets) == ["drqv2", "drqv2-cpu"]
     assert agents.get("drqv2").reward_statistics == "none"
 
@@ -150,7 +162,7 @@ def test_nstep_return_and_bootstrap_match_a_hand_computation():
                      [[1, 1], [0, 0], [0, 0]]], np.float32)
     batch = {"stored": rows[..., None], "mask": mask, "steps": np.array([3, 2, 1], np.int32),
              "terminated": np.array([0, 1, 0], np.float32)}
-    ret, bootstrap, _, is_nominal = drqv2.make_returns(compiled, None, cfg)(jax.random.key(0), batch, jnp.ones(1))
+    ret, bootstrap, _, is_nominal = returns(compiled, None, cfg, jax.random.key(0), batch)
     expected = [(1 + 1) + g * (2 + 2) + g**2 * (3 + 3), (1 + 2) + g * 4, 5 + 5]
     np.testing.assert_allclose(ret, expected, rtol=1e-6)
     np.testing.assert_allclose(bootstrap, [g**3, 0.0, g], rtol=1e-6)
@@ -162,7 +174,7 @@ def test_one_step_batches_are_the_one_step_target(cartpole):
     one = {**batch, "stored": batch["stored"][:, 0], "mask": batch["mask"][:, 0]}
     del one["steps"]
     cfg = tiny()
-    ret, bootstrap, _, _ = drqv2.make_returns(cartpole, None, cfg)(jax.random.key(0), one, jnp.ones(1))
+    ret, bootstrap, _, _ = returns(cartpole, None, cfg, jax.random.key(0), one)
     expected = cartpole.reward_np(cartpole.nominal_psi, one["stored"]).sum(-1)
     np.testing.assert_allclose(ret, expected, rtol=1e-5)
     np.testing.assert_allclose(bootstrap, 0.99, rtol=1e-6)
@@ -176,7 +188,7 @@ def test_relabelled_return_is_the_compiled_reward_at_each_transitions_psi(cartpo
     batch = random_batch(cartpole, (5,), 64, seed=3)
     batch["mask"][:5, 2] = 0.0
     batch["steps"][:5] = 2
-    ret, _, cond, is_nominal = drqv2.make_returns(cartpole, family, cfg)(jax.random.key(7), batch, jnp.ones(1))
+    ret, _, cond, is_nominal = returns(cartpole, family, cfg, jax.random.key(7), batch)
     cond, is_nominal = np.asarray(cond), np.asarray(is_nominal)
     assert cond.shape == (64, family.cond_dim) and is_nominal[:32].all() and not is_nominal[32:].any()
     np.testing.assert_array_equal(cond[:32], np.broadcast_to(family.nominal_cond, (32, family.cond_dim)))
@@ -194,8 +206,8 @@ def test_updates_lower_the_critic_loss_on_a_fixed_batch(cartpole):
     family = cartpole.family("cont")
     cfg = tiny(lr=1e-3)
     state = drqv2.init_agent(jax.random.key(0), (5,), 1, rcrl.conditioning(family, cfg), cfg)
-    update = drqv2.make_update(cartpole, family, cfg)
-    batch = random_batch(cartpole, (5,), cfg.update_batch_size)
+    update = update_of(cartpole, family, cfg)
+    batch = random_batch(cartpole, (5,), cfg.layout.size)
     losses = []
     for i in range(40):
         state, metrics = update(state, batch, jnp.ones(1), jax.random.key(0))
@@ -208,7 +220,7 @@ def test_a_pixel_update_trains_the_encoder_by_the_critic_and_the_actor_every_sec
     family = cartpole.family("cont")
     cfg = tiny(nominal_batch=2, conditioned_batch=2)
     state = drqv2.init_agent(jax.random.key(0), (84, 84, 9), 1, rcrl.conditioning(family, cfg), cfg)
-    update = drqv2.make_update(cartpole, family, cfg, donate=False)
+    update = update_of(cartpole, family, cfg, donate=False)
     batch = random_batch(cartpole, (84, 84, 9), 4)
     one, _ = update(state, batch, jnp.ones(1), jax.random.key(0))
     two, metrics = update(one, batch, jnp.ones(1), jax.random.key(1))
@@ -226,8 +238,8 @@ def test_a_finite_family_conditions_through_an_embedding_the_critic_trains(cartp
     state = drqv2.init_agent(jax.random.key(0), (5,), 1, cond, cfg)
     assert state.actor["Trunk_0"]["Dense_0"]["kernel"].shape == (5 + 4, 8)
     table = np.asarray(state.critic["embed"])
-    update = drqv2.make_update(cartpole, family, cfg)
-    state, metrics = update(state, random_batch(cartpole, (5,), cfg.update_batch_size), jnp.ones(1),
+    update = update_of(cartpole, family, cfg)
+    state, metrics = update(state, random_batch(cartpole, (5,), cfg.layout.size), jnp.ones(1),
                             jax.random.key(0))
     assert float(metrics["nominal_fraction"]) == 0.5 and "embed" in state.target_critic
     assert not np.array_equal(np.asarray(state.critic["embed"])[0], table[0])  # the nominal's row

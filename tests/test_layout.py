@@ -184,3 +184,20 @@ def test_the_protocol_declares_every_optional_feature_and_nothing_probes_for_one
                     any(isinstance(a, ast.Constant) and a.value in features for a in node.args):
                 probes.append(f"{name}: {ast.unparse(node)}")
     assert not probes
+
+
+def test_relabelling_has_one_home_and_no_backbone_relabels():
+    """Backbones receive plain batches: none imports the relabeller, computes an agent-step reward
+    from stored values or reads the batch layout; the batch-size rule is `AgentConfig.layout` alone."""
+    from rcrl_backend import agents
+
+    graph = _graph()
+    packages = tuple(f"rcrl_backend.agents.{n}" for n in agents.names())
+    relabelling = {"rcrl_backend.relabel", "rcrl_backend.tasks"}
+    assert not {m: graph[m] & relabelling for m in graph if m.startswith(packages) and graph[m] & relabelling}
+    for name, path in _modules().items():
+        text = path.read_text()
+        if name.startswith(packages):
+            assert "agent_step_reward" not in text and '"stored"' not in text and "layout" not in text, name
+        if name != "rcrl_backend.agents.protocol":
+            assert "nominal_batch +" not in text, f"{name} rewrites the batch size"

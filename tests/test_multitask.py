@@ -19,6 +19,7 @@ from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import UsageError
 from rcrl_backend.loop import Trainer
 from rcrl_backend.metrics import MetricsWriter
+from rcrl_backend.relabel import relabeller
 from rcrl_backend.replay import row_mask
 from rcrl_backend.run import RunDir, make_setup
 from rewardlang.bindings import bind
@@ -61,6 +62,19 @@ def same_transitions(compiled):
             {row: np.concatenate(r) for row, r in reward.items()})
 
 
+def arc_relabel(compiled, family, cfg):
+    """ARC's `relabel(key, stored, mask, own, rep) -> (reward, row, is_own)`."""
+    relabel = relabeller(compiled, family, cfg.layout, cfg.discount, arc=True)
+
+    def run(key, stored, mask, own, rep):
+        n = stored.shape[0]
+        out = relabel(key, {"stored": stored, "mask": mask, "task": own, "member_rep": rep, "obs": jnp.zeros((n, 1)),
+                            "action": jnp.zeros((n, 1)), "next_obs": jnp.zeros((n, 1)), "terminated": jnp.zeros(n)})
+        return out["reward"], out["cond"], out["is_nominal"]
+
+    return run
+
+
 def arc_cfg(nominal: int, conditioned: int):
     return brc.BRCConfig(nominal_batch=nominal, conditioned_batch=conditioned).resolve(
         episodic=False, action_repeat=2, max_episode_steps=1000, agent_steps=1)
@@ -70,7 +84,7 @@ def test_relabelled_reward_of_a_task_equals_its_env_reward_on_the_same_transitio
     stored, mask, env_reward = same_transitions
     family = compiled.family("tasks")
     n = stored.shape[0]
-    own_part = jax.jit(tasks.make_relabel(compiled, family, arc_cfg(n, 0)))
+    own_part = jax.jit(arc_relabel(compiled, family, arc_cfg(n, 0)))
     for row in TASK_OF_ROW:
         reward, got_row, is_own = own_part(jax.random.key(0), stored, mask, jnp.full((n,), row, jnp.int32),
                                            jnp.asarray(tasks.identity(4)))
@@ -81,7 +95,7 @@ def test_relabelled_reward_of_a_task_equals_its_env_reward_on_the_same_transitio
 def test_arc_draws_the_other_tasks_and_their_rewards_are_exact(compiled, same_transitions):
     stored, mask, env_reward = same_transitions
     n = stored.shape[0]
-    relabel = jax.jit(tasks.make_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
+    relabel = jax.jit(arc_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
     own = jnp.asarray(np.arange(n) % 3 + 1, jnp.int32)
     reward, row, is_own = relabel(jax.random.key(3), stored, mask, own, jnp.asarray(tasks.identity(4)))
     row = np.asarray(row)
@@ -101,7 +115,7 @@ def test_identical_rewards_are_merged_into_the_row_an_env_acts_under():
 def test_merged_rows_are_never_drawn_as_alternatives(compiled, same_transitions):
     stored, mask, _ = same_transitions
     n = stored.shape[0]
-    relabel = jax.jit(tasks.make_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
+    relabel = jax.jit(arc_relabel(compiled, compiled.family("tasks"), arc_cfg(0, n)))
     rep = jnp.asarray([0, 1, 0, 3], jnp.int32)  # the nominal walk and the set's walk merged
     _, row, _ = relabel(jax.random.key(0), stored, mask, jnp.zeros((n,), jnp.int32), rep)
     assert set(np.asarray(row)) == {1, 3}
@@ -223,11 +237,11 @@ def _checkpoint(run: Path) -> dict:
 def test_arc_draws_every_other_distinct_row_equally_often():
     rep = jnp.asarray([2, 1, 2, 3, 1, 5], jnp.int32)  # representatives among rows 1..: 1, 2, 3, 5
     own = np.repeat(np.arange(6, dtype=np.int32), 6000)
-    alt = np.asarray(jax.jit(tasks._draw_other)(jax.random.key(0), rep, rep[own]))
+    alt = np.asarray(jax.jit(tasks.draw_other)(jax.random.key(0), rep, rep[own]))
     for row in range(6):
         drawn = alt[own == row]
         others = sorted({1, 2, 3, 5} - {int(rep[row])})
         assert sorted(np.unique(drawn)) == others
         np.testing.assert_allclose(np.bincount(drawn, minlength=6)[others] / len(drawn), 1 / 3, atol=0.03)
-    alone = tasks._draw_other(jax.random.key(1), jnp.asarray([0, 1], jnp.int32), jnp.asarray([1, 0], jnp.int32))
+    alone = tasks.draw_other(jax.random.key(1), jnp.asarray([0, 1], jnp.int32), jnp.asarray([1, 0], jnp.int32))
     assert np.asarray(alone).tolist() == [1, 1]  # no other row: the own one; from the nominal: the one task

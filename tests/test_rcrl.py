@@ -8,6 +8,7 @@ import pytest
 import rewardlang
 from rcrl_backend import rcrl
 from rcrl_backend.agents.simbav2 import SimbaV2Config
+from rcrl_backend.relabel import relabeller
 
 SPEC = """
 env gym("HalfCheetah-v5")
@@ -34,58 +35,71 @@ def stored_batch(compiled, batch, repeat=2, seed=0):
     return jnp.asarray(rng.normal(size=(batch, repeat, compiled.stored.size)), jnp.float32)
 
 
+def mixture(compiled, family, cfg):
+    """`relabel(key, stored, mask=None) -> (reward, cond, is_nominal)` of a one-step batch."""
+    relabel = relabeller(compiled, family, cfg.layout, 0.99)
+
+    def run(key, stored, mask=None):
+        n = stored.shape[0]
+        batch = {"stored": stored, "obs": jnp.zeros((n, 1)), "action": jnp.zeros((n, 1)),
+                 "next_obs": jnp.zeros((n, 1)), "terminated": jnp.zeros(n)}
+        if mask is not None:
+            batch["mask"] = mask
+        out = relabel(key, batch)
+        return out["reward"], out["cond"], out["is_nominal"]
+
+    return run
+
+
 @pytest.mark.parametrize("alpha", [0.25, 0.5, 0.75])
 def test_nominal_fraction_is_about_alpha(compiled, alpha):
-    relabel = jax.jit(rcrl.make_relabel(compiled, compiled.family("prc"), SimbaV2Config(alpha=alpha)))
-    _, cond, is_nominal = relabel(jax.random.key(1), stored_batch(compiled, 8192), jnp.ones(9))
+    relabel = jax.jit(mixture(compiled, compiled.family("prc"), SimbaV2Config(alpha=alpha)))
+    _, cond, is_nominal = relabel(jax.random.key(1), stored_batch(compiled, 8192))
     assert abs(float(is_nominal.mean()) - alpha) < 0.02
     np.testing.assert_array_equal(np.asarray(cond == 0), np.asarray(is_nominal))
 
 
 def test_split_batch_is_a_nominal_part_then_a_conditioned_part(compiled):
     cfg = SimbaV2Config(nominal_batch=32, conditioned_batch=64)
-    relabel = rcrl.make_relabel(compiled, compiled.family("prc"), cfg)
-    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 96), jnp.ones(9))
+    relabel = mixture(compiled, compiled.family("prc"), cfg)
+    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 96))
     assert bool(is_nominal[:32].all()) and not bool(is_nominal[32:].any())
     assert bool((cond[32:] >= 1).all())
 
 
-def test_recomputed_reward_equals_compiled_reward_per_member_and_scale(compiled):
+def test_recomputed_reward_equals_compiled_reward_per_member(compiled):
     family = compiled.family("prc")
     stored = stored_batch(compiled, 256, repeat=3)
-    scale = jnp.linspace(1.0, 3.0, 9)
-    relabel = rcrl.make_relabel(compiled, family, SimbaV2Config(alpha=0.5))
-    reward, cond, _ = relabel(jax.random.key(2), stored, scale)
+    relabel = mixture(compiled, family, SimbaV2Config(alpha=0.5))
+    reward, cond, _ = relabel(jax.random.key(2), stored)
     members = family.members[np.asarray(cond)]  # (B, p), row 0 the nominal
     expected = compiled.reward_np(members[:, None, :], np.asarray(stored)).sum(-1)
-    np.testing.assert_allclose(reward, expected / np.asarray(scale)[np.asarray(cond)],
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(reward, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_nominal_reward_on_known_inputs(compiled):
     # forward 2.0 and cost 3.0 in each of two repeated steps: 2 * (1.0 * 2.0 - 0.1 * 3.0) = 3.4
     stored = jnp.tile(jnp.array([2.0, 3.0]), (4, 2, 1))
-    relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
-    reward, cond, is_nominal = relabel(jax.random.key(0), stored, jnp.array([2.0]))
-    np.testing.assert_allclose(reward, 1.7, rtol=1e-6)
+    relabel = mixture(compiled, None, SimbaV2Config())
+    reward, cond, is_nominal = relabel(jax.random.key(0), stored)
+    np.testing.assert_allclose(reward, 3.4, rtol=1e-6)
     assert bool(is_nominal.all()) and bool((cond == 0).all())
 
 
 def test_alpha_one_is_the_nominal_reward(compiled):
     stored = stored_batch(compiled, 64)
-    base = rcrl.make_relabel(compiled, None, SimbaV2Config())
-    one = rcrl.make_relabel(compiled, compiled.family("prc"), SimbaV2Config(alpha=1.0))
-    np.testing.assert_array_equal(base(jax.random.key(0), stored, jnp.ones(9))[0],
-                                  one(jax.random.key(5), stored, jnp.ones(9))[0])
+    base = mixture(compiled, None, SimbaV2Config())
+    one = mixture(compiled, compiled.family("prc"), SimbaV2Config(alpha=1.0))
+    np.testing.assert_array_equal(base(jax.random.key(0), stored)[0], one(jax.random.key(5), stored)[0])
 
 
 def test_continuous_family_nominal_rows_use_the_nominal_reward_and_vector(compiled):
     family = compiled.family("speed")
-    relabel = rcrl.make_relabel(compiled, family, SimbaV2Config(alpha=0.5))
+    relabel = mixture(compiled, family, SimbaV2Config(alpha=0.5))
     stored = stored_batch(compiled, 128)
-    reward, cond, is_nominal = relabel(jax.random.key(3), stored, jnp.array([2.0]))
+    reward, cond, is_nominal = relabel(jax.random.key(3), stored)
     assert cond.shape == (128, family.cond_dim)
-    nominal = compiled.reward_np(compiled.nominal_psi, np.asarray(stored)).sum(-1) / 2.0
+    nominal = compiled.reward_np(compiled.nominal_psi, np.asarray(stored)).sum(-1)
     mask = np.asarray(is_nominal)
     np.testing.assert_allclose(np.asarray(reward)[mask], nominal[mask], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(cond)[mask], np.broadcast_to(family.nominal_cond,
@@ -118,16 +132,16 @@ def test_conditioning_features_shapes_and_broadcast(compiled):
 def test_no_condition_still_relabels(compiled):
     cfg = SimbaV2Config(no_condition=True)
     assert rcrl.conditioning(compiled.family("prc"), cfg).kind == "none"
-    relabel = rcrl.make_relabel(compiled, compiled.family("prc"), cfg)
-    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 2048), jnp.ones(9))
+    relabel = mixture(compiled, compiled.family("prc"), cfg)
+    _, cond, is_nominal = relabel(jax.random.key(0), stored_batch(compiled, 2048))
     assert abs(float(is_nominal.mean()) - 0.5) < 0.05 and int(cond.max()) > 0
 
 
 def test_padding_rows_of_a_cut_repeat_add_no_reward(compiled):
     stored = jnp.tile(jnp.array([2.0, 3.0]), (4, 2, 1))
     mask = jnp.array([[1, 1], [1, 0], [1, 0], [1, 1]], jnp.float32)
-    relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
-    reward, _, _ = relabel(jax.random.key(0), stored, jnp.array([1.0]), mask)
+    relabel = mixture(compiled, None, SimbaV2Config())
+    reward, _, _ = relabel(jax.random.key(0), stored, mask)
     np.testing.assert_allclose(reward, [3.4, 1.7, 1.7, 3.4], rtol=1e-6)
 
 

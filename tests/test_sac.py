@@ -82,7 +82,7 @@ def test_the_critics_converge_to_the_td_target_of_a_terminal_batch():
     reward = 1.0 + obs[:, 0]  # a reward the critic can read off the observation
     step = jax.jit(sac.sac_step)
     for i in range(400):
-        state, metrics = step(state, obs, action, reward, next_obs, jnp.ones(64), None, jax.random.key(i))
+        state, metrics = step(state, obs, action, reward, next_obs, jnp.zeros(64), None, jax.random.key(i))  # no bootstrap
     q = sac._q(cfg, state.critic, obs, action, None)
     assert float(jnp.abs(q - reward).mean()) < 0.05 * float(jnp.abs(reward).mean())
     assert np.isfinite(float(metrics["temperature"])) and float(metrics["temperature"]) < cfg.temp_init

@@ -233,15 +233,18 @@ def test_update_rewards_skip_the_padding_rows_of_a_cut_repeat():
     import jax
     import jax.numpy as jnp
 
-    from rcrl_backend import rcrl
     from rcrl_backend.agents.simbav2 import SimbaV2Config
+    from rcrl_backend.relabel import relabeller
     from rcrl_backend.replay import row_mask
 
     compiled = rewardlang.compile(rewardlang.load(HOPPER), seed=0)
     stored = np.random.default_rng(0).uniform(0.5, 1.5, (4, 2, compiled.stored.size)).astype(np.float32)
     n_valid = np.array([2, 1, 2, 1], np.uint8)
-    relabel = rcrl.make_relabel(compiled, None, SimbaV2Config())
-    reward, _, _ = relabel(jax.random.key(0), jnp.asarray(stored), jnp.ones(1), jnp.asarray(row_mask(n_valid, 2)))
+    cfg = SimbaV2Config(discount=0.99)
+    zeros = jnp.zeros((4, 1))
+    batch = {"stored": jnp.asarray(stored), "mask": jnp.asarray(row_mask(n_valid, 2)), "obs": zeros, "action": zeros,
+             "next_obs": zeros, "terminated": jnp.zeros(4)}
+    reward = relabeller(compiled, None, cfg.layout, cfg.discount)(jax.random.key(0), batch)["reward"]
     expected = masked_reward_np(compiled, compiled.nominal_psi, stored, n_valid)
     np.testing.assert_allclose(reward, expected, rtol=1e-5)
     assert not np.allclose(expected, compiled.reward_np(compiled.nominal_psi[None, None], stored).sum(-1))

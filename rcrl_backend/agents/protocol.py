@@ -1,14 +1,15 @@
 """What a backbone provides, and the registry the rest of the backend reads.
 
-A backbone is one module under `agents/` that registers one object once (`@register("simbav2")`,
+A backbone is one package under `agents/` that registers one object once (`@register("simbav2")`,
 like dm_control's `@SUITE.add`). Everything else (collection with stored values, replay,
 relabelling, reward normalization, the loop, checkpoints, evaluation) is shared and reads only this
 protocol, so nothing outside `agents/` names a specific backbone.
 
-The agent state is a pytree (a `flax.struct.dataclass`): checkpoints save it leaf by leaf under
-its key paths, `update` is jitted and pure. The shared loop reads the fields of `AgentConfig`;
-a backbone's config subclasses it with its own hyperparameters and a `name` literal, which is how
-a saved `config.json` finds its backbone again.
+The agent state is a pytree (a `flax.struct.dataclass`) that carries the config it was built with
+as a static `cfg` field: checkpoints save it leaf by leaf under its key paths; `update` is pure,
+and the loop jits it behind the relabelling (`rcrl_backend.relabel`). The shared loop reads the
+fields of `AgentConfig`; a backbone's config subclasses it with its own hyperparameters and a
+`name` literal, which is how a saved `config.json` finds its backbone again.
 """
 
 from __future__ import annotations
@@ -34,12 +35,30 @@ class Spaces:
         return size
 
 
+@dataclass(frozen=True)
+class BatchLayout:
+    """How many transitions one update samples, and which of them keep the nominal reward: the
+    first `nominal` rows always, each later row with probability `alpha` (the others are
+    relabelled, `rcrl_backend.relabel`). A split batch is (n + c, n, 0); a mixed one (B, 0, alpha);
+    no relabelling (B, B, 1), where a split batch keeps its nominal part alone, so the baseline of
+    a 256 + 256 run trains on the backbone's own batch of 256."""
+
+    size: int
+    nominal: int
+    alpha: float
+
+    @property
+    def relabels(self) -> bool:
+        """Whether any row can take another reward than the nominal."""
+        return self.nominal < self.size and self.alpha < 1.0
+
+
 class AgentConfig(BaseModel):
     """The hyperparameters the shared loop reads; frozen so it can be a static jit argument.
 
-    Batch layout: with `nominal_batch`/`conditioned_batch` an update batch is a fixed nominal part
-    followed by a conditioned part, otherwise `batch_size` transitions each nominal with
-    probability `alpha`.
+    Batch layout (`layout`): with `nominal_batch`/`conditioned_batch` an update batch is a fixed
+    nominal part followed by a conditioned part, otherwise `batch_size` transitions each nominal
+    with probability `alpha`.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -71,13 +90,13 @@ class AgentConfig(BaseModel):
         return self.nominal_batch is not None
 
     @property
-    def update_batch_size(self) -> int:
-        """How many transitions the loop samples per update. Without relabelling (alpha forced to
-        1: no family) a split batch is its nominal part alone, so the baseline of a 256 + 256 run
-        trains on the backbone's own batch of 256."""
+    def layout(self) -> "BatchLayout":
+        """The update batch these fields describe (the one place they are read)."""
         if self.split_batch:
-            return self.nominal_batch if self.alpha == 1.0 else self.nominal_batch + self.conditioned_batch
-        return self.batch_size
+            if self.alpha == 1.0:  # no relabelling: the nominal part alone is the backbone's own batch
+                return BatchLayout(self.nominal_batch, self.nominal_batch, 1.0)
+            return BatchLayout(self.nominal_batch + self.conditioned_batch, self.nominal_batch, 0.0)
+        return BatchLayout(self.batch_size, self.batch_size if self.alpha == 1.0 else 0, self.alpha)
 
     @property
     def resolved(self) -> bool:
@@ -102,13 +121,14 @@ class Agent:
     Required: `config` (its `AgentConfig` subclass), `presets` (a name -> overrides of the whole
     `TrainConfig`, agent fields under "agent"; the first is the default), `reward_statistics` (which
     reward scales the loop keeps: one per member of a finite family, "per_member"; the nominal's
-    only, "nominal"; or none, "none": rewards used as they are), and the four methods below.
+    only, "nominal"; or none, "none": rewards used as they are), and `init`, `act`, `update`.
 
     Optional, declared here with their defaults (the loop reads them, and probes for nothing):
     `observations` says what the backbone reads (one that lists "pixels" gets (H, W, 3 S) uint8
-    frame stacks with `--obs pixels`); `multitask = True` says its update reads `batch["task"]` (the
-    family row each transition was collected under, `--tasks`) and `batch["member_rep"]` (rows
-    merged for identical rewards, `rcrl_backend.tasks`); `reward_normalizer(setup)` returns its own
+    frame stacks with `--obs pixels`); `multitask = True` says it trains several tasks at once
+    (`--tasks`): a finite family's rows are then its tasks, relabelled by ARC (each transition keeps
+    the row it was collected under or takes another distinct one, `rcrl_backend.relabel`);
+    `reward_normalizer(setup)` returns its own
     reward statistics (a `normalize.RewardStatistics`), None for the loop's `RewardNormalizer`;
     `transfer` (finetuning) carries the learned weights over, as its default says.
     """
@@ -128,11 +148,12 @@ class Agent:
         """Actions in [-1, 1] for normalized observations (..., obs_dim); `cond` broadcasts."""
         raise NotImplementedError
 
-    def make_update(self, compiled, family, cfg: AgentConfig, *, donate: bool = True) -> Callable:
-        """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: `batch` is a
-        `rcrl_backend.replay.Batch` (its fields and shapes are written there), `reward_scale` (M,)
-        the divisors of the reward statistics, indexed like the members. `rcrl_backend.relabel`
-        turns the batch's stored values into rewards and conditioning."""
+    def update(self, state, batch, reward_scale, key) -> tuple[Any, dict]:
+        """One update on a plain batch, pure (the loop jits it after `rcrl_backend.relabel`):
+        `batch` a `relabel.Transitions` (obs, action, reward, discount, next_obs, cond, scale_row),
+        its rewards recomputed from the stored values and not yet divided by their statistic;
+        `reward_scale` (M,) the statistics' divisors, row `scale_row` each transition's. ->
+        (state, metrics), metrics a flat dict of scalars."""
         raise NotImplementedError
 
     def transfer(self, fresh, trained) -> Any:

@@ -32,7 +32,6 @@ from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import squash
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
-from rcrl_backend.relabel import relabeller
 from rcrl_backend.agents.brc.bronet import Actor, Critic, task_embedding
 from rcrl_backend.normalize import ReturnRangeNormalizer
 
@@ -185,7 +184,7 @@ def reward_divisor(cfg: BRCConfig, reward_scale, temperature, action_dim: int):
     return jnp.where(reward_scale < 0, 1.0, jnp.maximum(divisor, EPS))
 
 
-def _brc_step(state: BRCState, obs, action, reward, next_obs, terminated, cond, key):
+def _brc_step(state: BRCState, obs, action, reward, next_obs, discount, cond, key):
     """One BRC update on rewards already relabelled and normalized."""
     cfg, tx, ttx = state.cfg, _net_optimizer(state.cfg), _temp_optimizer(state.cfg)
     atoms = dist.support(-cfg.v_max, cfg.v_max, cfg.num_atoms)
@@ -198,8 +197,8 @@ def _brc_step(state: BRCState, obs, action, reward, next_obs, terminated, cond, 
     next_action, next_log_prob = _policy(cfg, state.action_dim, state.actor, next_obs, actor_feat, k_next)
     next_probs = jnp.exp(_critic_probs(cfg, state.target_critic, next_obs, next_action,
                                        feat_of(state.target_critic))).mean(0)
-    target = dist.td_target(jnp.log(jnp.maximum(next_probs, 1e-30)), reward,
-                            cfg.discount * (1.0 - terminated), temp * next_log_prob, atoms)
+    target = dist.td_target(jnp.log(jnp.maximum(next_probs, 1e-30)), reward, discount, temp * next_log_prob,
+                            atoms)
 
     def critic_loss(critic_params):
         lp = _critic_probs(cfg, critic_params, obs, action, feat_of(critic_params))
@@ -236,26 +235,13 @@ def _brc_step(state: BRCState, obs, action, reward, next_obs, terminated, cond, 
     return new_state, metrics
 
 
-def make_update(compiled, family, cfg: BRCConfig, *, donate: bool = True):
-    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
-
-    batch as in the protocol, plus optionally `task` (B,) int32, the row each transition was
-    collected under (multi-task), and `member_rep` (M,) int32, the merged rows
-    (`tasks.merge_identical`); reward_scale (M,) as `ReturnRangeNormalizer.scale` gives it.
-    """
-    relabel = relabeller(compiled, family, cfg, arc=True)  # a finite family's rows are ARC's tasks
-
-    def update(state: BRCState, batch, reward_scale, key):
-        if state.cfg != cfg:
-            raise ValueError("the state was initialized with another config")
-        k_relabel, k_step = jax.random.split(key)
-        r = relabel(k_relabel, batch)
-        divisor = reward_divisor(cfg, reward_scale, jnp.exp(state.log_temp), state.action_dim)
-        state, metrics = _brc_step(state, batch["obs"], batch["action"], r.reward / divisor[r.scale_row],
-                                   batch["next_obs"], batch["terminated"], r.cond, k_step)
-        return state, {**metrics, "nominal_fraction": jnp.mean(r.is_nominal)}
-
-    return jax.jit(update, donate_argnums=(0,) if donate else ())
+def update(state: BRCState, batch, reward_scale, key):
+    """One update on a plain batch (`relabel.Transitions`, rows ARC-relabelled), each reward
+    divided by its row's temperature-dependent divisor (`reward_divisor` of the return ranges
+    `ReturnRangeNormalizer.scale` gives)."""
+    divisor = reward_divisor(state.cfg, reward_scale, jnp.exp(state.log_temp), state.action_dim)
+    return _brc_step(state, batch["obs"], batch["action"], batch["reward"] / divisor[batch["scale_row"]],
+                     batch["next_obs"], batch["discount"], batch["cond"], key)
 
 
 @register("brc")
@@ -265,7 +251,7 @@ class BRC(Agent):
     config = BRCConfig
     presets = PRESETS
     reward_statistics = "per_member"
-    multitask = True  # reads batch["task"] and batch["member_rep"]: multi-task runs and merged rows
+    multitask = True  # --tasks, and ARC over a finite family's rows
 
     def init(self, key, spaces: Spaces, cond: rcrl.Conditioning, cfg: BRCConfig) -> BRCState:
         return init_agent(key, spaces.obs_dim, spaces.action_dim, cond, cfg)
@@ -273,8 +259,8 @@ class BRC(Agent):
     def act(self, state: BRCState, obs, cond, key, deterministic: bool = False):
         return act(state, obs, cond, key, deterministic)
 
-    def make_update(self, compiled, family, cfg: BRCConfig, *, donate: bool = True):
-        return make_update(compiled, family, cfg, donate=donate)
+    def update(self, state: BRCState, batch, reward_scale, key):
+        return update(state, batch, reward_scale, key)
 
     def reward_normalizer(self, setup) -> ReturnRangeNormalizer:
         """BRC's statistics; without relabelling a task's come from its own env only."""

@@ -36,7 +36,6 @@ from pydantic import Field
 from rcrl_backend import rcrl
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.agents.drqv2.conv import Encoder, Impl as ConvImpl, random_shift
-from rcrl_backend.relabel import relabeller
 from rcrl_backend.policy import inputs
 
 
@@ -282,57 +281,12 @@ def _drq_step(state: DrQv2State, obs, action, ret, bootstrap, next_obs, cond, ke
     return new_state, metrics
 
 
-def make_returns(compiled, family, cfg: DrQv2Config):
-    """`returns(key, batch, reward_scale) -> (ret, bootstrap, cond, is_nominal)`, the n-step return
-    of every transition under its own psi and the weight of its bootstrap value.
-
-    batch as in the n-step contract: stored (B, n, R, k), mask (B, n, R), steps (B,) in 1..n,
-    terminated (B,); with n = 1 stored (B, R, k) and mask (B, R) and no steps. One psi is drawn per
-    transition (`rcrl_backend.relabel`, one key for every step of the window), the reward of each
-    agent step recomputed from its stored rows, and
-    ret = sum_{i < steps} g^i r_i, bootstrap = (1 - terminated) g^steps.
-    """
-    relabel = relabeller(compiled, family, cfg)
-
-    def step_rewards(key, stored, mask, reward_scale):
-        r = relabel(key, {"stored": stored, "mask": mask})
-        return r.reward / reward_scale[r.scale_row], r.cond, r.is_nominal
-
-    def returns(key, batch, reward_scale):
-        stored = batch["stored"]
-        mask = batch.get("mask")
-        if mask is None:
-            mask = jnp.ones(stored.shape[:-1], jnp.float32)
-        if stored.ndim == 3:  # one agent step per transition
-            stored, mask = stored[:, None], mask[:, None]
-        rewards, cond, is_nominal = jax.vmap(step_rewards, in_axes=(None, 1, 1, None), out_axes=(1, 0, 0))(
-            key, stored, mask, reward_scale)
-        steps = jnp.asarray(batch.get("steps", jnp.ones(stored.shape[:1], jnp.int32)))
-        i = jnp.arange(stored.shape[1])
-        ret = jnp.sum(jnp.where(i < steps[:, None], cfg.discount ** i * rewards, 0.0), axis=1)
-        bootstrap = (1.0 - batch["terminated"]) * cfg.discount ** steps
-        return ret, bootstrap, cond[0], is_nominal[0]
-
-    return returns
-
-
-def make_update(compiled, family, cfg: DrQv2Config, *, donate: bool = True):
-    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)` on n-step batches
-    (see `make_returns`); obs and next_obs are uint8 images or (normalized) state vectors. With
-    `donate`, the input state's buffers are reused for the output, so the old state is consumed."""
-    returns = make_returns(compiled, family, cfg)
-    expected = rcrl.conditioning(family, cfg)
-
-    def update(state: DrQv2State, batch, reward_scale, key):
-        if state.cfg != cfg or state.cond != expected:
-            raise ValueError("the state was initialized with another config or conditioning")
-        k_relabel, k_step = jax.random.split(key)
-        ret, bootstrap, cond, is_nominal = returns(k_relabel, batch, reward_scale)
-        state, metrics = _drq_step(state, batch["obs"], batch["action"], ret, bootstrap, batch["next_obs"],
-                                   cond, k_step)
-        return state, {**metrics, "nominal_fraction": jnp.mean(is_nominal)}
-
-    return jax.jit(update, donate_argnums=(0,) if donate else ())
+def update(state: DrQv2State, batch, reward_scale, key):
+    """One update on a plain batch (`relabel.Transitions`: n-step returns and their bootstrap
+    weights; obs and next_obs uint8 images or normalized state vectors). DrQ-v2 uses rewards as
+    they are, so `reward_scale` is not read."""
+    return _drq_step(state, batch["obs"], batch["action"], batch["reward"], batch["discount"], batch["next_obs"],
+                     batch["cond"], key)
 
 
 @register("drqv2")
@@ -350,5 +304,5 @@ class DrQv2(Agent):
     def act(self, state: DrQv2State, obs, cond, key, deterministic: bool = False):
         return act(state, obs, cond, key, deterministic)
 
-    def make_update(self, compiled, family, cfg: DrQv2Config, *, donate: bool = True):
-        return make_update(compiled, family, cfg, donate=donate)
+    def update(self, state: DrQv2State, batch, reward_scale, key):
+        return update(state, batch, reward_scale, key)

@@ -4,10 +4,10 @@ target, a tanh-Gaussian actor, and a temperature learned toward an entropy of -|
 
 It is the smallest backbone behind the protocol, and the worked example of `docs/backbones.md`:
 everything it needs from the rest of the backend is the protocol (`Agent`, `AgentConfig`), the
-conditioning helpers of `rcrl_backend.rcrl`, the relabeller of `rcrl_backend.relabel`, and the shared policy head
-(`rcrl_backend.policy`). One update, in CleanRL's order: relabel the batch's stored values into
-rewards and conditioning, a critic step on the TD target of the current actor and the target
-critics, an actor step against the new critics, a temperature step, then Polyak averaging.
+conditioning helpers of `rcrl_backend.rcrl` and the shared policy head (`rcrl_backend.policy`); the
+loop relabels each batch (`rcrl_backend.relabel`) before its update sees it. One update, in
+CleanRL's order: a critic step on the TD target of the current actor and the target critics, an
+actor step against the new critics, a temperature step, then Polyak averaging.
 
 CleanRL's values (`SACConfig`'s defaults): 2 x 256 ReLU networks, Adam at 3e-4 (actor, temperature)
 and 1e-3 (critics), batch 256, 5000 random transitions first, discount 0.99, tau 0.005, log-std in
@@ -32,7 +32,6 @@ from rcrl_backend import ensemble, rcrl
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.policy import bounded_log_std, inputs, squash
-from rcrl_backend.relabel import plain_update
 
 
 class SACConfig(AgentConfig):
@@ -144,7 +143,7 @@ def _act(actor, table, obs, cond, key, cfg, conditioning, action_dim, determinis
     return _policy(cfg, action_dim, actor, obs, feat, key, deterministic)[0]
 
 
-def sac_step(state: SACState, obs, action, reward, next_obs, terminated, cond, key):
+def sac_step(state: SACState, obs, action, reward, next_obs, discount, cond, key):
     """One SAC update on a plain batch: rewards already relabelled, `cond` each row's conditioning."""
     cfg, adim = state.cfg, state.action_dim
     k_next, k_actor = jax.random.split(key)
@@ -153,7 +152,7 @@ def sac_step(state: SACState, obs, action, reward, next_obs, terminated, cond, k
 
     next_action, next_log_prob = _policy(cfg, adim, state.actor, next_obs, feat_of(state.critic), k_next)
     next_q = _q(cfg, state.target_critic, next_obs, next_action, feat_of(state.target_critic)).min(0)
-    target = reward + cfg.discount * (1.0 - terminated) * (next_q - temp * next_log_prob)
+    target = reward + discount * (next_q - temp * next_log_prob)
 
     def critic_loss(critic):
         q = _q(cfg, critic, obs, action, feat_of(critic))
@@ -187,10 +186,11 @@ def sac_step(state: SACState, obs, action, reward, next_obs, terminated, cond, k
     return new_state, metrics
 
 
-def make_update(compiled, family, cfg: SACConfig, *, donate: bool = True):
-    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`: relabel, then
-    `sac_step` (`relabel.plain_update`; `reward_scale` holds ones: SAC keeps no statistics)."""
-    return plain_update(sac_step, compiled, family, cfg, donate=donate)
+def update(state: SACState, batch, reward_scale, key):
+    """`sac_step` on a plain batch (`relabel.Transitions`); SAC keeps no reward statistics, so
+    `reward_scale` is not read."""
+    return sac_step(state, batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["discount"],
+                    batch["cond"], key)
 
 
 @register("sac")
@@ -207,5 +207,5 @@ class SAC(Agent):
     def act(self, state: SACState, obs, cond, key, deterministic: bool = False):
         return act(state, obs, cond, key, deterministic)
 
-    def make_update(self, compiled, family, cfg: SACConfig, *, donate: bool = True):
-        return make_update(compiled, family, cfg, donate=donate)
+    def update(self, state: SACState, batch, reward_scale, key):
+        return update(state, batch, reward_scale, key)

@@ -1,7 +1,7 @@
 """SimbaV2 (hyperspherical SAC with a categorical critic) with RCRL conditioning, as pure functions.
 
-`init_agent` builds the state, `act` samples actions, `make_update` returns the jitted update
-state, metrics = update(state, batch, reward_scale, key). One update does, in SimbaV2's order: an
+`init_agent` builds the state, `act` samples actions, `update(state, batch, reward_scale, key)`
+-> (state, metrics) is one update on a relabelled batch. One update does, in SimbaV2's order: an
 actor step against the current critic, a temperature step, a critic step whose target uses the new
 actor and temperature, then Polyak averaging of the target critic. Both networks' hyperspherical
 kernels are projected back onto the unit sphere after every optimizer step.
@@ -25,7 +25,6 @@ from pydantic import Field
 from rcrl_backend import distributional as dist
 from rcrl_backend import ensemble, rcrl
 from rcrl_backend.policy import inputs, squash
-from rcrl_backend.relabel import plain_update
 from rcrl_backend.agents.protocol import Agent, AgentConfig, Spaces, register
 from rcrl_backend.ensemble import Mode as EnsembleMode
 from rcrl_backend.agents.simbav2.networks import Actor, Critic, project_to_sphere
@@ -210,7 +209,7 @@ def is_finite(state: AgentState) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves if x.dtype.kind == "f"]))
 
 
-def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond, key):
+def _sac_step(state: AgentState, obs, action, reward, next_obs, discount, cond, key):
     """One SimbaV2 update on rewards already relabelled and normalized."""
     cfg, tx = state.cfg, _optimizer(state.cfg)
     atoms = dist.support(cfg.v_min, cfg.v_max, cfg.num_atoms)
@@ -241,7 +240,7 @@ def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond
                                 feat_of(state.target_critic))
     pick = jnp.argmin(dist.expected_value(next_lp, atoms), axis=0)  # clipped double-Q
     next_lp = jnp.take_along_axis(next_lp, pick[None, :, None], axis=0)[0]
-    target = dist.td_target(next_lp, reward, cfg.discount * (1.0 - terminated),
+    target = dist.td_target(next_lp, reward, discount,
                             jnp.exp(log_temp) * next_log_prob, atoms)
 
     def critic_loss(critic_params):
@@ -263,15 +262,12 @@ def _sac_step(state: AgentState, obs, action, reward, next_obs, terminated, cond
     return new_state, metrics
 
 
-def make_update(compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
-    """The jitted `update(state, batch, reward_scale, key) -> (state, metrics)`.
-
-    batch: a `replay.Batch` (obs, next_obs (B, obs_dim) normalized float32, action (B, A) in
-    [-1, 1], terminated (B,) float32, stored (B, R, k) and optionally mask (B, R)); reward_scale
-    (M,): the divisors of the reward statistics (`relabel.plain_update`). With `donate`, the input state's
-    buffers are reused for the output, so the old state is consumed.
-    """
-    return plain_update(_sac_step, compiled, family, cfg, donate=donate)
+def update(state: AgentState, batch, reward_scale, key):
+    """One update on a plain batch (`relabel.Transitions`: obs and next_obs (B, obs_dim) normalized
+    float32, rewards relabelled), each reward divided by its member's statistic."""
+    reward = batch["reward"] / reward_scale[batch["scale_row"]]
+    return _sac_step(state, batch["obs"], batch["action"], reward, batch["next_obs"], batch["discount"],
+                     batch["cond"], key)
 
 
 @register("simbav2")
@@ -288,5 +284,5 @@ class SimbaV2(Agent):
     def act(self, state: AgentState, obs, cond, key, deterministic: bool = False):
         return act(state, obs, cond, key, deterministic)
 
-    def make_update(self, compiled, family, cfg: SimbaV2Config, *, donate: bool = True):
-        return make_update(compiled, family, cfg, donate=donate)
+    def update(self, state: AgentState, batch, reward_scale, key):
+        return update(state, batch, reward_scale, key)
