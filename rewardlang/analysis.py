@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rewardlang import ast, spec as S
-from rewardlang.codegen.lower import (CONSTANTS, LEAVES, Shapes, call_parts, children, contains,
-                                      lower, num, rebuild, render)
+from rewardlang.codegen.lower import CONSTANTS, Shapes, call_parts, contains, lower, num, render
+from rewardlang.codegen.nodes import LEAVES, children, left, meta, operand, rebuild, right, tag
 from rewardlang.codegen.emit import NONNEGATIVE_POWER
 from rewardlang.codegen.numpy import evaluate_constant
 from rewardlang.diagnostics import SpecError, error
@@ -46,10 +46,10 @@ class Node(tuple):
 
 def intern(node: tuple, table: dict) -> tuple:
     """`node` with every inner sub-tree a shared `Node` (leaves stay plain tuples)."""
-    if type(node) is Node or node[0] in LEAVES:
+    if type(node) is Node or tag(node) in LEAVES:
         return node
     kids = [intern(c, table) if isinstance(c, tuple) else c for c in children(node)]
-    made = Node(node[:2] + tuple(kids))
+    made = Node(rebuild(node, kids))
     return table.setdefault(made, made)
 
 
@@ -166,8 +166,8 @@ def psi_read(node: tuple) -> frozenset[int]:
         if id(n) in seen:
             continue
         seen.add(id(n))
-        if n[0] == "psi":
-            found.add(n[1])
+        if tag(n) == "psi":
+            found.add(meta(n))
         todo.extend(children(n))
     return frozenset(found)
 
@@ -261,23 +261,23 @@ def is_constant(node: tuple) -> bool:
 def split_coefficient(arg: tuple, combiner: str) -> tuple[tuple, tuple]:
     """(coefficient, base) of one argument of a top-level `sum` (weight) or `prod` (exponent)."""
     if combiner == "prod":
-        if arg[0] == "bin" and arg[1] == "^":
-            return arg[3], arg[2]
+        if tag(arg) == "bin" and meta(arg) == "^":
+            return right(arg), left(arg)
         return num(1.0), arg
-    if arg[0] == "neg":
-        coef, base = split_coefficient(arg[2], combiner)
+    if tag(arg) == "neg":
+        coef, base = split_coefficient(operand(arg), combiner)
         return ("neg", None, coef), base
-    if arg[0] == "bin" and arg[1] == "*":  # the factor without signals is the weight
-        if not contains(arg[2], "sig"):
-            return arg[2], arg[3]
-        if not contains(arg[3], "sig"):
-            return arg[3], arg[2]
+    if tag(arg) == "bin" and meta(arg) == "*":  # the factor without signals is the weight
+        if not contains(left(arg), "sig"):
+            return left(arg), right(arg)
+        if not contains(right(arg), "sig"):
+            return right(arg), left(arg)
     return num(1.0), arg
 
 
 def combination(node: tuple) -> tuple[str, tuple] | None:
     """('sum' | 'prod', args) when the node is a top-level combination with coefficient slots."""
-    if node[0] == "call":
+    if tag(node) == "call":
         fname, args, kwargs = call_parts(node)
         if fname in ("sum", "prod") and args and not kwargs:
             return fname, args
@@ -286,7 +286,7 @@ def combination(node: tuple) -> tuple[str, tuple] | None:
 
 def fold(node: tuple) -> tuple:
     """A constant scalar sub-tree as one number; other nodes unchanged."""
-    if node[0] in ("num", "str", "tuple") or not is_constant(node):
+    if tag(node) in ("num", "str", "tuple") or not is_constant(node):
         return node
     value = np.asarray(evaluate_constant(node))
     return num(float(value)) if value.ndim == 0 else node
@@ -360,8 +360,8 @@ def _perturbable(tree, start, reward, lowerer, slots):
         kind = "w" if combiner == "sum" else "e"
         slots[start + i] = PsiSlot(start + i, f"{reward}.{kind}[{label}]", "coefficient", reward,
                                    label)
-        if coef[0] == "num":
-            value, scaled = coef[1], slot
+        if tag(coef) == "num":
+            value, scaled = meta(coef), slot
         elif is_constant(coef):
             value, scaled = float(evaluate_constant(coef)), slot
         else:
@@ -369,12 +369,12 @@ def _perturbable(tree, start, reward, lowerer, slots):
         coefs.append((start + i, value))
         new_args.append(("bin", "*", scaled, base) if combiner == "sum"
                         else ("bin", NONNEGATIVE_POWER, base, scaled))
-    return (tree[0], tree[1], *new_args), tuple(coefs)
+    return rebuild(tree, new_args), tuple(coefs)
 
 
 def _name_of(node: tuple, lowerer: _Lowerer) -> str | None:
     term = next((t for t, n in lowerer.terms.items() if n == node), None)
-    return term or (node[1] if node[0] == "sig" else None)
+    return term or (meta(node) if tag(node) == "sig" else None)
 
 
 def _extract(branches, spec: S.Spec, names: dict[tuple, str], rewards: tuple[str, ...]):
@@ -382,9 +382,9 @@ def _extract(branches, spec: S.Spec, names: dict[tuple, str], rewards: tuple[str
     found: dict[tuple, int] = {}
 
     def visit(node: tuple) -> tuple:
-        if node[0] in ("num", "str"):
+        if tag(node) in ("num", "str"):
             return node
-        if not contains(node, "psi") and node[0] != "tuple":
+        if not contains(node, "psi") and tag(node) != "tuple":
             if not contains(node, "sig"):
                 return fold(node)
             if node not in found:

@@ -1,14 +1,18 @@
-"""The typed syntax tree of a `.rew` file.
+"""The typed syntax tree of a `.rew` file, and the one traversal every later stage uses.
 
 Every node carries the `Span` of the source text it came from, so that any later stage (checks,
 bindings, code generation) can point a diagnostic at the exact characters. Nodes are frozen
 dataclasses: the tree is a value, safe to share and to hash.
+
+`children` is the one place that knows which parts of an expression are expressions; `walk`
+visits a tree through it (and only as deep as its caller wants), and `left_chain` unrolls the
+left-nested chains of binary operators that evaluators fold without recursing once per link.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Union
+from typing import Callable, Iterator, Union
 
 
 @dataclass(frozen=True)
@@ -261,3 +265,64 @@ class Module:
 
     decls: tuple[Decl, ...]
     span: Span = _span()
+
+
+# --- traversal -------------------------------------------------------------------------------
+
+
+def children(node) -> tuple:
+    """The sub-expressions of an expression node, in source order. A call's callee is a
+    function's name, not a value the expression reads: its children are its arguments (keyword
+    arguments as `Keyword` nodes)."""
+    if isinstance(node, BinOp):
+        return (node.left, node.right)
+    if isinstance(node, UnaryOp):
+        return (node.operand,)
+    if isinstance(node, Call):
+        return (*node.args, *node.kwargs)
+    if isinstance(node, (Tuple, Vector)):
+        return node.items
+    if isinstance(node, Index):
+        return (node.value, node.index)
+    if isinstance(node, Attribute):
+        return (node.value,)
+    if isinstance(node, Keyword):
+        return (node.value,)
+    if isinstance(node, Slice):
+        return tuple(part for part in (node.lower, node.upper, node.step) if part is not None)
+    return ()
+
+
+def walk(node, into: Callable[[object], bool] | None = None, *, innermost_first: bool = False) -> Iterator:
+    """Every node of the tree under `node` (itself included) in source order, each before its
+    children, or after them with `innermost_first`. `into(n)` says whether to descend into n's
+    children (default: always). Iterative, so a long chain does not exhaust Python's stack."""
+    stack = [(node, False)]
+    while stack:
+        n, expanded = stack.pop()
+        if expanded:
+            yield n
+            continue
+        if not innermost_first:
+            yield n
+        else:
+            stack.append((n, True))
+        if into is None or into(n):
+            stack.extend((c, False) for c in reversed(children(n)))
+
+
+def names(node) -> list[str]:
+    """The names an expression reads, in order of first appearance (an env source such as
+    `physics.height` reads none: its root names the source)."""
+    inside = walk(node, into=lambda n: not isinstance(n, Attribute))
+    return list(dict.fromkeys(n.id for n in inside if isinstance(n, Name)))
+
+
+def left_chain(e: BinOp) -> tuple["Expr", list[BinOp]]:
+    """A left-nested chain `((a op b) op c) op d` as its innermost left operand `a` and its links
+    from the innermost outwards, the order they evaluate in: fold `v = f(a)`, then
+    `v = link(v, f(link.right))` for each link."""
+    links = [e]
+    while isinstance(links[-1].left, BinOp):
+        links.append(links[-1].left)
+    return links[-1].left, links[::-1]

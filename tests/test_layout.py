@@ -201,3 +201,16 @@ def test_relabelling_has_one_home_and_no_backbone_relabels():
             assert "agent_step_reward" not in text and '"stored"' not in text and "layout" not in text, name
         if name != "rcrl_backend.agents.protocol":
             assert "nominal_batch +" not in text, f"{name} rewrites the batch size"
+
+
+def test_lowered_nodes_are_read_by_their_named_fields_only():
+    """Outside `codegen/nodes.py`, no module of the compiler takes a lowered node apart by
+    position (`node[2]`, `a[3][0]`): `tag`, `meta`, `children`, `left`, `right`, `operand` do."""
+    import re
+
+    readers = [ROOT / "rewardlang" / "analysis.py", *(ROOT / "rewardlang" / "codegen").glob("*.py"),
+               ROOT / "rewardlang" / "builtins" / "__init__.py"]
+    by_position = re.compile(r"\b(node|n|arg|coef|tree|link|last|nxt|vam|sigmoid|bounds)\[[0-9]:?\]|\[[0-9]\]\[[0-9]\]")
+    found = [f"{p.name}:{i}: {line.strip()}" for p in readers if p.name != "nodes.py"
+             for i, line in enumerate(p.read_text().splitlines(), 1) if by_position.search(line)]
+    assert not found, "\n".join(found)

@@ -261,3 +261,23 @@ def test_invalid_utf8_in_a_cr_only_file_points_at_its_line(tmp_path):
         rewardlang.load(path)
     d = info.value.diagnostics[0]
     assert (d.code, d.span.line, d.span.col) == ("E001", 3, 10)
+
+
+def test_one_traversal_visits_every_sub_expression_in_source_order():
+    (decl,) = parse("term t = f(a[1:n], k=-b) + c * [d, e] - g.h\n", "x.rew").decls
+    nodes = list(ast.walk(decl.expr))
+    assert ast.names(decl.expr) == ["a", "n", "b", "c", "d", "e"]  # callee f and source g.h read no name
+    assert [type(n).__name__ for n in nodes[:4]] == ["BinOp", "BinOp", "Call", "Index"]
+    inner = list(ast.walk(decl.expr, innermost_first=True))
+    assert inner[-1] is decl.expr and set(map(id, inner)) == set(map(id, nodes))
+    shallow = list(ast.walk(decl.expr, into=lambda n: isinstance(n, ast.BinOp)))
+    assert not any(isinstance(n, ast.Name) and n.id == "a" for n in shallow)  # Call not entered
+
+
+def test_a_long_left_chain_unrolls_without_recursion():
+    source = "term t = " + " + ".join(f"x{i}" for i in range(5000)) + "\n"
+    (decl,) = parse(source, "x.rew").decls
+    first, links = ast.left_chain(decl.expr)
+    assert first.id == "x0" and len(links) == 4999 and links[-1] is decl.expr
+    assert [link.right.id for link in links[:2]] == ["x1", "x2"]
+    assert len(ast.names(decl.expr)) == 5000

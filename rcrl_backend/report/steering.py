@@ -15,7 +15,6 @@ plot draws y = x.
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -85,24 +84,15 @@ def shared_units(spec, param: str) -> set[str]:
     found = {param} & set(spec.signals)
     exprs = [r.expr for r in spec.rewards.values()] + [t.expr for t in spec.terms.values()]
     for expr in exprs:
-        for node in _nodes(expr):
+        for node in ast.walk(expr):
             if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "tolerance"):
                 continue
             args = bind(node, "tolerance")  # the checker's binding: positional or keyword alike
             x = args.get("x")
             if isinstance(x, ast.Name) and x.id in spec.signals and \
-                    any(isinstance(n, ast.Name) and n.id == param for n in _nodes(args["bounds"])):
+                    param in ast.names(args["bounds"]):
                 found.add(x.id)
     return found
-
-
-def _nodes(node):
-    yield node
-    for f in dataclasses.fields(node):
-        value = getattr(node, f.name)
-        for child in value if isinstance(value, tuple) else (value,):
-            if dataclasses.is_dataclass(child) and not isinstance(child, ast.Span):
-                yield from _nodes(child)
 
 
 def rho(x: np.ndarray, y: np.ndarray) -> float:

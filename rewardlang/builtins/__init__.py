@@ -17,6 +17,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from rewardlang.builtins import interval as iv
+from rewardlang.codegen.nodes import children, meta, tag
 from rewardlang.codegen.tolerance import (DEFAULT_SIGMOID, DEFAULT_VALUE_AT_MARGIN, SIGMOIDS,
                                           sigmoid_scale)
 
@@ -174,14 +175,14 @@ def _min_max(pick):
 
 def _tolerance_emit(c) -> str:
     x, bounds, margin, sigmoid, vam = c.nodes
-    lo, hi = bounds[2:]
+    lo, hi = children(bounds)
     shape = c.joint((x, lo, hi))
     parts = [c.expand(n, shape) for n in (x, lo, hi, margin)]
     scale = ""
-    if vam[0] == "num":
-        scale = f", scale={c.literal(float(sigmoid_scale(np, np.float64(vam[1]), sigmoid[1])))}"
+    if tag(vam) == "num":
+        scale = f", scale={c.literal(float(sigmoid_scale(np, np.float64(meta(vam)), meta(sigmoid))))}"
     lib = "sx" if shape == () else "xp"
-    return f"tolerance({lib}, {', '.join(parts)}, {sigmoid[1]!r}, {c.expand(vam, shape)}{scale})"
+    return f"tolerance({lib}, {', '.join(parts)}, {meta(sigmoid)!r}, {c.expand(vam, shape)}{scale})"
 
 
 def _norm_interval(ivs, sizes):

@@ -80,11 +80,9 @@ class IntervalChecker:
             a = self.interval(e.operand)
             return neg(a) if e.op == "-" else a
         if isinstance(e, ast.BinOp):
-            spine = [e]  # a left-nested chain, from its innermost link outwards
-            while isinstance(spine[-1].left, ast.BinOp):
-                spine.append(spine[-1].left)
-            a = self.interval(spine[-1].left)
-            for link in reversed(spine):
+            first, links = ast.left_chain(e)
+            a = self.interval(first)
+            for link in links:
                 a = self.fits(link, self.binop(link, a))
             return a
         if isinstance(e, ast.Vector):

@@ -71,21 +71,9 @@ class _Resolver:
                     f"declare `signal s = {_source_text(e)}` and use `s` here",
                 )
             )
-        elif isinstance(e, ast.Index):
-            self.visit(e.value)
-            self.visit(e.index)
-        elif isinstance(e, ast.Slice):
-            for part in (e.lower, e.upper, e.step):
-                if part is not None:
-                    self.visit(part)
-        elif isinstance(e, ast.BinOp):
-            self.visit(e.left)
-            self.visit(e.right)
-        elif isinstance(e, ast.UnaryOp):
-            self.visit(e.operand)
-        elif isinstance(e, (ast.Tuple, ast.Vector)):
-            for item in e.items:
-                self.visit(item)
+        else:
+            for child in ast.children(e):
+                self.visit(child)
 
     def name(self, e: ast.Name) -> None:
         n = e.id
@@ -159,10 +147,8 @@ class _Resolver:
         else:
             self.out.append(error("E204", "only built-in functions can be called", func.span))
             return
-        for arg in e.args:
-            self.visit(arg)
-        for kw in e.kwargs:
-            self.visit(kw.value)
+        for child in ast.children(e):
+            self.visit(child)
 
 
 def _source_text(e) -> str:

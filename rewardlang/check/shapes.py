@@ -49,11 +49,9 @@ class ShapeChecker:
         if isinstance(e, ast.UnaryOp):
             return self.shape(e.operand)
         if isinstance(e, ast.BinOp):
-            spine = [e]  # a left-nested chain, from its innermost link outwards
-            while isinstance(spine[-1].left, ast.BinOp):
-                spine.append(spine[-1].left)
-            shape = self.shape(spine[-1].left)
-            for link in reversed(spine):
+            first, links = ast.left_chain(e)
+            shape = self.shape(first)
+            for link in links:
                 shape = self.combine([shape, self.shape(link.right)], link)
             return shape
         if isinstance(e, ast.Index):

@@ -54,11 +54,9 @@ def _eval(e, values, found):
         v = _eval(e.operand, values, found)
         return -v if e.op == "-" else v
     if isinstance(e, ast.BinOp):
-        spine = [e]  # a left-nested chain, evaluated from its innermost link outwards
-        while isinstance(spine[-1].left, ast.BinOp):
-            spine.append(spine[-1].left)
-        v = _eval(spine[-1].left, values, found)
-        for link in reversed(spine):
+        first, links = ast.left_chain(e)
+        v = _eval(first, values, found)
+        for link in links:
             b = _eval(link.right, values, found)
             v = _note(link, (v, b), binop(link.op, v, b), found)
         return v
@@ -122,60 +120,22 @@ def binop(op, a, b):
 
 def names_in(e) -> list[str]:
     """Names an expression reads, in order of first appearance."""
-    found, stack = [], [e]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, ast.Name):
-            if node.id not in found:
-                found.append(node.id)
-        elif isinstance(node, ast.UnaryOp):
-            stack.append(node.operand)
-        elif isinstance(node, ast.BinOp):
-            stack.extend((node.right, node.left))
-        elif isinstance(node, ast.Call):
-            stack.extend(reversed(node.args))
-            stack.extend(kw.value for kw in node.kwargs)
-        elif isinstance(node, (ast.Tuple, ast.Vector)):
-            stack.extend(reversed(node.items))
-        elif isinstance(node, ast.Index):
-            stack.extend((node.index, node.value))
-        elif isinstance(node, ast.Slice):
-            stack.extend(p for p in (node.step, node.upper, node.lower) if p is not None)
-    return found
+    return ast.names(e)
+
+
+_ARITHMETIC = (ast.UnaryOp, ast.BinOp, ast.Call)
 
 
 def static_parts(e) -> list:
     """The arithmetic and calls inside an expression, innermost first (each before the node
-    that uses it)."""
-    out, stack = [], [(e, False)]
-    while stack:
-        node, done = stack.pop()
-        if not isinstance(node, (ast.UnaryOp, ast.BinOp, ast.Call)):
-            continue
-        if done:
-            out.append(node)
-            continue
-        stack.append((node, True))
-        kids = {ast.UnaryOp: lambda n: [n.operand], ast.BinOp: lambda n: [n.right, n.left],
-                ast.Call: lambda n: list(reversed(n.args))}[type(node)](node)
-        stack.extend((k, False) for k in kids)
-    return out
+    that uses it); neither their keyword arguments nor indexing, tuples or vectors are entered."""
+    inside = ast.walk(e, into=lambda n: isinstance(n, _ARITHMETIC), innermost_first=True)
+    return [n for n in inside if isinstance(n, _ARITHMETIC)]
 
 
 def static_numbers(e) -> list:
     """The number literals of an expression (not inside strings, tuples or vectors)."""
-    out, stack = [], [e]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, ast.Number):
-            out.append(node)
-        elif isinstance(node, ast.UnaryOp):
-            stack.append(node.operand)
-        elif isinstance(node, ast.BinOp):
-            stack.extend((node.right, node.left))
-        elif isinstance(node, ast.Call):
-            stack.extend(reversed(node.args))
-    return out
+    return [n for n in ast.walk(e, into=lambda n: isinstance(n, _ARITHMETIC)) if isinstance(n, ast.Number)]
 
 
 def corners(ranges: dict[str, tuple[float, float]], exprs) -> list[dict[str, float]]:

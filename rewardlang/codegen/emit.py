@@ -14,6 +14,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from rewardlang.codegen.lower import Shapes, bound
+from rewardlang.codegen.nodes import children, left, meta, operand, right, tag
 from rewardlang.codegen.tolerance import tolerance
 
 COMPARISONS = ("==", "!=", "<", "<=", ">", ">=")
@@ -47,12 +48,12 @@ class Emitter:
         self._boolean: dict[tuple, bool] = {}
 
     def value(self, node: tuple) -> str:
-        tag = node[0]
-        if tag == "num":
-            return literal(node[1])
-        if tag == "str":
-            return repr(node[1])
-        if tag in ("sig", "psi", "stored"):
+        kind = tag(node)
+        if kind == "num":
+            return literal(meta(node))
+        if kind == "str":
+            return repr(meta(node))
+        if kind in ("sig", "psi", "stored"):
             return self.leaf(node)
         if node not in self._memo:
             for link in reversed(self._spine(node)):
@@ -65,8 +66,8 @@ class Emitter:
         spine = [node]
         while True:
             last = spine[-1]
-            nxt = last[2] if last[0] in ("bin", "neg") else None
-            if nxt is None or nxt[0] not in ("bin", "neg") or nxt in self._memo:
+            nxt = children(last)[0] if tag(last) in ("bin", "neg") else None
+            if nxt is None or tag(nxt) not in ("bin", "neg") or nxt in self._memo:
                 return spine
             spine.append(nxt)
 
@@ -91,17 +92,17 @@ class Emitter:
 
     def boolean(self, node: tuple) -> bool:
         """A comparison, or a product of booleans."""
-        if node[0] != "bin":
+        if tag(node) != "bin":
             return False
         if node not in self._boolean:
-            self._boolean[node] = node[1] in COMPARISONS or (
-                node[1] == "*" and self.boolean(node[2]) and self.boolean(node[3]))
+            self._boolean[node] = meta(node) in COMPARISONS or (
+                meta(node) == "*" and self.boolean(left(node)) and self.boolean(right(node)))
         return self._boolean[node]
 
     def condition(self, node: tuple, shape: tuple) -> str:
         """A node as a boolean: a comparison itself, any other value compared with zero."""
-        if node[0] == "bin" and node[1] in COMPARISONS:
-            return f"({self.expanded(node[2], shape)} {node[1]} {self.expanded(node[3], shape)})"
+        if tag(node) == "bin" and meta(node) in COMPARISONS:
+            return f"({self.expanded(left(node), shape)} {meta(node)} {self.expanded(right(node), shape)})"
         if self.boolean(node):
             return self._raw(node, shape)
         return f"({self.expanded(node, shape)} != 0)"
@@ -117,38 +118,38 @@ class Emitter:
         return shape
 
     def _code(self, node: tuple) -> str:
-        tag = node[0]
-        if tag == "neg":
-            return f"-{self.expanded(node[2], self.shapes(node[2]))}"
-        if tag == "bin":
-            return self._binary(node[1], node[2], node[3])
-        if tag == "vec":
-            items = [self.expanded(c, ()) for c in node[2:]]
+        kind = tag(node)
+        if kind == "neg":
+            return f"-{self.expanded(operand(node), self.shapes(operand(node)))}"
+        if kind == "bin":
+            return self._binary(meta(node), left(node), right(node))
+        if kind == "vec":
+            items = [self.expanded(c, ()) for c in children(node)]
             parts = [f"xp.stack(xp.broadcast_arrays({', '.join(items[i:i + CHUNK])}), axis=-1)"
                      for i in range(0, len(items), CHUNK)]
             return parts[0] if len(parts) == 1 else \
                 f"xp.concatenate([{', '.join(self.let(p) for p in parts)}], axis=-1)"
-        if tag == "index":
-            return f"{self.value(node[2])}[..., {node[1]}]"
-        if tag == "slice":
-            lo, hi, st = ("" if b is None else str(b) for b in node[1])
-            return f"{self.value(node[2])}[..., {lo}:{hi}:{st}]"
-        if tag == "call":
+        if kind == "index":
+            return f"{self.value(operand(node))}[..., {meta(node)}]"
+        if kind == "slice":
+            lo, hi, st = ("" if b is None else str(b) for b in meta(node))
+            return f"{self.value(operand(node))}[..., {lo}:{hi}:{st}]"
+        if kind == "call":
             builtin, nodes = bound(node)
             return builtin.emit(Site(self, nodes))
-        raise ValueError(f"cannot emit {tag}")
+        raise ValueError(f"cannot emit {kind}")
 
-    def _binary(self, op: str, left: tuple, right: tuple) -> str:
-        shape = self._joint((left, right))
+    def _binary(self, op: str, a_node: tuple, b_node: tuple) -> str:
+        shape = self._joint((a_node, b_node))
         if op in COMPARISONS:
-            return self.condition(("bin", op, left, right), shape)
-        if op == "*" and self.boolean(left) and self.boolean(right):
-            return f"({self._raw(left, shape)} * {self._raw(right, shape)})"
-        a, b = self.expanded(left, shape), self.expanded(right, shape)
+            return self.condition(("bin", op, a_node, b_node), shape)
+        if op == "*" and self.boolean(a_node) and self.boolean(b_node):
+            return f"({self._raw(a_node, shape)} * {self._raw(b_node, shape)})"
+        a, b = self.expanded(a_node, shape), self.expanded(b_node, shape)
         if op in ("^", NONNEGATIVE_POWER):
-            if right[0] == "num" and float(right[1]).is_integer() and abs(right[1]) <= 64:
-                return a if right[1] == 1 else f"{a} ** {int(right[1])}"
-            x = self._lib((left, right))
+            if tag(b_node) == "num" and float(meta(b_node)).is_integer() and abs(meta(b_node)) <= 64:
+                return a if meta(b_node) == 1 else f"{a} ** {int(meta(b_node))}"
+            x = self._lib((a_node, b_node))
             if op == NONNEGATIVE_POWER:  # exp(e log t): several times faster than XLA's pow
                 return f"{x}.where({b} == 0, 1.0, {x}.exp({b} * {x}.log({a})))"
             return f"{x}.power({a}, {b})"
@@ -166,13 +167,13 @@ class Emitter:
         """prod(t_i ^ e_i, ...) with psi exponents on nonnegative t_i as exp(sum e_i log t_i):
         one exp per evaluation instead of one pow per term (t ^ 0 stays 1, also at t = 0)."""
         times = lambda vals: "(" + " * ".join(vals) + ")"  # noqa: E731
-        powers = [a for a in args if a[0] == "bin" and a[1] == NONNEGATIVE_POWER
-                  and a[3][0] != "num"]
+        powers = [a for a in args if tag(a) == "bin" and meta(a) == NONNEGATIVE_POWER
+                  and tag(right(a)) != "num"]
         if len(powers) < 2:
             return self.fold([self.expanded(a, shape) for a in args], times)
         x = "sx" if shape == () else "xp"
         logs = []
-        for _, _, base, exponent in powers:
+        for base, exponent in ((left(p), right(p)) for p in powers):
             t, e = self.expanded(base, shape), self.expanded(exponent, shape)
             logs.append(f"{x}.where({e} == 0, 0.0, {e} * {x}.log({t}))")
         total = self.fold(logs, lambda vals: " + ".join(vals) if len(vals) == len(logs)
@@ -229,11 +230,9 @@ def _literal(node: tuple) -> bool:
     stack = [node]
     while stack:
         n = stack.pop()
-        if n[0] == "neg":
-            stack.append(n[2])
-        elif n[0] == "bin":
-            stack.extend(n[2:])
-        elif n[0] != "num":
+        if tag(n) in ("neg", "bin"):
+            stack.extend(children(n))
+        elif tag(n) != "num":
             return False
     return True
 

@@ -1,6 +1,7 @@
 """Lowered expressions: the small, hashable tree that analysis rewrites and code generation emits.
 
-A node is a tuple `(tag, meta, *children)`. Leaves: `("num", x)`, `("str", s)`, `("sig", name)`,
+A node is a tuple `(tag, meta, *children)`, read through its named fields (`tag`, `meta`,
+`children`, `left`, `right`, `operand`) and never by position outside them. Leaves: `("num", x)`, `("str", s)`, `("sig", name)`,
 `("psi", slot)`, `("stored", slot)`. Inner nodes: `("call", (fname, nargs, kwnames), *args,
 *kwvalues)`, `("bin", op, left, right)`, `("neg", None, x)`, `("tuple", None, *items)`, `("vec",
 None, *items)`, `("index", i, x)`, `("slice", (lo, hi, step), x)`. Terms are inlined, params are
@@ -14,22 +15,14 @@ from typing import Callable
 
 from rewardlang import ast
 from rewardlang.builtins import BUILTINS, CONSTANTS, Builtin
+from rewardlang.codegen.nodes import children, left, meta, operand, right, tag
 from rewardlang.diagnostics import SpecError, error
 
-LEAVES = ("num", "str", "sig", "psi", "stored")
 __all__ = ["CONSTANTS", "bound", "lower", "Shapes", "render"]
 
 
 def num(x: float) -> tuple:
     return ("num", float(x))
-
-
-def children(node: tuple) -> tuple:
-    return () if node[0] in LEAVES else node[2:]
-
-
-def rebuild(node: tuple, kids) -> tuple:
-    return node if node[0] in LEAVES else node[:2] + tuple(kids)
 
 
 def call(fname: str, args=(), kwargs=()) -> tuple:
@@ -39,8 +32,8 @@ def call(fname: str, args=(), kwargs=()) -> tuple:
 
 
 def call_parts(node: tuple) -> tuple[str, tuple, dict]:
-    fname, nargs, kwnames = node[1]
-    kids = node[2:]
+    fname, nargs, kwnames = meta(node)
+    kids = children(node)
     return fname, kids[:nargs], dict(zip(kwnames, kids[nargs:]))
 
 
@@ -64,11 +57,11 @@ def _constant_node(value) -> tuple:
     return num(value)
 
 
-def contains(node: tuple, tag: str) -> bool:
+def contains(node: tuple, kind: str) -> bool:
     stack, seen = [node], set()
     while stack:
         n = stack.pop()
-        if n[0] == tag:
+        if tag(n) == kind:
             return True
         if id(n) not in seen:
             seen.add(id(n))
@@ -92,11 +85,9 @@ def lower(expr: ast.Expr, resolve: Callable[[ast.Name], tuple]) -> tuple:
         inner = lower(expr.operand, resolve)
         return inner if expr.op == "+" else ("neg", None, inner)
     if isinstance(expr, ast.BinOp):
-        spine = [expr]
-        while isinstance(spine[-1].left, ast.BinOp):
-            spine.append(spine[-1].left)
-        node = lower(spine[-1].left, resolve)
-        for link in reversed(spine):  # a left-nested chain, innermost link first
+        first, links = ast.left_chain(expr)
+        node = lower(first, resolve)
+        for link in links:
             node = ("bin", link.op, node, lower(link.right, resolve))
         return node
     if isinstance(expr, (ast.Tuple, ast.Vector)):
@@ -141,31 +132,31 @@ class Shapes:
     def __call__(self, node: tuple) -> tuple:
         if node not in self._memo:
             spine = [node]  # a chain of unary/binary links, innermost computed first
-            while spine[-1][0] in ("bin", "neg") and spine[-1][2] not in self._memo:
-                spine.append(spine[-1][2])
+            while tag(spine[-1]) in ("bin", "neg") and children(spine[-1])[0] not in self._memo:
+                spine.append(children(spine[-1])[0])
             for link in reversed(spine):
                 self._memo[link] = self._compute(link)
         return self._memo[node]
 
     def _compute(self, node: tuple) -> tuple:
-        tag = node[0]
-        if tag == "sig":
-            return tuple(self._signal(node[1]))
-        if tag == "stored":
-            return tuple(self._stored(node[1]))
-        if tag in ("num", "str", "psi", "tuple"):
+        kind = tag(node)
+        if kind == "sig":
+            return tuple(self._signal(meta(node)))
+        if kind == "stored":
+            return tuple(self._stored(meta(node)))
+        if kind in ("num", "str", "psi", "tuple"):
             return ()
-        if tag == "neg":
-            return self(node[2])
-        if tag == "bin":
-            return broadcast(self(node[2]), self(node[3]))
-        if tag == "vec":
-            return (len(node) - 2,)
-        if tag == "index":
-            return self(node[2])[1:]
-        if tag == "slice":
-            shape = self(node[2])
-            return (len(range(*slice(*node[1]).indices(shape[0]))),) + shape[1:]
+        if kind == "neg":
+            return self(operand(node))
+        if kind == "bin":
+            return broadcast(self(left(node)), self(right(node)))
+        if kind == "vec":
+            return (len(children(node)),)
+        if kind == "index":
+            return self(operand(node))[1:]
+        if kind == "slice":
+            shape = self(operand(node))
+            return (len(range(*slice(*meta(node)).indices(shape[0]))),) + shape[1:]
         builtin, args = bound(node)
         if builtin.shaped_by is not None:
             args = [a for p, a in zip(builtin.params, args) if p in builtin.shaped_by]
@@ -184,35 +175,35 @@ def render(node: tuple, names: Callable[[tuple], str | None] = lambda n: None) -
     named = names(node)
     if named is not None:
         return named
-    tag = node[0]
+    kind = tag(node)
     r = lambda n: render(n, names)  # noqa: E731
-    if tag == "num":
-        return f"{node[1]:g}"
-    if tag == "str":
-        return repr(node[1])
-    if tag in ("sig",):
-        return node[1]
-    if tag in ("psi", "stored"):
-        return f"{tag}[{node[1]}]"
-    if tag == "neg":
-        return f"-{r(node[2])}"
-    if tag == "bin":  # a left-nested chain, innermost link first
+    if kind == "num":
+        return f"{meta(node):g}"
+    if kind == "str":
+        return repr(meta(node))
+    if kind == "sig":
+        return meta(node)
+    if kind in ("psi", "stored"):
+        return f"{kind}[{meta(node)}]"
+    if kind == "neg":
+        return f"-{r(operand(node))}"
+    if kind == "bin":  # a left-nested chain, innermost link first
         spine = [node]
-        while spine[-1][2][0] == "bin" and names(spine[-1][2]) is None:
-            spine.append(spine[-1][2])
-        text = r(spine[-1][2])
+        while tag(left(spine[-1])) == "bin" and names(left(spine[-1])) is None:
+            spine.append(left(spine[-1]))
+        text = r(left(spine[-1]))
         for link in reversed(spine):
-            text = f"({text} {'^' if link[1] == '^+' else link[1]} {r(link[3])})"
+            text = f"({text} {'^' if meta(link) == '^+' else meta(link)} {r(right(link))})"
         return text
-    if tag == "tuple":
-        return "(" + ", ".join(r(c) for c in node[2:]) + ")"
-    if tag == "vec":
-        return "[" + ", ".join(r(c) for c in node[2:]) + "]"
-    if tag == "index":
-        return f"{r(node[2])}[{node[1]}]"
-    if tag == "slice":
-        lo, hi, st = ("" if b is None else str(b) for b in node[1])
-        return f"{r(node[2])}[{lo}:{hi}" + (f":{st}]" if st else "]")
+    if kind == "tuple":
+        return "(" + ", ".join(r(c) for c in children(node)) + ")"
+    if kind == "vec":
+        return "[" + ", ".join(r(c) for c in children(node)) + "]"
+    if kind == "index":
+        return f"{r(operand(node))}[{meta(node)}]"
+    if kind == "slice":
+        lo, hi, st = ("" if b is None else str(b) for b in meta(node))
+        return f"{r(operand(node))}[{lo}:{hi}" + (f":{st}]" if st else "]")
     fname, args, kwargs = call_parts(node)
     parts = [r(a) for a in args] + [f"{k}={r(v)}" for k, v in kwargs.items()]
     return f"{fname}({', '.join(parts)})"

@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from rewardlang.codegen.emit import Emitter, build, function
-from rewardlang.codegen.lower import Shapes, children
+from rewardlang.codegen.lower import Shapes
+from rewardlang.codegen.nodes import children, meta, tag
 from rewardlang.codegen.reward import reward_source
 
 
@@ -49,7 +50,7 @@ def _signal_function(name: str, nodes: list[tuple], signal_shape, epilogue_for,
     prologue: list[str] = []
 
     def leaf(node: tuple) -> str:
-        sig = node[1]
+        sig = meta(node)
         if sig not in loaded:
             loaded[sig] = f"s{len(loaded)}"
             load = "np.float64({})" if single and not signal_shape(sig) else \
@@ -122,8 +123,8 @@ def _signals_of(nodes: list[tuple]) -> list[str]:
     stack, visited = list(reversed(nodes)), set()
     while stack:
         node = stack.pop()
-        if node[0] == "sig" and node[1] not in seen:
-            seen.append(node[1])
+        if tag(node) == "sig" and meta(node) not in seen:
+            seen.append(meta(node))
         if id(node) not in visited:
             visited.add(id(node))
             stack.extend(reversed(children(node)))

@@ -10,6 +10,7 @@ import math
 
 from rewardlang.codegen.emit import Emitter, function
 from rewardlang.codegen.lower import Shapes
+from rewardlang.codegen.nodes import meta, tag
 
 
 def stored_leaf(offset: int, shape: tuple, single: bool = False) -> str:
@@ -33,9 +34,9 @@ def reward_source(branches: list[tuple[int, tuple]], selector: int,
 
     def leaf(node: tuple) -> str:
         if node not in loaded:
-            name = f"{'p' if node[0] == 'psi' else 't'}{node[1]}"
-            src = (f"psi[{'' if single else '..., '}{node[1]}]" if node[0] == "psi"
-                   else stored_leaf(*slots[node[1]], single))
+            slot, psi = meta(node), tag(node) == "psi"
+            name = f"{'p' if psi else 't'}{slot}"
+            src = f"psi[{'' if single else '..., '}{slot}]" if psi else stored_leaf(*slots[slot], single)
             prologue.append(f"{name} = {src}")
             loaded[node] = name
         return loaded[node]
