@@ -1,13 +1,18 @@
 """rcrl_backend: trains reward-conditioned agents from a compiled rewardlang spec.
 
-`rcrl_backend.train(spec, ...) -> Run` is the Python API (see `rcrl_backend.api`). It is loaded on
-first use, so that importing the package (as the command line does) loads no JAX.
+`rcrl_backend.train(spec, ...) -> Run` is the Python API (see `rcrl_backend.api`), and
+`rcrl_backend.load_policy(path) -> Policy` the trained policy to act with (`rcrl_backend.deploy`).
+They are loaded on first use, so that importing the package (as the command line does) loads no JAX.
 """
 
-__all__ = ["Run", "RunGroup", "train"]
+__all__ = ["Run", "RunGroup", "train", "load_policy", "Policy"]
 
 
 def __getattr__(name: str):
+    if name in ("load_policy", "Policy"):
+        from rcrl_backend import deploy
+
+        return getattr(deploy, name)
     if name in __all__:
         from rcrl_backend import api
 

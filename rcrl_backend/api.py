@@ -25,7 +25,7 @@ from rcrl_backend import config as config_mod
 from rcrl_backend import seeds as seed_group
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.errors import UsageError
-from rcrl_backend.evaluate import sweep
+from rcrl_backend import evaluate
 from rcrl_backend.loop import Loop, Trainer
 from rcrl_backend.metrics import MetricsWriter, read_jsonl
 from rcrl_backend.run import COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
@@ -68,10 +68,24 @@ class Run:
         records = read_jsonl(self.path / "metrics.jsonl")
         return [r for r in records if kind is None or r["kind"] == kind]
 
+    def policy(self):
+        """The run's policy from its newest intact checkpoint, to act with (`rcrl_backend.deploy`)."""
+        from rcrl_backend.deploy import load_policy
+
+        return load_policy(self.path)
+
     def evaluate(self, family: str | None = None, *, episodes: int = 10, members: int = 33,
-                 out: Path | str | None = None) -> dict:
-        """Zero-shot steering sweep over a finite family (default: the run's); see `evaluate.sweep`."""
-        return sweep(self.dir, family=family, episodes=episodes, out=out and Path(out), max_members=members)
+                 out: Path | str | None = None, nominal: bool = False) -> dict:
+        """Zero-shot steering sweep over a family (default: the run's; see `evaluate.sweep`); with
+        `nominal`, or for a run without a family, the nominal return's mean and spread over
+        `episodes` episodes (`evaluate.nominal`)."""
+        cfg = self.config
+        if nominal or (family is None and cfg.family is None and cfg.tasks is None):
+            if family is not None:
+                raise UsageError("a nominal evaluation takes no family; pass one or the other")
+            return evaluate.nominal(self.dir, episodes=episodes, out=out and Path(out))
+        return evaluate.sweep(self.dir, family=family, episodes=episodes, out=out and Path(out),
+                              max_members=members)
 
     def resume(self, steps: int | None = None, *, progress: bool = True,
                stop: threading.Event | None = None) -> "Run":
@@ -177,6 +191,9 @@ class RunGroup(Run):
 
     def metrics(self, kind: str | None = None) -> list[list[dict]]:
         return [r.metrics(kind) for r in self.runs]
+
+    def policy(self) -> list:
+        return [r.policy() for r in self.runs]
 
     def evaluate(self, family: str | None = None, **options) -> list[dict]:
         return [r.evaluate(family, **options) for r in self.runs]

@@ -168,30 +168,47 @@ def latest(root: Path) -> Path | None:
 
 
 def _restore_leaf(path: Path, name: str, value: np.ndarray, like):
-    like_np = _to_numpy(like)
-    if value.shape != like_np.shape or value.dtype != like_np.dtype:
+    """`value` as the leaf `like` of the template: an array, or a `jax.ShapeDtypeStruct` of a
+    template built with `jax.eval_shape` (no init run; agent states hold no PRNG keys)."""
+    abstract = isinstance(like, jax.ShapeDtypeStruct)
+    stored = like if abstract else _to_numpy(like)
+    if value.shape != tuple(stored.shape) or value.dtype != stored.dtype:
         raise Damaged(f"checkpoint {path}: agent array {name} is {value.dtype}{value.shape}, "
-                         f"this configuration needs {like_np.dtype}{like_np.shape}")
+                         f"this configuration needs {stored.dtype}{tuple(stored.shape)}")
     if _is_key(like):
         return jax.random.wrap_key_data(value, impl=jax.random.key_impl(like))
-    if isinstance(like, jax.Array):
+    if abstract or isinstance(like, jax.Array):
         return jax.numpy.asarray(value)
     if isinstance(like, (bool, int, float)):
         return type(like)(value)
     return value
 
 
-def load(path: Path, agent_template):
-    """-> (agent_state, arrays, meta); `meta["initialized"]` lists the agent leaves the checkpoint
-    lacked, which keep the template's values. Raises Damaged for a file that does not verify or
-    read, or an array that does not fit the template."""
+def load_agent(path: Path, template) -> tuple[object, dict]:
+    """-> (agent, meta): only the agent leaves `template` names, read from checkpoint `path` (a
+    part of an agent state, such as what acting reads), every one required; the rest of the
+    checkpoint is neither read nor checked beyond its manifest."""
     path = Path(path)
     verify(path)
     meta = read_meta(path)
+    names, leaves, treedef = _named_leaves(template)
     try:
-        return _load(path, agent_template, meta)
-    except Damaged:
-        raise
+        with np.load(path / "agent.npz") as saved:
+            missing = [n for n in names if n not in saved.files]
+            if missing:
+                raise Damaged(f"checkpoint {path} lacks agent arrays {', '.join(missing[:5])}")
+            restored = [_restore_leaf(path, n, saved[n], like) for n, like in zip(names, leaves)]
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as err:
+        raise Damaged(f"{path} does not read: {type(err).__name__}: {err}") from None
+    return jax.tree.unflatten(treedef, restored), meta
+
+
+def read_state(path: Path, wanted) -> dict[str, np.ndarray]:
+    """The arrays of checkpoint `path`'s `state.npz` whose names `wanted(name)` accepts (the rest,
+    such as the replay, is not read)."""
+    try:
+        with np.load(Path(path) / "state.npz") as saved:
+            return {n: saved[n] for n in saved.files if wanted(n)}
     except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as err:
         raise Damaged(f"{path} does not read: {type(err).__name__}: {err}") from None
 

@@ -176,15 +176,67 @@ def register(app: typer.Typer, run, existing) -> None:
         episodes: int = typer.Option(10, "--episodes", min=1, help="Deterministic episodes per member."),
         members: int = typer.Option(33, "--members", min=1, help="A finite family: at most this many evenly spaced members; a continuous one: this many members drawn from it (the same draws for every run), sorted along its parameter when it has one."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
+        nominal: bool = typer.Option(False, "--nominal", help="The nominal return's mean and spread over --episodes episodes instead (what a run without a family gets)."),
     ) -> None:
-        """Zero-shot steering sweep: every family member's return, each member acting under its own conditioning on the family the run was conditioned on, else one set of rollouts under the nominal judged with every member's reward."""
+        """Zero-shot steering sweep: every family member's return, each member acting under its own conditioning on the family the run was conditioned on, else one set of rollouts under the nominal judged with every member's reward. A run without a family, or --nominal: the nominal return over N episodes."""
 
         def body():
             from rcrl_backend import api
 
             configure_jax()
-            doc = api.Run(existing(run_dir)).evaluate(family, episodes=episodes, members=members, out=out)
-            _print_sweep(doc)
+            doc = api.Run(existing(run_dir)).evaluate(family, episodes=episodes, members=members, out=out,
+                                                      nominal=nominal)
+            if "members" in doc:
+                _print_sweep(doc)
+            else:
+                _print_nominal(doc)
+
+        run(lambda: _command(body))
+
+    @app.command()
+    def export(
+        run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
+        out: Path = typer.Option(..., "-o", "--out", help="The file to write (.npz; --format onnx: .onnx)."),
+        fmt: str = typer.Option("npz", "--format", help="npz: the policy for `rcrl_backend.load_policy` (actor, normalizer, conditioning, spec); onnx: the actor as an ONNX graph (the onnx extra)."),
+    ) -> None:
+        """Write the run's policy, actor only, for deployment: `rcrl_backend.load_policy(FILE)` acts with it."""
+
+        def body():
+            from rcrl_backend import deploy
+            from rcrl_backend.errors import UsageError
+
+            configure_jax()
+            if fmt not in ("npz", "onnx"):
+                raise UsageError(f"--format takes npz or onnx; got {fmt!r}")
+            policy = deploy.load_policy(existing(run_dir))
+            written = policy.export(out) if fmt == "npz" else deploy.export_onnx(policy, out)
+            typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes; the run's step {policy.meta['env_steps']}, "
+                       f"{policy.meta['checkpoint']})")
+
+        run(lambda: _command(body))
+
+    @app.command()
+    def play(
+        run_dir: Path = typer.Argument(..., help="A run directory written by `rewardlang train`."),
+        reward: list[str] = typer.Option([], "--reward", help="A reward to steer to, once per panel: a row label of the run's family, an instance such as 'run_at(v=3)', or 'nominal'; none: the nominal alone."),
+        out: Path = typer.Option(..., "-o", "--out", help="The video to write: .mp4 or .gif."),
+        show: Optional[str] = typer.Option(None, "--show", help="A scalar signal to caption each panel with, as it runs (e.g. speed or height)."),
+        size: int = typer.Option(240, "--size", min=16, max=1024, help="Pixels per panel side."),
+        fps: Optional[int] = typer.Option(None, "--fps", min=1, max=240),
+        max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="Env steps at most (default the run's episode length)."),
+        seed: int = typer.Option(0, "--seed"),
+    ) -> None:
+        """Roll the policy once under each --reward and write the rollouts side by side as one video."""
+
+        def body():
+            from rcrl_backend.video import play as play_video
+
+            configure_jax()
+            rewards = [None if r == "nominal" else r for r in reward] or [None]
+            doc = play_video(existing(run_dir), rewards, out, show=show, seed=seed, size=size, fps=fps,
+                             max_steps=max_steps)
+            shown = "; ".join(f"{r}: mean {show} {v:.2f}" for r, v in doc["shown"].items() if v is not None)
+            typer.echo(f"wrote {doc['file']} ({doc['frames']} frames at {doc['fps']} fps)" + (f"; {shown}" if shown else ""))
 
         run(lambda: _command(body))
 
@@ -310,3 +362,12 @@ def _print_sweep(doc: dict) -> None:
     console = Console()
     console.print(view)
     console.print(f"wrote {', '.join(doc['files'])}", markup=False, highlight=False)
+
+
+def _print_nominal(doc: dict) -> None:
+    line = (f"{doc['run']}: nominal return {doc['return']:.1f} +- {doc['return_std']:.1f} over {doc['episodes']} "
+            f"episodes (env's own {doc['env_return']:.1f}, length {doc['length']:.0f})")
+    for task, r in doc.get("tasks", {}).items():
+        line += f"\n  {task}: {r['return']:.1f} +- {r['return_std']:.1f}"
+    typer.echo(line)
+    typer.echo(f"wrote {', '.join(doc['files'])}")

@@ -143,6 +143,43 @@ def sweep(run: RunDir, *, family: str | None, episodes: int, out: Path | None = 
     return doc
 
 
+def nominal(run: RunDir, *, episodes: int, out: Path | None = None) -> dict:
+    """The nominal return's mean and spread over `episodes` deterministic episodes under the
+    nominal conditioning (as SB3's `evaluate_policy`); a `--tasks` run's every task, each under its
+    own row and judged by its own reward. Writes RUN/eval/nominal.json (or into `out`)."""
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise UsageError(f"a nominal evaluation takes 1..{MAX_EPISODES} episodes; got {episodes}")
+    cfg = run.config
+    setup = run.setup(cfg)
+    agent, parts, meta = run.load(setup)
+    obs_norm = ObsNormalizer(setup.spaces.obs_dim, cfg.normalize_obs)
+    obs_norm.load_state_dict(parts["obs_norm"])
+    rows = np.zeros(1, np.int32) if setup.env_tasks is None else np.asarray(setup.env_tasks)
+    if len(rows) * episodes > MAX_EPISODES:
+        raise UsageError(f"{len(rows)} tasks x {episodes} episodes is more than {MAX_EPISODES} episodes")
+    each = np.repeat(rows, episodes)
+    if setup.env_tasks is None:
+        cond, psi = setup.nominal_conds(len(each)), np.broadcast_to(setup.members[0], (len(each), setup.members.shape[1]))
+    else:
+        rep = parts[""].get("member_rep")
+        cond, psi = (each if rep is None else rep[each]), setup.members[each]
+    seeds = cfg.seed * 7919 + EVAL_SEED + np.tile(np.arange(episodes), len(rows))
+    env = setup.make_env(len(each), cfg.seed + EVAL_SEED)
+    result = rollout(setup.backbone, agent, env, setup.compiled, obs_norm, cond, psi, seeds)
+    record = summary(result)
+    doc = {"run": str(run.path), "checkpoint": meta["checkpoint"], "env_steps": meta["env_steps"],
+           "episodes": episodes, **record, "returns": [float(x) for x in result["return"]]}
+    if setup.env_tasks is not None:
+        labels = setup.family.labels
+        doc["tasks"] = {labels[r]: {"return": float(result["return"][each == r].mean()),
+                                    "return_std": float(result["return"][each == r].std())} for r in rows}
+    out = Path(out) if out else run.path / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+    doc["files"] = [str(out / "nominal.json")]
+    write_atomic(out / "nominal.json", json.dumps(doc, indent=2))
+    return doc
+
+
 def _members(compiled, fam, k: int):
     """(index, psi (m, p), cond (m,) or (m, d), labels) of the members a sweep evaluates: at most
     k evenly spaced rows of a finite family, or k draws from a continuous one."""

@@ -308,10 +308,13 @@ def _pending(name: str) -> str:
 PENDING = tuple(_pending(name) for name in RUN_FILES)  # what a kill inside `write_atomic` leaves
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` by `text` in one rename: a reader sees the old file or the new one, whole."""
+def write_atomic(path: Path, content: str | bytes) -> None:
+    """Replace `path` by `content` in one rename: a reader sees the old file or the new one, whole."""
     tmp = path.with_name(_pending(path.name))
-    tmp.write_text(text)
+    if isinstance(content, bytes):
+        tmp.write_bytes(content)
+    else:
+        tmp.write_text(content)
     os.replace(tmp, path)
 
 
@@ -542,17 +545,7 @@ class RunDir:
     def compiled(self):
         """The spec the run keeps, recompiled and checked to be the one it was trained on; for a
         finetuned run, with the target as its nominal."""
-        import rewardlang
-
-        info = self.info
-        source = self.spec_source()
-        compiled = rewardlang.compile(rewardlang.loads(source, info["spec"]), seed=info["compile_seed"])
-        if compiled.hash != info["spec_hash"]:
-            raise UsageError(f"the run's spec compiles to {compiled.hash[:12]}, the run was trained on "
-                             f"{info['spec_hash'][:12]}")
-        if "reward" in info:
-            compiled = switch_nominal(compiled, info["reward"])
-        return compiled
+        return recompile(self.spec_source(), self.info)
 
     def spec_source(self) -> str:
         """The text of the run's `spec.rew` (UsageError if it does not read)."""
@@ -575,9 +568,26 @@ class RunDir:
     def load(self, setup: Setup):
         """-> (agent state, state sections, meta) of the newest intact checkpoint; `meta["checkpoint"]`
         names it."""
-        template = setup.init_agent(jax.random.key(0))
+        template = jax.eval_shape(setup.init_agent, jax.random.key(0))  # shapes only: no init is run
         path, (agent, arrays, meta) = self.open_checkpoint(lambda p: checkpoint.load(p, template))
+        if meta["initialized"]:  # leaves the checkpoint lacks keep their initial values: run init
+            path, (agent, arrays, meta) = self.open_checkpoint(
+                lambda p: checkpoint.load(p, setup.init_agent(jax.random.key(0))))
         return agent, sections(arrays), {**meta, "checkpoint": path.name}
+
+
+def recompile(source: str, info: dict):
+    """The spec `source` compiled as a run's `info` (run.json) records it, checked against its hash;
+    a finetuned run's with its target as the nominal."""
+    import rewardlang
+
+    compiled = rewardlang.compile(rewardlang.loads(source, info["spec"]), seed=info["compile_seed"])
+    if compiled.hash != info["spec_hash"]:
+        raise UsageError(f"the run's spec compiles to {compiled.hash[:12]}, the run was trained on "
+                         f"{info['spec_hash'][:12]}")
+    if "reward" in info:
+        compiled = switch_nominal(compiled, info["reward"])
+    return compiled
 
 
 COUNTERS = ("env_steps", "agent_steps", "updates", "episodes", "last_eval")

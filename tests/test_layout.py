@@ -123,12 +123,16 @@ def test_importing_the_backend_or_its_command_line_loads_no_jax():
 
 
 def test_the_declared_dependencies_are_exactly_what_the_packages_import():
+    """Every import is a main dependency or one of an extra (`onnx`, `video`: imported where the
+    feature is used, with an error that names the extra), and every main dependency is imported."""
     import importlib.metadata
     import re
     import tomllib
 
-    declared = {re.split(r"[\[<>=~! ]", d)[0].lower().replace("_", "-")
-                for d in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]}
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    name = lambda d: re.split(r"[\[<>=~! ]", d)[0].lower().replace("_", "-")  # noqa: E731
+    declared = {name(d) for d in project["dependencies"]}
+    extras = {name(d) for group in ("onnx", "video") for d in project["optional-dependencies"][group]}
     imported = set()
     for path in _modules().values():
         for node in ast.walk(ast.parse(path.read_text())):
@@ -139,7 +143,7 @@ def test_the_declared_dependencies_are_exactly_what_the_packages_import():
     third_party = imported - set(sys.stdlib_module_names) - set(PACKAGES)
     dists = importlib.metadata.packages_distributions()
     provides = {m: {d.lower().replace("_", "-") for d in dists[m]} for m in third_party}
-    assert not {m for m, ds in provides.items() if not ds & declared}, "imported but not declared"
+    assert not {m for m, ds in provides.items() if not ds & (declared | extras)}, "imported but not declared"
     assert not {d for d in declared if not any(d in ds for ds in provides.values())}, "declared, never imported"
 
 

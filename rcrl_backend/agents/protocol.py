@@ -14,6 +14,7 @@ fields of `AgentConfig`; a backbone's config subclasses it with its own hyperpar
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, Literal
 
@@ -130,7 +131,8 @@ class Agent:
     the row it was collected under or takes another distinct one, `rcrl_backend.relabel`);
     `reward_normalizer(setup)` returns its own
     reward statistics (a `normalize.RewardStatistics`), None for the loop's `RewardNormalizer`;
-    `transfer` (finetuning) carries the learned weights over, as its default says.
+    `transfer` (finetuning) carries the learned weights over, and `acting` keeps what acting reads,
+    as their defaults say.
     """
 
     name: ClassVar[str]
@@ -161,6 +163,18 @@ class Agent:
         temperature) left fresh. The default carries the `actor`, `critic` (with its embedding
         table and, for DrQ-v2, its encoder) and `target_critic` fields over."""
         return fresh.replace(actor=trained.actor, critic=trained.critic, target_critic=trained.target_critic)
+
+    def acting(self, state) -> Any:
+        """The part of `state` that `act` reads, every other array field dropped (None): what a
+        deployed policy keeps (`rcrl_backend.deploy`). The default keeps `actor`, `step` and the
+        critic's embedding table and encoder; override it if `act` reads anything else."""
+        kept = {}
+        for f in dataclasses.fields(state):
+            if not f.metadata.get("pytree_node", True) or f.name in ("actor", "step"):
+                continue
+            value = getattr(state, f.name)
+            kept[f.name] = {k: value[k] for k in ("embed", "encoder") if k in value} if f.name == "critic" else None
+        return state.replace(**kept)
 
     def reward_normalizer(self, setup):
         """The backbone's own reward statistics for the run `setup`; None: the loop's default."""
