@@ -184,6 +184,21 @@ def _restore_leaf(path: Path, name: str, value: np.ndarray, like):
     return value
 
 
+def load(path: Path, agent_template):
+    """-> (agent_state, arrays, meta); `meta["initialized"]` lists the agent leaves the checkpoint
+    lacked, which keep the template's values. Raises Damaged for a file that does not verify or
+    read, or an array that does not fit the template."""
+    path = Path(path)
+    verify(path)
+    meta = read_meta(path)
+    try:
+        return _load(path, agent_template, meta)
+    except Damaged:
+        raise
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as err:
+        raise Damaged(f"{path} does not read: {type(err).__name__}: {err}") from None
+
+
 def load_agent(path: Path, template) -> tuple[object, dict]:
     """-> (agent, meta): only the agent leaves `template` names, read from checkpoint `path` (a
     part of an agent state, such as what acting reads), every one required; the rest of the

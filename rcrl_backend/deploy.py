@@ -285,7 +285,8 @@ def export_onnx(policy: Policy, path: Path | str) -> Path:
     from rcrl_backend.normalize import EPS
 
     path = Path(path)
-    backbone, state, normalize = policy.cfg.backbone, policy.state, policy.obs_norm.enabled
+    backbone, normalize = policy.cfg.backbone, policy.obs_norm.enabled
+    state = backbone.exported(policy.state)
     mean, std = (jnp.asarray(policy.obs_norm.rms.mean, jnp.float32),
                  jnp.asarray(np.sqrt(policy.obs_norm.rms.var + EPS), jnp.float32))
     low, high = jnp.asarray(policy.action_low, jnp.float32), jnp.asarray(policy.action_high, jnp.float32)

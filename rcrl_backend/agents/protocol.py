@@ -176,6 +176,11 @@ class Agent:
             kept[f.name] = {k: value[k] for k in ("embed", "encoder") if k in value} if f.name == "critic" else None
         return state.replace(**kept)
 
+    def exported(self, state) -> Any:
+        """The acting state as an exported graph (ONNX) traces it: for a batch of symbolic size and
+        with no device-specific code path. The default is `state` itself."""
+        return state
+
     def reward_normalizer(self, setup):
         """The backbone's own reward statistics for the run `setup`; None: the loop's default."""
         return None

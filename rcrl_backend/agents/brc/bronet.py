@@ -111,9 +111,10 @@ class Critic(nn.Module):
 def task_embedding(table: jax.Array, rows) -> TableRows | jax.Array:
     """BRC's task embedding: learned table rows scaled to unit norm. A table with fewer rows than
     there are transitions comes whole (`TableRows`, gathered by the input layer after its map);
-    otherwise the rows are gathered first and only they are normalized."""
+    otherwise (and for a batch of symbolic size) the rows are gathered first and only they are
+    normalized."""
     rows = jnp.asarray(rows, jnp.int32)
     unit = lambda x: x / jnp.maximum(jnp.linalg.norm(x, axis=-1, keepdims=True), EPS)  # noqa: E731
-    if table.shape[0] < rows.size:
+    if isinstance(rows.size, int) and table.shape[0] < rows.size:  # (a symbolic batch, as exported: gather)
         return TableRows(unit(table), rows)
     return unit(table[rows])

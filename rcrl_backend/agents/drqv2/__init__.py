@@ -306,3 +306,7 @@ class DrQv2(Agent):
 
     def update(self, state: DrQv2State, batch, reward_scale, key):
         return update(state, batch, reward_scale, key)
+
+    def exported(self, state: DrQv2State) -> DrQv2State:
+        """The encoder through XLA's convolution: the im2col path splits batches by their size."""
+        return state.replace(cfg=state.cfg.model_copy(update={"conv": "xla"}))

@@ -68,7 +68,7 @@ class HyperEmbedder(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        shift = jnp.full(x.shape[:-1] + (1,), self.c_shift, x.dtype)
+        shift = jnp.ones_like(x[..., :1]) * self.c_shift  # (no constant shape: exports with a symbolic batch)
         x = l2normalize(jnp.concatenate([x, shift], axis=-1))
         x = Scaler(self.width, self.scaler_init, self.scaler_scale)(HyperDense(self.width)(x))
         return l2normalize(x)
