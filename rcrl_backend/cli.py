@@ -177,6 +177,7 @@ def register(app: typer.Typer, run, existing) -> None:
         members: int = typer.Option(33, "--members", min=1, help="A finite family: at most this many evenly spaced members; a continuous one: this many members drawn from it (the same draws for every run), sorted along its parameter when it has one."),
         out: Optional[Path] = typer.Option(None, "--out", help="Directory for the table and plot (default RUN/eval)."),
         nominal: bool = typer.Option(False, "--nominal", help="The nominal return's mean and spread over --episodes episodes instead (what a run without a family gets)."),
+        video: Optional[Path] = typer.Option(None, "--video", help="Also write one clip per member the sweep steered to into this directory (.mp4; the video extra)."),
     ) -> None:
         """Zero-shot steering sweep: every family member's return, each member acting under its own conditioning on the family the run was conditioned on, else one set of rollouts under the nominal judged with every member's reward. A run without a family, or --nominal: the nominal return over N episodes."""
 
@@ -190,6 +191,11 @@ def register(app: typer.Typer, run, existing) -> None:
                 _print_sweep(doc)
             else:
                 _print_nominal(doc)
+            if video is not None:
+                from rcrl_backend.video import clips
+
+                for clip in clips(existing(run_dir), doc, video):
+                    typer.echo(f"wrote {clip['file']} ({clip['frames']} frames)")
 
         run(lambda: _command(body))
 

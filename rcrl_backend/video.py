@@ -1,5 +1,6 @@
 """Videos of a steerable policy: one episode per reward, side by side, each panel captioned with
-its reward and a running behaviour figure (`rewardlang play`, `rewardlang eval --video`).
+its reward and a running behaviour figure (`rewardlang play`), and one clip per member of an
+evaluation sweep (`rewardlang eval --video`).
 
 Every panel is an env of its own, stepped together under one policy, each conditioned on its
 reward (`Policy.predict` with one reward per row). Frames come from the env's own renderer:
@@ -11,6 +12,7 @@ through Pillow: the `video` extra); Pillow draws the captions.
 
 from __future__ import annotations
 
+import importlib.util
 import warnings
 from pathlib import Path
 
@@ -70,10 +72,24 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     video = np.pad(video, ((0, 0), (0, 0), (0, -video.shape[2] % 16), (0, 0)), constant_values=255)
     with warnings.catch_warnings():  # the encoder runs in a child process; JAX warns of any fork
         warnings.filterwarnings("ignore", message="os.fork")
-        imageio.imwrite(out, video, fps=rate, **({"loop": 0} if out.suffix == ".gif" else {}))
+        timing = {"duration": 1000.0 / rate, "loop": 0} if out.suffix == ".gif" else {"fps": rate}
+        imageio.imwrite(out, video, **timing)
     return {"file": str(out), "frames": len(frames), "size": frames[0].shape[:2], "fps": rate,
             "rewards": [r or "nominal" for r in rewards],
             "shown": {r or "nominal": (float(np.mean(v)) if v else None) for r, v in zip(rewards, shown)}}
+
+
+def clips(run_path: Path, doc: dict, out: Path, **options) -> list[dict]:
+    """One clip per member an evaluation (`evaluate.sweep` or `evaluate.nominal`) steered to, into
+    directory `out`: each member under its own conditioning, or the nominal alone when the sweep
+    judged one set of rollouts under every member's reward."""
+    out = Path(out)
+    steered = doc.get("conditioning") == "member"
+    if steered and doc["continuous"] and any(e["label"].startswith("delta=") for e in doc["members"]):
+        raise UsageError("--video: the members of a continuous perturb family have no name to steer by; "
+                         "roll them from Python (`Policy.predict` takes psi vectors)")
+    rewards = [(e["label"], f"{e['member']:03d}") for e in doc["members"]] if steered else [(None, "nominal")]
+    return [play(run_path, [reward], out / f"{stem}.mp4", **options) for reward, stem in rewards]
 
 
 def _unit(action: np.ndarray, policy) -> np.ndarray:
@@ -90,11 +106,8 @@ def _writers(out: Path):
         from PIL import Image, ImageDraw
     except ImportError:
         raise UsageError("videos need imageio and Pillow: pip install 'rewardlang[video]'") from None
-    if Path(out).suffix == ".mp4":
-        try:
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError:
-            raise UsageError("an .mp4 needs imageio-ffmpeg: pip install 'rewardlang[video]' (or write a .gif)") from None
+    if Path(out).suffix == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise UsageError("an .mp4 needs imageio-ffmpeg: pip install 'rewardlang[video]' (or write a .gif)")
 
     def caption(frame: np.ndarray, lines: list[str]) -> np.ndarray:
         """The frame under a white strip with `lines`; its height rounds the panel up to a multiple

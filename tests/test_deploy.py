@@ -205,13 +205,19 @@ def test_play_writes_the_rollouts_side_by_side(steered, tmp_path, suffix):
     assert bad.exit_code == 2 and "not a reward the policy was trained on" in bad.output
 
 
-def test_export_and_nominal_eval_from_the_command_line(steered, tmp_path):
+@pytest.mark.filterwarnings("ignore:os.fork")
+def test_export_nominal_eval_and_clips_from_the_command_line(steered, tmp_path):
     out = tmp_path / "p.npz"
     result = CliRunner().invoke(app, ["export", str(steered.path), "-o", str(out)])
     assert result.exit_code == 0 and out.is_file() and "wrote" in result.output, result.output
     result = CliRunner().invoke(app, ["eval", str(steered.path), "--nominal", "--episodes", "1", "--out", str(tmp_path)])
     assert result.exit_code == 0 and "nominal return" in result.output, result.output
     assert json.loads((tmp_path / "nominal.json").read_text())["episodes"] == 1
+    clips = tmp_path / "clips"
+    result = CliRunner().invoke(app, ["eval", str(steered.path), "--members", "2", "--episodes", "1", "--out",
+                                      str(tmp_path), "--video", str(clips)])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in clips.iterdir()) == ["000.mp4", "013.mp4"]  # the nominal and run_at(v=12)
 
 
 @pytest.mark.filterwarnings("ignore:os.fork")
