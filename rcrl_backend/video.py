@@ -42,8 +42,7 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     if show is not None and show not in setup.compiled.spec.signals:
         raise UsageError(f"--show {show}: the spec has no signal '{show}' (signals: "
                          f"{', '.join(setup.compiled.spec.signals)})")
-    if setup.binding.kind == "dmc":
-        pixels.select_gl()
+    pixels.select_gl()  # before any renderer: MuJoCo reads MUJOCO_GL once
     env = setup.make_env(len(rewards), seed)
     camera = setup.cfg.pixels_camera if setup.cfg.obs == "pixels" else pixels.default_camera(
         setup.binding.id.split("-", 1)[0])
@@ -134,7 +133,9 @@ def _renderer(bound, size: int, camera: int):
                          f"dm_control task or a gymnasium MuJoCo env")
     from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
-    renderer = MujocoRenderer(model, data, width=size, height=size)
+    own = getattr(raw.unwrapped, "mujoco_renderer", None)  # the env's camera: its distance, elevation, tracking
+    renderer = MujocoRenderer(model, data, getattr(own, "default_cam_config", None), width=size, height=size,
+                              camera_id=getattr(own, "camera_id", None))
     return lambda: renderer.render("rgb_array")
 
 

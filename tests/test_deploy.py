@@ -228,3 +228,29 @@ def test_the_readme_deploy_example_runs(steered, tmp_path):
     exec(compile(code.replace("runs/steer", str(steered.path)).replace("steer.mp4", str(tmp_path / "s.gif")),
                  "README", "exec"), {})
     assert (tmp_path / "s.gif").is_file()
+
+
+def test_a_multi_task_policy_is_steered_by_its_task_names(tmp_path):
+    run = train(tmp_path, agent="brc", family=None, spec=ROOT / "specs/dmc/walker_walk.rew", steps=120,
+                tasks="tasks", num_envs=3)
+    policy = run.policy()
+    tasks = policy.rewards()
+    assert tasks[1:] == ["stand_only", "walk", "run"]
+    obs = np.zeros((3, 24))
+    actions = policy.predict(obs, reward=tasks[1:])
+    for i, task in enumerate(tasks[1:]):
+        np.testing.assert_allclose(actions[i], policy.predict(obs[i], reward=task), atol=1e-6)
+    other = policy.members[2].copy()
+    other[-1] += 0.5  # a coefficient no task has
+    with pytest.raises(UsageError, match="not a reward the policy was trained on"):
+        policy.predict(obs[0], reward=list(other))
+
+
+def test_a_gymnasium_mujoco_policy_plays_through_the_envs_own_camera(tmp_path):
+    import imageio.v3 as imageio
+
+    run = train(tmp_path, family=None, spec=ROOT / "specs/gym/half_cheetah.rew", steps=80)
+    from rcrl_backend.video import play
+
+    doc = play(run.path, [None], tmp_path / "gym.gif", size=32, max_steps=5)
+    assert doc["frames"] == 6 and imageio.imread(tmp_path / "gym.gif", index=None).shape[:3] == (6, 64, 32)  # the caption rounds the height up to 16s
