@@ -304,3 +304,13 @@ def test_a_parameter_shares_units_with_the_signal_its_tolerance_bounds_however_t
     spec = rewardlang.loads(source, "cheetah_kw.rew")
     assert shared_units(spec, "w") == {"speed"} and shared_units(spec, "u") == {"speed"}
     assert shared_units(spec, "v") == {"speed"}
+
+
+def test_rho_within_reach_judges_a_policy_on_the_commands_it_could_follow():
+    from rcrl_backend.report.steering import within_reach
+
+    x = np.arange(13.0)  # commanded speeds 0..12
+    y = np.minimum(x, 4.1) + 0.01 * np.sin(x)  # follows up to 4.1 m/s, then saturates (and wobbles)
+    top, reach = within_reach(x, y)
+    assert top == pytest.approx(y.max()) and reach == pytest.approx(1.0)
+    assert within_reach(x, np.full(13, np.nan))[0] != within_reach(x, np.full(13, np.nan))[0]  # nan: nothing reached

@@ -170,11 +170,14 @@ def _steering(runs, signal: str | None, reps: int, seed: int, skipped: list) -> 
         for s in sorted(sweeps, key=lambda s: (s.run.variant, s.run.seed)):
             order = np.argsort(s.x, kind="stable")
             v = entry["variants"].setdefault(s.run.variant, {"runs": []})
+            top, reach = steering.within_reach(s.x, s.signals[name]) if name and shared else (None, None)
             v["runs"].append({"path": str(s.run.path), "seed": s.run.seed, "conditioning": s.conditioning,
                               "x": s.x[order].tolist(), "labels": [s.labels[i] for i in order],
                               "returns": s.returns[order].tolist(),
                               "signal": _listed(s.signals[name][order]) if name else None,
-                              "rho": _listed([steering.rho(s.x, s.signals[name])])[0] if name else None})
+                              "rho": _listed([steering.rho(s.x, s.signals[name])])[0] if name else None,
+                              "top": _listed([top])[0] if top is not None else None,
+                              "rho_reach": _listed([reach])[0] if reach is not None else None})
         for v in entry["variants"].values():
             _steering_summary(v, name, reps, seed)
         out.append(entry)
@@ -192,6 +195,13 @@ def _steering_summary(v: dict, signal: str | None, reps: int, seed: int) -> None
     v["rho_mean"] = float(rhos.mean()) if len(rhos) else None
     _, low, high = scores.mean_band(rhos[:, None], reps, seed) if len(rhos) else (None, None, None)
     v["rho_ci95"] = None if low is None else [float(low[0]), float(high[0])]
+    for key in ("rho", "rho_reach"):  # the IQM over runs with its stratified-bootstrap 95% interval
+        values = np.array([r[key] for r in v["runs"] if r[key] is not None], np.float64)
+        values = values[np.isfinite(values)]
+        point, low, high = scores.interval(values[:, None], scores.AGGREGATES["IQM"], reps, seed) \
+            if len(values) else (None, None, None)
+        v[f"{key}_iqm"] = None if point is None else float(point)
+        v[f"{key}_iqm_ci95"] = None if low is None else [float(low), float(high)]
 
 
 def _figures(doc: dict, out: Path) -> dict:

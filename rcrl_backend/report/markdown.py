@@ -102,20 +102,27 @@ def _steering(doc: dict) -> list[str]:
     if not doc["steering"]:
         return out + ["No run has an eval sweep with a numeric parameter (`rewardlang eval RUN --family F`).", ""]
     out += ["x: each member's parameter value; behaviour: the per-step mean of the signal named, over the "
-            "sweep's episodes; rho: Spearman's rank correlation of behaviour with x per run, and its mean over "
-            "runs with a 95% bootstrap interval. y = x is drawn where the parameter and the signal share "
+            "sweep's episodes; rho: Spearman's rank correlation of behaviour with x per run, and its mean and IQM "
+            "over runs with 95% bootstrap intervals; where the signal shares the parameter's units, top is the "
+            "highest behaviour a run reached and `rho up to top` the rank correlation over the commands at most "
+            "that high, the ones it could follow. y = x is drawn where the parameter and the signal share "
             "units (the same name, or the parameter bounds a `tolerance` on the signal).", ""]
     for e in doc["steering"]:
         units = " (shares units: y = x drawn)" if e["shares_units"] else ""
         out += [f"### {e['task']}: family `{e['family']}` along `{e['param']}`", "",
                 f"Behaviour: `{e['signal']}`{units}." if e["signal"] else "No scalar signal recorded.", "",
-                "| variant | run | conditioning | rho | returns (low x -> high x) |", "| --- | --- | --- | ---: | --- |"]
+                "| variant | run | conditioning | rho | top | rho up to top | returns (low x -> high x) |",
+                "| --- | --- | --- | ---: | ---: | ---: | --- |"]
         for v, d in e["variants"].items():
             for r in d["runs"]:
                 out.append(f"| {v} | `{r['path']}` | {r['conditioning']} | {_num(r['rho'], 2)} | "
+                           f"{_num(r.get('top'), 3)} | {_num(r.get('rho_reach'), 2)} | "
                            + ", ".join(f"{x:.4g}" for x in r["returns"]) + " |")
             ci = d["rho_ci95"]
             agg = f"{_num(d['rho_mean'], 2)}" + (f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else "")
-            out.append(f"| {v} | mean of {len(d['runs'])} | | {agg} | |")
+            out.append(f"| {v} | mean of {len(d['runs'])} | | {agg} | | | |")
+            iqm = [_num(d.get(f"{k}_iqm"), 2) + (f" [{c[0]:.2f}, {c[1]:.2f}]" if (c := d.get(f"{k}_iqm_ci95")) else "")
+                   for k in ("rho", "rho_reach")]
+            out.append(f"| {v} | IQM of {len(d['runs'])} | | {iqm[0]} | | {iqm[1]} | |")
         out += ["", f"![steering]({e['figure']})", ""]
     return out

@@ -105,6 +105,18 @@ def rho(x: np.ndarray, y: np.ndarray) -> float:
         return float(stats.spearmanr(x[ok], y[ok]).statistic)
 
 
+def within_reach(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(top, rho) for a behaviour `y` in the parameter's own units: the highest behaviour the
+    policy reached, and Spearman's rho over the commands at most that high, the ones it could
+    follow (a policy that runs at most 4 m/s is judged on the speeds up to 4)."""
+    ok = np.isfinite(y)
+    if not ok.any():
+        return float("nan"), float("nan")
+    top = float(np.max(y[ok]))
+    reach = ok & (x <= top)
+    return top, rho(x[reach], y[reach]) if reach.sum() >= 3 else float("nan")
+
+
 def pick_signal(sweeps: list[Sweep], spec, requested: str | None) -> tuple[str | None, bool]:
     """(signal, shares units with the parameter) for sweeps of one family along one parameter;
     `requested` when every sweep records it."""
