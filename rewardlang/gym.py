@@ -6,7 +6,7 @@
 
     env = VectorRewardView(gymnasium.make("Hopper-v5"), "specs/gym/hopper.rew")  # or vector_reward=True
     obs, r_vec, ... = env.step(action)      # MO-Gymnasium style: one entry per term of the sum
-    env.unwrapped.reward_space, env.reward_weights    # r_vec @ reward_weights == nominal reward
+    env.unwrapped.reward_space, env.reward_weights    # r_vec @ reward_weights == nominal reward (weights >= 0)
 
 Wrap each env of a `gymnasium.vector.SyncVectorEnv` to get batched rewards and stacked infos.
 """
@@ -26,7 +26,7 @@ E_ENV_MISMATCH = "E806"
 E_NOT_LINEAR = "E807"
 
 
-class RewardSpecWrapper(gymnasium.Wrapper):
+class RewardSpecWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
     """Replace the env's reward by a spec's nominal reward, exposing its parts in `info`.
 
     `info` gets `env_reward` (the env's own), `reward_terms` (each term under nominal params),
@@ -36,9 +36,11 @@ class RewardSpecWrapper(gymnasium.Wrapper):
     the nominal), so counterfactual rewards come for free on the same step.
 
     With `vector_reward=True` (or `VectorRewardView`) the reward is instead the vector of a linear
-    spec's terms (`sum(w * t, ...)`), MO-Gymnasium style: one unweighted entry per term,
-    `reward_space` bounding each by its term's proven static range, `reward_weights` the nominal
-    weights, so `reward @ reward_weights` is the spec's nominal reward.
+    spec's terms (`sum(w * t, ...)`), MO-Gymnasium style: one unweighted entry per term, each to be
+    maximised (a subtracted term's entry is its negative, `reward_signs`), `reward_space` bounding
+    each by its term's proven static range, `reward_weights` the non-negative nominal weights, so
+    `reward @ reward_weights` is the spec's nominal reward; `unwrapped.reward_dim` and
+    `unwrapped.reward_space` are set as an MO-Gymnasium env has them.
     """
 
     def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0,
@@ -46,6 +48,8 @@ class RewardSpecWrapper(gymnasium.Wrapper):
         import rewardlang
         from rewardlang.bindings import bind
 
+        gymnasium.utils.RecordConstructorArgs.__init__(  # so that `env.spec` re-makes the wrapped env
+            self, spec=spec, family=family, seed=seed, vector_reward=vector_reward, _disable_deepcopy=True)
         super().__init__(env)
         self.reward_spec = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
         self.compiled = rewardlang.compile(self.reward_spec, seed=seed)
@@ -62,12 +66,18 @@ class RewardSpecWrapper(gymnasium.Wrapper):
             self._vector_view()
 
     def _vector_view(self) -> None:
+        """MO-Gymnasium's convention: every component is to be maximised and every weight is
+        non-negative, so a term the spec subtracts (`-0.1 * control_cost`) enters as `-control_cost`
+        with weight 0.1 (and `LinearReward`'s default equal weights do not reward the cost)."""
         self.reward_terms, weights = zip(*linear_terms(self.reward_spec))
-        self.reward_weights = np.asarray(weights, dtype=np.float32)
-        lo, hi = zip(*(self.reward_spec.terms[t].interval for t in self.reward_terms))
-        self.reward_space = gymnasium.spaces.Box(np.asarray(lo, np.float32), np.asarray(hi, np.float32))
-        self.unwrapped.reward_space = self.reward_space
+        weights = np.asarray(weights, dtype=np.float64)
+        self.reward_signs = np.where(weights < 0, -1.0, 1.0).astype(np.float32)
+        self.reward_weights = np.abs(weights).astype(np.float32)
+        lo, hi = (np.asarray(b, np.float64) for b in zip(*(self.reward_spec.terms[t].interval for t in self.reward_terms)))
+        low, high = np.where(self.reward_signs > 0, lo, -hi), np.where(self.reward_signs > 0, hi, -lo)
+        self.reward_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32))
         self.reward_dim = len(self.reward_terms)
+        self.unwrapped.reward_space, self.unwrapped.reward_dim = self.reward_space, self.reward_dim
 
     def _check_env(self, env: gymnasium.Env) -> None:
         ref = self.reward_spec.env
@@ -86,14 +96,14 @@ class RewardSpecWrapper(gymnasium.Wrapper):
         self._bound.check(action)  # the spec's analysis assumes actions within the action space
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         signals = self._bound.observe(action, obs, info)
-        stored = self.compiled.store(signals)
-        psi = self.compiled.nominal_psi
-        terms = {k: np.asarray(v) for k, v in self.compiled.term_values(signals).items()}
+        stored = np.array(self.compiled.store(signals))  # every array in `info` is this step's own copy
+        psi = np.array(self.compiled.nominal_psi)
+        terms = {k: np.array(v) for k, v in self.compiled.term_values(signals).items()}
         info = dict(info, env_reward=env_reward, stored=stored, psi=psi, reward_terms=terms)
         if self._members is not None:
             info["family_rewards"] = self.compiled.reward_np(self._members, stored)
         if self.reward_terms:
-            reward = np.array([np.sum(terms[t]) for t in self.reward_terms], dtype=np.float32)
+            reward = self.reward_signs * np.array([np.sum(terms[t]) for t in self.reward_terms], dtype=np.float32)
         else:
             reward = float(self.compiled.reward_np(psi, stored))
         return obs, reward, terminated, truncated, info
@@ -103,6 +113,8 @@ class VectorRewardView(RewardSpecWrapper):
     """`RewardSpecWrapper(..., vector_reward=True)`: the MO-Gymnasium style reward vector."""
 
     def __init__(self, env: gymnasium.Env, spec: Spec | str | Path, family: str | None = None, seed: int = 0):
+        gymnasium.utils.RecordConstructorArgs.__init__(self, spec=spec, family=family, seed=seed,
+                                                       _disable_deepcopy=True)
         super().__init__(env, spec, family=family, seed=seed, vector_reward=True)
 
 

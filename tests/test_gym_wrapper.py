@@ -32,9 +32,10 @@ def test_wrapper_returns_the_spec_reward_and_its_parts():
 def test_vector_reward_view_weights_give_the_nominal():
     env = VectorRewardView(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")
     assert env.reward_terms == ("forward", "control_cost")
-    np.testing.assert_allclose(env.reward_weights, [1.0, -0.1])
-    assert env.unwrapped.reward_space.shape == (2,) and env.reward_dim == 2
-    assert env.reward_space.low[1] == 0.0  # control cost is a sum of squares
+    np.testing.assert_allclose(env.reward_weights, [1.0, 0.1])  # MO-Gymnasium's: weights >= 0, entries maximised
+    np.testing.assert_array_equal(env.reward_signs, [1.0, -1.0])  # the control cost enters negated
+    assert env.unwrapped.reward_space.shape == (2,) and env.reward_dim == env.unwrapped.reward_dim == 2
+    assert env.reward_space.high[1] == 0.0  # minus a sum of squares
     env.reset(seed=1)
     for _ in range(100):
         _, vector, _, _, info = env.step(env.action_space.sample())
@@ -66,3 +67,51 @@ def test_vector_reward_flag_is_the_view():
     _, vector, _, _, info = env.step(env.action_space.sample())
     assert env.reward_terms == ("forward", "healthy", "control_cost", "contact_cost")
     assert abs(float(vector @ env.reward_weights) - info["env_reward"]) <= 1e-5
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # the checker's advice on HalfCheetah's own infinite Box and on vector rewards
+@pytest.mark.parametrize("variant", ["plain", "family", "vector"])
+def test_gymnasiums_own_env_checker_passes(variant):
+    from gymnasium.utils.env_checker import check_env
+
+    options = {"family": {"family": "prc"}, "vector": {"vector_reward": True}}.get(variant, {})
+    env = RewardSpecWrapper(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew", **options)
+    check_env(env, skip_render_check=True)
+    remade = gymnasium.make(env.spec)  # RecordConstructorArgs: the wrapped env re-made from its spec
+    assert type(remade).__name__ == "RewardSpecWrapper" and remade.reward_terms == env.reward_terms
+
+
+def test_every_array_in_info_is_the_steps_own():
+    """Writing into one step's `info` changes neither the next step's nor the spec's rewards."""
+    env = RewardSpecWrapper(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")
+    env.reset(seed=0)
+    action = np.zeros(6, np.float32)
+    _, _, _, _, first = env.step(action)
+    first["psi"][:] = 0.0
+    first["stored"][:] = 0.0
+    for values in first["reward_terms"].values():
+        values[...] = 0.0
+    _, reward, _, _, second = env.step(action)
+    np.testing.assert_array_equal(second["psi"], env.compiled.nominal_psi)
+    assert abs(reward - second["env_reward"]) <= 1e-5 and reward != 0.0
+
+
+def test_mo_gymnasiums_wrappers_take_the_vector_view():
+    from mo_gymnasium.wrappers import LinearReward, MORecordEpisodeStatistics
+    from mo_gymnasium.wrappers.vector import MOSyncVectorEnv
+
+    view = VectorRewardView(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")
+    env = MORecordEpisodeStatistics(LinearReward(view, weight=view.reward_weights), gamma=0.99)
+    env.reset(seed=3)
+    for _ in range(50):  # the spec's weights reproduce the scalar reward, the env's own
+        _, reward, _, _, info = env.step(env.action_space.sample())
+        assert abs(float(reward) - info["env_reward"]) <= 1e-5
+        np.testing.assert_allclose(float(info["vector_reward"] @ view.reward_weights), reward, atol=1e-6)
+    equal = LinearReward(VectorRewardView(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew"))
+    equal.reset(seed=4)
+    _, reward, _, _, info = equal.step(np.ones(6, np.float32))  # full throttle: a large control cost
+    assert reward < info["vector_reward"][0]  # equal weights subtract the cost, never reward it
+    envs = MOSyncVectorEnv([lambda: VectorRewardView(gymnasium.make("HalfCheetah-v5"), SPECS / "half_cheetah.rew")] * 2)
+    envs.reset(seed=0)
+    _, rewards, *_ = envs.step(envs.action_space.sample())
+    assert rewards.shape == (2, 2)
