@@ -4,10 +4,11 @@
     compiled = rewardlang.compile(spec)                    # -> CompiledSpec (pure data + functions)
 """
 
+from rewardlang.diagnostics import SpecError
 from rewardlang.loader import load, loads
 from rewardlang.parser import parse_reward_instance
 
-__all__ = ["load", "loads", "compile", "parse_reward_instance"]
+__all__ = ["load", "loads", "compile", "parse_reward_instance", "SpecError"]
 
 
 def __getattr__(name: str):

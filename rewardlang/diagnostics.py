@@ -134,6 +134,10 @@ class SpecError(Exception):
         first = next((d for d in self.diagnostics if d.is_error), None)
         super().__init__(_headline(first) if first else "invalid spec")
 
+    def __str__(self) -> str:
+        """Every diagnostic as the command line shows it: headline, source line, caret, hint."""
+        return "\n".join(render(d, self.source) for d in self.diagnostics) or self.args[0]
+
 
 def _position(d: Diagnostic) -> tuple:
     return (d.span.file, d.span.line, d.span.col, d.code)

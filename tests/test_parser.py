@@ -281,3 +281,11 @@ def test_a_long_left_chain_unrolls_without_recursion():
     assert first.id == "x0" and len(links) == 4999 and links[-1] is decl.expr
     assert [link.right.id for link in links[:2]] == ["x1", "x2"]
     assert len(ast.names(decl.expr)) == 5000
+
+
+def test_a_spec_error_renders_its_caret_view_in_python_too():
+    with pytest.raises(rewardlang.SpecError) as info:
+        rewardlang.loads('env gym("HalfCheetah-v5")\nsignal vx = info.x_velocity\nreward r = vx + zz\n', "bad.rew")
+    text = str(info.value)
+    assert text.splitlines()[0] == "bad.rew:3:17: error[E201]: unknown name 'zz'"
+    assert "   3 | reward r = vx + zz" in text and text.splitlines()[2].strip() == "^^"
