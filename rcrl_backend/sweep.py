@@ -338,7 +338,9 @@ def check(trial: Trial) -> str | None:
     try:
         api.plan(trial.spec, family=trial.family, agent=trial.agent, preset=trial.preset, steps=trial.steps,
                  seed=trial.seed, out=trial.run, config=trial.config, force=True, **trial.overrides)
-    except (SpecError, UsageError, OSError) as err:
+    except SpecError as err:
+        return err.args[0]  # the headline: file:line:col, code and message, on one line
+    except (UsageError, OSError) as err:
         return str(err)
     return None
 

@@ -95,7 +95,7 @@ def _read(run: RunDir) -> Run:
     try:
         ref = spec_of(run.spec_source(), spec_path).env
     except SpecError as err:
-        raise UsageError(f"{run.path / 'spec.rew'} does not check ({err})") from None
+        raise UsageError(f"{run.path / 'spec.rew'} does not check ({err.args[0]})") from None
     metrics = run.path / "metrics.jsonl"
     records, malformed = read_records(metrics) if metrics.is_file() else ([], 0)
     evals = [r for r in records if r["kind"] == "eval"]
