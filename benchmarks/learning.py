@@ -97,7 +97,6 @@ def main() -> None:
     args.preset = args.preset or SUITES[args.suite][0]
     variants = SUITES[args.suite][1]
 
-    from rliable import metrics as rly_metrics
 
     from rcrl_backend.cli import configure_jax
     from rcrl_backend.report import scores as report_scores
@@ -119,7 +118,7 @@ def main() -> None:
     for kind in ("final", "auc"):
         summary[kind] = {}
         for v in variants:
-            point, low, high = report_scores.interval(table[v][kind], rly_metrics.aggregate_iqm, args.reps)
+            point, low, high = report_scores.interval(table[v][kind], report_scores.iqm, args.reps)
             low, high = (point, point) if low is None else (low, high)  # one seed: nothing to resample
             summary[kind][v] = {"iqm": float(point), "ci95": [float(low), float(high)]}
     print(f"tasks {tasks}, seeds {seeds}, {args.steps} env steps, preset {args.preset}, "

@@ -449,8 +449,13 @@ def run(sweep: SweepFile, *, address: str | None = None, cpus_per_trial: float |
     Starts a local Ray instance unless `address` names a cluster (or Ray is already initialized,
     which it then keeps). When `stop` is set, the queued trials are cancelled and the running ones
     are interrupted (`trial_fn` decides what that does: the command line's saves a checkpoint).
+    Ray is the `sweep` extra; without it this is a UsageError that says so.
     """
-    import ray
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("a sweep runs its trials on Ray: pip install 'rewardlang[sweep]' "
+                         "(`rewardlang sweep --dry-run` checks a sweep file without it)") from None
 
     trials = sweep.trials()
     root = sweep.out.resolve()

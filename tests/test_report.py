@@ -314,3 +314,23 @@ def test_rho_within_reach_judges_a_policy_on_the_commands_it_could_follow():
     top, reach = within_reach(x, y)
     assert top == pytest.approx(y.max()) and reach == pytest.approx(1.0)
     assert within_reach(x, np.full(13, np.nan))[0] != within_reach(x, np.full(13, np.nan))[0]  # nan: nothing reached
+
+
+def test_the_aggregates_are_rliables_definitions_by_hand():
+    """IQM: the mean of the middle half of all scores; mean and median: of the per-task means;
+    optimality gap: the mean shortfall below 1 (rliable's definitions, written out)."""
+    from rcrl_backend.report import scores
+
+    table = np.array([[0.1, 0.9], [0.3, 1.4], [0.2, 0.5], [0.8, 0.0]])  # 4 runs x 2 tasks
+    flat = np.sort(table.ravel())  # 8 scores: drop the lowest 2 and the highest 2
+    assert scores.iqm(table) == pytest.approx(flat[2:6].mean())
+    assert scores.mean(table) == pytest.approx(np.mean([0.35, 0.7]))
+    assert scores.median(table) == pytest.approx(np.median([0.35, 0.7]))
+    assert scores.optimality_gap(table) == pytest.approx(np.mean(1 - np.minimum(table, 1)))
+    try:
+        from rliable import metrics as rly
+    except ImportError:
+        return
+    for ours, theirs in ((scores.iqm, rly.aggregate_iqm), (scores.mean, rly.aggregate_mean),
+                         (scores.median, rly.aggregate_median), (scores.optimality_gap, rly.aggregate_optimality_gap)):
+        assert ours(table) == pytest.approx(theirs(table))

@@ -8,11 +8,13 @@ A run's `final` score is its last evaluation; its `auc` is the mean normalized r
 evaluation points (the area under the normalized learning curve per evaluation interval, the
 curve's first point included).
 
-Aggregates over a (runs, tasks) score matrix are rliable's `aggregate_iqm`, `aggregate_mean`,
-`aggregate_median` and `aggregate_optimality_gap`, each with a 95% percentile interval from a
-stratified bootstrap: `scipy.stats.bootstrap` with every task's column as its own sample, so runs
-are resampled within each task (what rliable's `get_interval_estimates` does; its `library` module
-does not import with pandas 3). Performance profiles are rliable's run-score distribution, the
+Aggregates over a (runs, tasks) score matrix are rliable's four estimators, written out here with
+numpy and scipy as rliable defines them (`iqm`, `mean`, `median`, `optimality_gap`: rliable itself
+weighs 157 MB with pandas, statsmodels, arch and seaborn for these one-liners, and its `library`
+module does not import with pandas 3; `tests/test_report.py` holds them to its definitions), each
+with a 95% percentile interval from a stratified bootstrap: `scipy.stats.bootstrap` with every
+task's column as its own sample, so runs are resampled within each task (what rliable's
+`get_interval_estimates` does). Performance profiles are rliable's run-score distribution, the
 fraction of (run, task) scores above tau, with the same bootstrap's bands.
 """
 
@@ -22,11 +24,30 @@ import json
 from importlib import resources
 
 import numpy as np
-from rliable import metrics as rly
 from scipy import stats
 
-AGGREGATES = {"IQM": rly.aggregate_iqm, "mean": rly.aggregate_mean, "median": rly.aggregate_median,
-              "optimality gap": rly.aggregate_optimality_gap}
+
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of every (run, task) score: the 25%-trimmed mean of all of them."""
+    return stats.trim_mean(scores, proportiontocut=0.25, axis=None)
+
+
+def mean(scores: np.ndarray) -> float:
+    """The mean over tasks of each task's mean score."""
+    return np.mean(np.mean(scores, axis=0))
+
+
+def median(scores: np.ndarray) -> float:
+    """The median over tasks of each task's mean score."""
+    return np.median(np.mean(scores, axis=0))
+
+
+def optimality_gap(scores: np.ndarray, gamma: float = 1.0) -> float:
+    """How far the scores fall short of `gamma` on average, scores above it counted as `gamma`."""
+    return gamma - np.mean(np.minimum(scores, gamma))
+
+
+AGGREGATES = {"IQM": iqm, "mean": mean, "median": median, "optimality gap": optimality_gap}
 
 
 def references() -> dict:
