@@ -230,6 +230,7 @@ def register(app: typer.Typer, run, existing) -> None:
         size: int = typer.Option(240, "--size", min=16, max=1024, help="Pixels per panel side."),
         fps: Optional[int] = typer.Option(None, "--fps", min=1, max=240),
         max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="Env steps at most (default the run's episode length)."),
+        every: int = typer.Option(1, "--every", min=1, help="Keep a frame every this many agent steps (a whole episode in a small file)."),
         seed: int = typer.Option(0, "--seed"),
     ) -> None:
         """Roll the policy once under each --reward and write the rollouts side by side as one video."""
@@ -240,7 +241,7 @@ def register(app: typer.Typer, run, existing) -> None:
             configure_jax()
             rewards = [None if r == "nominal" else r for r in reward] or [None]
             doc = play_video(existing(run_dir), rewards, out, show=show, seed=seed, size=size, fps=fps,
-                             max_steps=max_steps)
+                             max_steps=max_steps, every=every)
             shown = "; ".join(f"{r}: mean {show} {v:.2f}" for r, v in doc["shown"].items() if v is not None)
             typer.echo(f"wrote {doc['file']} ({doc['frames']} frames at {doc['fps']} fps)" + (f"; {shown}" if shown else ""))
 

@@ -24,9 +24,10 @@ CAPTION = 28  # pixels of the caption strip above each panel (two lines), at lea
 
 
 def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | None = None, seed: int = 0,
-         size: int = 240, fps: int | None = None, max_steps: int | None = None) -> dict:
+         size: int = 240, fps: int | None = None, max_steps: int | None = None, every: int = 1) -> dict:
     """Roll the run's deterministic policy once under each of `rewards` (None: the nominal) and
-    write the panels side by side to `out` (.mp4 or .gif); -> what was written."""
+    write the panels side by side to `out` (.mp4 or .gif), a frame every `every` agent steps (a
+    whole episode in a short file); -> what was written."""
     from rcrl_backend.deploy import load_policy
     from rcrl_backend.envs import pixels
     from rcrl_backend.run import RunDir
@@ -62,7 +63,8 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
             if show is not None and not (done[i] or ended[i]):
                 shown[i].append(float(np.mean(bound.read_signals()[show])))
         done |= ended
-        frames.append(_panels(render, done, rewards, shown, show, draw, frames[-1]))
+        if steps % every == 0 or done.all():
+            frames.append(_panels(render, done, rewards, shown, show, draw, frames[-1]))
         obs = step.obs
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

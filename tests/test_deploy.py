@@ -254,3 +254,4 @@ def test_a_gymnasium_mujoco_policy_plays_through_the_envs_own_camera(tmp_path):
 
     doc = play(run.path, [None], tmp_path / "gym.gif", size=32, max_steps=5)
     assert doc["frames"] == 6 and imageio.imread(tmp_path / "gym.gif", index=None).shape[:3] == (6, 64, 32)  # the caption rounds the height up to 16s
+    assert play(run.path, [None], tmp_path / "every.gif", size=32, max_steps=5, every=2)["frames"] == 3  # 0, 2, 4
