@@ -28,6 +28,11 @@ EXAMPLES = {
     "cos": "cos(3 * x)",
     "sin": "sin(x) * 2",
     "tanh": "tanh(x)",
+    "atan": "atan(2 * x)",
+    "asin": "asin(clip(x / 3, -1, 1))",
+    "acos": "acos(tanh(x))",
+    "atan2": "atan2(sin(x), cos(x)) + sum(atan2(a, 1 + x * x))",
+    "mod": "mod(x + pi, 2 * pi) - pi + sum(mod(a, 0.5))",
     "mean": "mean(a * x)",
     "norm": "norm(a - 0.5)",
     "clip": "clip(x, -0.5, 2)",
@@ -92,3 +97,30 @@ def test_every_builtin_lowers_alike_to_numpy_and_jax(compiled):
 def test_static_values_follow_the_generated_arithmetic(expr, value):
     e = parse(f"reward r = {expr}").decls[0].expr
     assert evaluate(e) == value
+
+
+@pytest.mark.parametrize("expr, expected", [
+    ("atan2(1, -1)", np.arctan2(1, -1)), ("atan2(-0.5, 2)", np.arctan2(-0.5, 2)), ("atan(3)", np.arctan(3)),
+    ("asin(0.5)", np.arcsin(0.5)), ("acos(-1)", np.pi), ("mod(-1, 3)", 2.0), ("mod(7.5, -2)", np.mod(7.5, -2)),
+    ("mod(3 * pi + pi, 2 * pi) - pi", -np.pi),
+])
+def test_the_inverse_trigonometric_and_modulo_built_ins_are_numpys(expr, expected):
+    e = parse(f"reward r = {expr}").decls[0].expr
+    assert evaluate(e) == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize("expr, interval", [
+    ("atan2(s, c)", (-np.pi, np.pi)), ("atan2(abs(s), c)", (0.0, np.pi)),
+    ("atan2(s, 1 + c * c)", (-np.pi / 4, np.pi / 4)), ("acos(clip(s, -1, 1))", (0.0, np.pi)),
+    ("atan(s)", (-np.pi / 4, np.pi / 4)), ("mod(s * 10, 3)", (0.0, 3.0)), ("mod(abs(s) * 2, 3)", (0.0, 2.0)),
+])
+def test_their_intervals_are_proven(expr, interval):
+    spec = loads('env gym("Pendulum-v1")\nsignal c = obs[0] in [-1, 1]\nsignal s = obs[1] in [-1, 1]\n'
+                 f"term t = {expr}\nreward r = t\n")
+    lo, hi = spec.terms["t"].interval
+    assert lo == pytest.approx(interval[0]) and hi == pytest.approx(interval[1])
+
+
+def test_asin_of_a_value_outside_its_domain_is_an_error():
+    with pytest.raises(rewardlang.SpecError, match="E506"):
+        loads(PREAMBLE + "term t = asin(x)\nreward r = t\n")

@@ -106,11 +106,57 @@ def _reduce_or_combine(shapes, broadcast):
 
 
 def _elementwise(name: str, interval: Callable, static: Callable, doc: str,
-                 derivative: Callable, **kw) -> Builtin:
-    """`derivative(a)` encloses f'(x) for x in a (chain rule: times the argument's slope)."""
+                 derivative: Callable, fn: str | None = None, **kw) -> Builtin:
+    """`derivative(a)` encloses f'(x) for x in a (chain rule: times the argument's slope); `fn` is
+    the array libraries' name of the function where it is not `name` (`arctan` for `atan`)."""
     return Builtin(name, ("x",), doc, _same, lambda ivs, sizes: interval(ivs[0]),
-                   lambda c: f"{c.lib}.{name}({c.val(0)})", static,
+                   lambda c: f"{c.lib}.{fn or name}({c.val(0)})", static,
                    slope=lambda ivs, ds: iv.mul(derivative(ivs[0]), ds[0]), **kw)
+
+
+def _within_one(a: iv.Interval) -> iv.Interval:
+    return (max(a[0], -1.0), min(a[1], 1.0))
+
+
+def _acos_interval(a: iv.Interval) -> iv.Interval:
+    lo, hi = _within_one(a)
+    return (math.acos(hi), math.acos(lo)) if lo <= hi else (0.0, math.pi)
+
+
+def _asin_slope(a: iv.Interval) -> iv.Interval:
+    """Encloses 1 / sqrt(1 - x^2) for x in a: smallest nearest 0, unbounded at +-1."""
+    near, far = iv.magnitude(_within_one(a))
+    return (1.0 / math.sqrt(1.0 - near * near) if near < 1 else math.inf,
+            1.0 / math.sqrt(1.0 - far * far) if far < 1 else math.inf)
+
+
+def _atan_slope(a: iv.Interval) -> iv.Interval:
+    """Encloses 1 / (1 + x^2) for x in a."""
+    near, far = iv.magnitude(a)
+    return (1.0 / (1.0 + far * far) if math.isfinite(far) else 0.0, 1.0 / (1.0 + near * near))
+
+
+def _atan2_interval(ivs, sizes) -> iv.Interval:
+    """atan2(y, x): atan(y / x) where x > 0; the upper or lower half-turn where y keeps its sign
+    (y >= 0 can be +0, whose angle at x < 0 is pi); else (-pi, pi]."""
+    y, x = ivs
+    if x[0] > 0:
+        return iv.monotone(math.atan, iv.div(y, x))
+    if y[0] >= 0:
+        return (0.0, math.pi)
+    if y[1] < 0:
+        return (-math.pi, 0.0)
+    return (-math.pi, math.pi)
+
+
+def _mod_interval(ivs, sizes) -> iv.Interval:
+    """x mod m, floored (the sign of m): in [0, m) for m > 0, x itself where x already is."""
+    x, m = ivs
+    if m[0] > 0:
+        return x if x[0] >= 0 and x[1] < m[0] else (0.0, m[1])
+    if m[1] < 0:
+        return x if x[1] <= 0 and x[0] > m[1] else (m[0], 0.0)
+    return iv.UNBOUNDED
 
 
 def _sign(a: iv.Interval) -> iv.Interval:
@@ -241,6 +287,26 @@ _ENTRIES = (
                  lambda a: (-1.0, 1.0)),
     _elementwise("tanh", lambda a: iv.monotone(math.tanh, a), np.tanh,
                  "hyperbolic tangent, elementwise", lambda a: (0.0, 1.0)),
+    _elementwise("atan", lambda a: iv.monotone(math.atan, a), np.arctan,
+                 "arctangent (radians, in [-pi/2, pi/2]), elementwise", _atan_slope, fn="arctan"),
+    _elementwise("asin", lambda a: iv.monotone(math.asin, _within_one(a)), np.arcsin,
+                 "arcsine (radians, in [-pi/2, pi/2]), elementwise; its argument must be in [-1, 1]",
+                 _asin_slope, fn="arcsin",
+                 domain=Domain("E506", lambda a: -1.0 <= a[0] and a[1] <= 1.0,
+                               "asin of a value that can lie outside [-1, 1] (argument in {})",
+                               "clip(x, -1, 1) first")),
+    _elementwise("acos", _acos_interval, np.arccos,
+                 "arccosine (radians, in [0, pi]), elementwise; its argument must be in [-1, 1]",
+                 lambda a: iv.neg(_asin_slope(a)), fn="arccos",
+                 domain=Domain("E506", lambda a: -1.0 <= a[0] and a[1] <= 1.0,
+                               "acos of a value that can lie outside [-1, 1] (argument in {})",
+                               "clip(x, -1, 1) first")),
+    Builtin("atan2", ("y", "x"), "the angle of the point (x, y) (radians, in (-pi, pi]), as NumPy's "
+            "arctan2: atan2(sin t, cos t) recovers t up to whole turns", _broadcast, _atan2_interval,
+            lambda c: f"{c.lib}.arctan2({c.vals[0]}, {c.vals[1]})", np.arctan2),
+    Builtin("mod", ("x", "m"), "x modulo m, floored (the result has the sign of m, as NumPy's mod): "
+            "mod(t + pi, 2 * pi) - pi wraps an angle into [-pi, pi)", _broadcast, _mod_interval,
+            lambda c: f"{c.lib}.mod({c.vals[0]}, {c.vals[1]})", np.mod),
     Builtin("mean", ("x",), "the mean of a vector's elements (a single value is its own mean)",
             _scalar, lambda ivs, sizes: ivs[0], _reduction("mean"), lambda x: x,
             slope=lambda ivs, ds: ds[0]),
