@@ -94,3 +94,15 @@ def test_a_spec_without_an_env_line_checks_but_does_not_validate(tmp_path):
     result = CliRunner().invoke(app, ["validate", str(spec)])
     assert result.exit_code == 1 and isinstance(result.exception, (SystemExit, type(None)))  # no traceback
     assert f"{spec}:1:1: error[E101]: this spec declares no env" in result.output
+
+
+def test_a_rollout_whose_env_reward_never_moves_says_so(tmp_path, capsys):
+    """Random actions keep dm_control's reacher away from its target: the env's reward is 0 on every
+    step, and validate says the comparison exercised nothing else."""
+    code, report = validate_json(SPECS / "dmc" / "cheetah_run.rew", capsys, steps=300)
+    assert not any("every step" in w["message"] for w in report["warnings"])  # cheetah's reward moves
+    spec = tmp_path / "still.rew"
+    spec.write_text('env dmc("reacher", "easy")\nsignal d = physics.finger_to_target_dist()\n'
+                    "term near = tolerance(d, bounds=(0, 0.015))\nreward r = prod(near ^ 1.0)\nnominal r\n")
+    code, report = validate_json(spec, capsys, steps=100)
+    assert any("env's own reward was 0 on every step" in w["message"] for w in report["warnings"]), report["warnings"]

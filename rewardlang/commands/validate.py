@@ -77,9 +77,20 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
                     env_reward=_stats(rollout.env_reward))
     if not np.all(np.isfinite(error)):
         report.max_abs_error = float("inf")
-    if nominal.size == 0 or np.ptp(nominal) == 0:
-        report.warnings.append(_warn(f"the nominal reward is constant ({_g(nominal[:1].sum())}) on this rollout, "
-                                     "so matching the env proves little", "roll more steps (--steps)"))
+    env_reward = np.asarray(rollout.env_reward, dtype=np.float64)
+    if env_reward.size == 0 or np.ptp(env_reward) == 0:
+        report.warnings.append(_warn(
+            f"the env's own reward was {_g(env_reward[:1].sum())} on every step of this rollout, so the "
+            "comparison exercised none of the reward's other values",
+            "roll more steps (--steps) or another --seed; a sparse reward is non-zero only near its target"))
+    elif np.ptp(nominal) == 0:
+        tiny = float(np.max(np.abs(env_reward))) < float(np.finfo(np.float32).tiny)
+        report.warnings.append(_warn(
+            f"the spec's nominal reward was {_g(nominal[:1].sum())} on every step while the env's varied"
+            + (f" (|env reward| at most {_g(float(np.max(np.abs(env_reward))))}, below float32's smallest normal "
+               "value: in the float32 the spec computes in it rounds to 0)" if tiny else ""),
+            "the env's reward is practically zero on this rollout: roll more steps (--steps)" if tiny else
+            "check the spec's sources: the env's reward moves and the spec's does not"))
     for name, values in rollout.signals.items():
         report.signals.append(_signal_row(name, values, spec.signals[name].range, report))
     for name, values in compiled.term_values(rollout.signals).items():
