@@ -69,7 +69,7 @@ def test_mutated_shipped_specs_compile_or_fail_with_diagnostics():
     sources = [open(p).read() for p in sorted(glob.glob("specs/gym/*.rew"))]
     rng = random.Random(0)
     compiled = 0
-    for _ in range(40):
+    for _ in range(80):
         tokens = token.findall(rng.choice(sources))
         nums = [k for k, t in enumerate(tokens) if t[:1].isdigit()]
         for k in rng.sample(nums, min(2, len(nums))):
@@ -84,7 +84,7 @@ def test_mutated_shipped_specs_compile_or_fail_with_diagnostics():
             continue
         c.reward_np(c.nominal_psi, np.zeros(c.stored.size, np.float32))
         compiled += 1
-    assert compiled > 10
+    assert compiled > 15  # 22 of 80 with seed 0
 
 
 def test_identical_set_members_warn_in_check_and_once_in_compile(tmp_path):
