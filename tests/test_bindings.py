@@ -204,3 +204,41 @@ def test_the_checker_imports_no_env_library():
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'gymnasium', 'dm_control', 'mujoco'}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize("env_id, source, read", [
+    ("Hopper-v5", "data.xpos.torso", lambda d: d.body("torso").xpos),
+    ("Hopper-v5", 'data.xpos["foot"]', lambda d: d.body("foot").xpos),
+    ("Hopper-v5", "data.qpos.rooty", lambda d: d.joint("rooty").qpos[0]),
+    ("Hopper-v5", 'data.qvel["thigh_joint"]', lambda d: d.joint("thigh_joint").qvel[0]),
+    ("Humanoid-v5", "data.ctrl.abdomen_y", lambda d: d.actuator("abdomen_y").ctrl[0]),
+    ("Ant-v5", "data.qpos.root", lambda d: d.joint("root").qpos),  # a free joint: 7 positions
+    ("Ant-v5", "data.qvel.root", lambda d: d.joint("root").qvel),  # and 6 velocities
+    ("Ant-v5", "data.geom_xpos.torso_geom", lambda d: d.geom("torso_geom").xpos),
+    ("Reacher-v5", "data.xpos.fingertip", lambda d: d.body("fingertip").xpos),
+])
+def test_gym_mujoco_rows_are_read_by_their_names(env_id, source, read):
+    """As dm_control's `physics.named.data`: the model's names select the rows, not row numbers."""
+    import rewardlang
+
+    spec = rewardlang.loads(f'env gym("{env_id}")\nsignal s = {source}\nreward r = mean(s)\n')
+    binding = bind(spec.env)
+    env = binding.make({"s": spec.signals["s"].expr}, seed=0)
+    env.reset(0)
+    env.step(np.zeros(binding.action_shape))
+    np.testing.assert_allclose(env.read_signals()["s"], read(env.raw.unwrapped.data))
+
+
+@pytest.mark.parametrize("source, message, hint", [
+    ("data.xpos.torsoo", "'torsoo' is not a body of Hopper-v5", "did you mean 'torso'?"),
+    ('data.qpos["rooty2"]', "is not a joint of Hopper-v5", "rooty"),
+    ("data.qacc_warmstart.torso", "data.qacc_warmstart has no named rows", "names select rows"),
+    ("data.ctrl.thigh_joint", "'thigh_joint' is not an actuator of Hopper-v5", "have no names: index data.ctrl by row"),
+])
+def test_an_unknown_name_of_a_gym_mujoco_model_points_at_it(source, message, hint):
+    import rewardlang
+
+    with pytest.raises(SpecError) as info:
+        rewardlang.loads(f'env gym("Hopper-v5")\nsignal s = {source}\nreward r = mean(s)\n')
+    (diag,) = info.value.diagnostics
+    assert message in diag.message and hint in (diag.hint or "")

@@ -4,7 +4,11 @@ Sources (all read right after each `env.step`):
 
     info.x_velocity        a key of the info dict that step returns (checked by a probe step)
     data.qpos[0]           any array field of the MuJoCo `MjData` (qpos, qvel, ctrl, cfrc_ext,
-    data.cfrc_ext          xpos, ...); fields with two axes are flattened in C order
+    data.cfrc_ext          xpos, ...); a field with two axes is indexed by row first (data.xpos[1]
+                           is body 1's position), and flattened in C order where it is read whole
+    data.xpos.torso        the rows of one named body, geom, site, camera, light, actuator, joint
+    data.qpos["rooty"]     or sensor (as dm_control's physics.named.data): data.site_xpos.<site>,
+                           data.qvel.<joint>, data.sensordata.<sensor>, data.ctrl.<actuator>
     action                 the action given to step
     obs, next_obs          the observations before and after the step
     obs[0], obs["key"]     an entry of a Tuple or Dict space
@@ -157,6 +161,10 @@ class GymEnv(BoundEnv):
                        choices_hint(root.id, _ROOTS, "sources"))
         if isinstance(expr, ast.Name) and expr.id in _SPACES:
             return self._space_value(expr)
+        if isinstance(expr, ast.Index) and _data_path(expr.value) and isinstance(expr.index, ast.String):
+            return self._named_row(_data_path(expr.value), expr.index.value, expr.index.span)
+        if isinstance(expr, ast.Attribute) and _data_path(expr.value):
+            return self._named_row(_data_path(expr.value), expr.attr, expr.span)
         if isinstance(expr, ast.Index):
             return self._entry(expr)
         if isinstance(expr, ast.Name):
@@ -227,6 +235,34 @@ class GymEnv(BoundEnv):
         key = expr.attr
         return lambda: self._info[key]
 
+    def _named_row(self, field: str, name: str, span: ast.Span) -> Known:
+        """`data.xpos.torso`, `data.qpos["rooty"]`, `data.sensordata.<sensor>`: the rows of an MjData
+        field that belong to one named body, geom, site, camera, light, actuator, joint or sensor,
+        found once in the model's names (as dm_control's `physics.named.data`)."""
+        import mujoco
+
+        known = self._data_field(ast.Attribute(ast.Name("data", span), field, span))
+        model = self.raw.unwrapped.model
+        kind = _ROW_KINDS.get(field) or next((k for k, fields in _ROW_FIELDS.items() if field in fields), None)
+        if kind is None:
+            raise fail(E_UNKNOWN_SOURCE, f"data.{field} has no named rows", span,
+                       "names select rows of body, geom, site, camera, light, actuator, joint and sensor "
+                       "fields (xpos, geom_xpos, site_xpos, ctrl, qpos, qvel, sensordata, ...)")
+        obj, count = _OBJECTS[kind]
+        names = [mujoco.mj_id2name(model, getattr(mujoco.mjtObj, obj), i) for i in range(getattr(model, count))]
+        if name not in names:
+            article = "an" if kind[0] in "aeiou" else "a"
+            named = [n for n in names if n]
+            hint = choices_hint(name, named, f"{kind}s") if named else (
+                f"the model's {kind}s have no names: index data.{field} by row" if names else f"the model has no {kind}s")
+            raise fail(E_UNKNOWN_SOURCE, f"'{name}' is not {article} {kind} of {self.raw.spec.id}", span, hint)
+        i = names.index(name)
+        rows = _rows(model, kind, field, i)
+        array, low, high = getattr(self.raw.unwrapped.data, field), known.low, known.high
+        get = rotation(lambda: array[rows]) if field in ROTATIONS else (lambda: array[rows])
+        flat = np.broadcast_to(low, array.shape)[rows], np.broadcast_to(high, array.shape)[rows]
+        return Known(get, *flat)
+
     def _data_field(self, expr: ast.Attribute) -> Known:
         data = getattr(self.raw.unwrapped, "data", None)
         model = getattr(self.raw.unwrapped, "model", None)
@@ -274,6 +310,43 @@ class GymBinding(Binding):
     def wrap(self, env, signals: dict[str, ast.Expr]) -> GymEnv:
         """Attach a spec's signals to an existing env instance of this id."""
         return GymEnv(self.id, None, env=env, info=self._probe._info).attach(signals)
+
+
+def _data_path(expr: ast.Expr) -> str | None:
+    """The field of `data.<field>`, or None."""
+    if isinstance(expr, ast.Attribute) and isinstance(expr.value, ast.Name) and expr.value.id == "data":
+        return expr.attr
+    return None
+
+
+_ROW_FIELDS = {  # MjData fields whose rows are one per object of a kind
+    "body": ("xpos", "xquat", "xmat", "xipos", "ximat", "subtree_com", "subtree_linvel", "subtree_angmom",
+             "cinert", "cvel", "cacc", "cfrc_int", "cfrc_ext", "xfrc_applied"),
+    "geom": ("geom_xpos", "geom_xmat"), "site": ("site_xpos", "site_xmat"), "camera": ("cam_xpos", "cam_xmat"),
+    "light": ("light_xpos", "light_xdir"), "actuator": ("ctrl", "act", "actuator_force", "actuator_length",
+                                                         "actuator_velocity"),
+}
+_ROW_KINDS = {"qpos": "joint", "qvel": "joint", "qacc": "joint", "qfrc_applied": "joint", "qfrc_actuator": "joint",
+              "qfrc_passive": "joint", "qfrc_bias": "joint", "qfrc_constraint": "joint", "sensordata": "sensor"}
+_OBJECTS = {"body": ("mjOBJ_BODY", "nbody"), "geom": ("mjOBJ_GEOM", "ngeom"), "site": ("mjOBJ_SITE", "nsite"),
+            "camera": ("mjOBJ_CAMERA", "ncam"), "light": ("mjOBJ_LIGHT", "nlight"),
+            "actuator": ("mjOBJ_ACTUATOR", "nu"), "joint": ("mjOBJ_JOINT", "njnt"), "sensor": ("mjOBJ_SENSOR", "nsensor")}
+
+
+def _rows(model, kind: str, field: str, i: int):
+    """The index into `data.<field>` of object i: its row, or a joint's or sensor's slice of a flat
+    field (a free joint's 7 positions and 6 velocities, a ball's 4 and 3, a hinge or slide one)."""
+    if kind == "sensor":
+        start = int(model.sensor_adr[i])
+        return slice(start, start + int(model.sensor_dim[i]))
+    if kind == "joint":
+        kind_of = int(model.jnt_type[i])  # mjJNT_FREE 0, BALL 1, SLIDE 2, HINGE 3
+        if field == "qpos":
+            start, width = int(model.jnt_qposadr[i]), (7, 4, 1, 1)[kind_of]
+        else:
+            start, width = int(model.jnt_dofadr[i]), (6, 3, 1, 1)[kind_of]
+        return start if width == 1 else slice(start, start + width)
+    return i
 
 
 BINDING = GymBinding
