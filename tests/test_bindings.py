@@ -142,7 +142,7 @@ def test_gym_binding_of_a_discrete_env():
 @pytest.mark.parametrize("env, text, code, bad", [
     (HOPPER, "physics.height(3)", "E804", "physics.height(3)"),
     (HOPPER, 'physics.named.data.xpos["nope"]', "E802", 'physics.named.data.xpos["nope"]'),
-    (HOPPER, 'physics.speed("x")', "E804", '"x"'),
+    (HOPPER, 'physics.speed("x")', "E804", 'physics.speed("x")'),  # a string argument is taken: the signature is not
     (EnvRef("dmc", ("quadruped", "walk"), Span.unknown()), "physics.rangefinder()", "E804",
      "physics.rangefinder()"),  # reads sites the walk task's model does not have
 ])
@@ -242,3 +242,18 @@ def test_an_unknown_name_of_a_gym_mujoco_model_points_at_it(source, message, hin
         rewardlang.loads(f'env gym("Hopper-v5")\nsignal s = {source}\nreward r = mean(s)\n')
     (diag,) = info.value.diagnostics
     assert message in diag.message and hint in (diag.hint or "")
+
+
+def test_physics_methods_take_names_as_string_arguments():
+    import rewardlang
+
+    spec = rewardlang.loads('env dmc("manipulator", "bring_ball")\n'
+                            'signal d = physics.site_distance("ball", "target_ball")\nreward r = -d\n')
+    binding = bind(spec.env)
+    env = binding.make({"d": spec.signals["d"].expr}, seed=0)
+    env.reset(0)
+    env.step(np.zeros(binding.action_shape))
+    assert env.read_signals()["d"] == env.raw.physics.site_distance("ball", "target_ball")
+    with pytest.raises(SpecError, match="literal numbers or strings"):
+        rewardlang.loads('env dmc("manipulator", "bring_ball")\nsignal q = qpos[0]\n'
+                         'signal d = physics.site_distance(q, "target_ball")\nreward r = -d\n')

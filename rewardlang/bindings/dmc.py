@@ -302,10 +302,14 @@ def _path(expr: ast.Expr) -> list[str] | None:
     return None
 
 
-def _literal(expr: ast.Expr) -> float:
+def _literal(expr: ast.Expr) -> float | str:
+    """A physics method's argument: a literal number or string (a site's or body's name)."""
+    if isinstance(expr, ast.String):
+        return expr.value
     value = constant(expr)
     if value is None:
-        raise fail(E_BAD_CALL, "arguments of a physics method must be literal numbers", expr.span)
+        raise fail(E_BAD_CALL, "arguments of a physics method must be literal numbers or strings", expr.span,
+                   "e.g. physics.site_distance(\"ball\", \"target_ball\")")
     return value
 
 
