@@ -41,7 +41,8 @@ def test_every_task_of_the_library_is_shipped():
     assert {"dmc/cheetah_run", "dmc/hopper_hop", "dmc/hopper_stand", "dmc/walker_walk", "dmc/walker_run",
             "dmc/humanoid_walk", "dmc/humanoid_run", "dmc/cartpole_swingup", "dmc/dog_stand", "dmc/dog_walk",
             "dmc/dog_trot", "dmc/dog_run", "gym/half_cheetah", "gym/hopper", "gym/walker2d", "gym/ant",
-            "gym/humanoid", "gym/pendulum"} <= names
+            "gym/humanoid", "gym/pendulum", "gym/swimmer", "gym/inverted_pendulum",
+            "gym/mountain_car_continuous"} <= names
 
 
 @pytest.mark.parametrize("repeat", [1, 2])
