@@ -54,7 +54,7 @@ def _to_numpy(leaf) -> np.ndarray:
     return np.asarray(jax.random.key_data(leaf)) if _is_key(leaf) else np.asarray(leaf)
 
 
-def _named_leaves(tree) -> tuple[list[str], list, object]:
+def named_leaves(tree) -> tuple[list[str], list, object]:
     """(names, leaves, treedef): names are the leaves' key paths, '/'-separated."""
     with_path, treedef = jax.tree_util.tree_flatten_with_path(tree)
     names = [jax.tree_util.keystr(path, simple=True, separator="/") for path, _ in with_path]
@@ -70,7 +70,7 @@ def save(root: Path, step: int, agent_state, arrays: dict[str, np.ndarray], meta
     final = root / f"{PREFIX}{step:012d}"
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=root))
     try:
-        names, leaves, _ = _named_leaves(agent_state)
+        names, leaves, _ = named_leaves(agent_state)
         np.savez(tmp / "agent.npz", **{name: _to_numpy(x) for name, x in zip(names, leaves)})
         np.savez(tmp / "state.npz", **arrays)
         (tmp / "meta.json").write_text(json.dumps({**meta, "step": step}))
@@ -167,7 +167,7 @@ def latest(root: Path) -> Path | None:
     return found[-1] if found else None
 
 
-def _restore_leaf(path: Path, name: str, value: np.ndarray, like):
+def restore_leaf(path: Path, name: str, value: np.ndarray, like):
     """`value` as the leaf `like` of the template: an array, or a `jax.ShapeDtypeStruct` of a
     template built with `jax.eval_shape` (no init run; agent states hold no PRNG keys)."""
     abstract = isinstance(like, jax.ShapeDtypeStruct)
@@ -206,13 +206,13 @@ def load_agent(path: Path, template) -> tuple[object, dict]:
     path = Path(path)
     verify(path)
     meta = read_meta(path)
-    names, leaves, treedef = _named_leaves(template)
+    names, leaves, treedef = named_leaves(template)
     try:
         with np.load(path / "agent.npz") as saved:
             missing = [n for n in names if n not in saved.files]
             if missing:
                 raise Damaged(f"checkpoint {path} lacks agent arrays {', '.join(missing[:5])}")
-            restored = [_restore_leaf(path, n, saved[n], like) for n, like in zip(names, leaves)]
+            restored = [restore_leaf(path, n, saved[n], like) for n, like in zip(names, leaves)]
     except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as err:
         raise Damaged(f"{path} does not read: {type(err).__name__}: {err}") from None
     return jax.tree.unflatten(treedef, restored), meta
@@ -229,13 +229,13 @@ def read_state(path: Path, wanted) -> dict[str, np.ndarray]:
 
 
 def _load(path: Path, agent_template, meta: dict):
-    names, leaves, treedef = _named_leaves(agent_template)
+    names, leaves, treedef = named_leaves(agent_template)
     with np.load(path / "agent.npz") as saved:
         unknown = sorted(set(saved.files) - set(names))
         if unknown:
             raise Damaged(f"checkpoint {path} holds agent arrays this configuration has no place "
                              f"for: {', '.join(unknown[:5])}{' ...' if len(unknown) > 5 else ''}")
-        restored = [_restore_leaf(path, name, saved[name], like) if name in saved.files else like
+        restored = [restore_leaf(path, name, saved[name], like) if name in saved.files else like
                     for name, like in zip(names, leaves)]
         meta["initialized"] = [name for name in names if name not in saved.files]
     with np.load(path / "state.npz") as saved:

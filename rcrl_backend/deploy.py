@@ -175,7 +175,7 @@ class Policy:
         from rcrl_backend.run import write_atomic
 
         path = Path(path)
-        names, leaves, _ = checkpoint._named_leaves(self.state)
+        names, leaves, _ = checkpoint.named_leaves(self.state)
         arrays = {f"agent/{n}": np.asarray(v) for n, v in zip(names, leaves)}
         arrays |= {f"obs_norm/{k}": v for k, v in self.obs_norm.state_dict().items()}
         if self.member_rep is not None:
@@ -250,9 +250,9 @@ def _from_file(path: Path) -> Policy:
     obs_shape = tuple(meta["obs_shape"])
     spaces = Spaces(obs_shape, len(meta["action_low"]))
     template = _template(cfg, spaces, cond)
-    names, leaves, treedef = checkpoint._named_leaves(template)
+    names, leaves, treedef = checkpoint.named_leaves(template)
     try:
-        restored = [checkpoint._restore_leaf(path, n, arrays[f"agent/{n}"], like) for n, like in zip(names, leaves)]
+        restored = [checkpoint.restore_leaf(path, n, arrays[f"agent/{n}"], like) for n, like in zip(names, leaves)]
     except KeyError as err:
         raise UsageError(f"{path} lacks the actor array {err}") from None
     except checkpoint.Damaged as err:

@@ -47,8 +47,29 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     env = setup.make_env(len(rewards), seed)
     camera = setup.cfg.pixels_camera if setup.cfg.obs == "pixels" else pixels.default_camera(
         setup.binding.id.split("-", 1)[0])
-    render = [_renderer(bound, size, camera) for bound in env.envs]
-    obs = env.reset(np.arange(len(rewards)) + seed)
+    renderers = [_renderer(bound, size, camera) for bound in env.envs]
+    try:
+        frames, shown = _roll(policy, env, setup, [r for r, _ in renderers], rewards, show, draw, max_steps, every)
+    finally:  # free the GL contexts here, on this thread, not at interpreter exit
+        for _, close in renderers:
+            close()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    rate = fps or 30
+    video = np.stack(frames)
+    video = np.pad(video, ((0, 0), (0, 0), (0, -video.shape[2] % 16), (0, 0)), constant_values=255)
+    with warnings.catch_warnings():  # the encoder runs in a child process; JAX warns of any fork
+        warnings.filterwarnings("ignore", message="os.fork")
+        timing = {"duration": 1000.0 / rate, "loop": 0} if out.suffix == ".gif" else {"fps": rate}
+        imageio.imwrite(out, video, **timing)
+    return {"file": str(out), "frames": len(frames), "size": frames[0].shape[:2], "fps": rate,
+            "rewards": [r or "nominal" for r in rewards],
+            "shown": {r or "nominal": (float(np.mean(v)) if v else None) for r, v in zip(rewards, shown)}}
+
+
+def _roll(policy, env, setup, render, rewards, show, draw, max_steps, every) -> tuple[list, list]:
+    """One episode per panel, stepped together; -> (the frames, each panel's `--show` values)."""
+    obs = env.reset(np.arange(len(rewards)) + env.seed)
     done = np.zeros(len(rewards), bool)
     shown = [[] for _ in rewards]
     frames = [_panels(render, None, rewards, shown, show, draw)]
@@ -66,18 +87,7 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
         if steps % every == 0 or done.all():
             frames.append(_panels(render, done, rewards, shown, show, draw, frames[-1]))
         obs = step.obs
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rate = fps or 30
-    video = np.stack(frames)
-    video = np.pad(video, ((0, 0), (0, 0), (0, -video.shape[2] % 16), (0, 0)), constant_values=255)
-    with warnings.catch_warnings():  # the encoder runs in a child process; JAX warns of any fork
-        warnings.filterwarnings("ignore", message="os.fork")
-        timing = {"duration": 1000.0 / rate, "loop": 0} if out.suffix == ".gif" else {"fps": rate}
-        imageio.imwrite(out, video, **timing)
-    return {"file": str(out), "frames": len(frames), "size": frames[0].shape[:2], "fps": rate,
-            "rewards": [r or "nominal" for r in rewards],
-            "shown": {r or "nominal": (float(np.mean(v)) if v else None) for r, v in zip(rewards, shown)}}
+    return frames, shown
 
 
 def clips(run_path: Path, doc: dict, out: Path, **options) -> list[dict]:
@@ -124,11 +134,11 @@ def _writers(out: Path):
 
 
 def _renderer(bound, size: int, camera: int):
-    """`render() -> (size, size, 3) uint8` of one bound env's current state."""
+    """(`render() -> (size, size, 3) uint8` of one bound env's current state, `close()`)."""
     raw = bound.raw
     physics = getattr(raw, "physics", None)
     if physics is not None:  # dm_control
-        return lambda: physics.render(height=size, width=size, camera_id=camera)
+        return (lambda: physics.render(height=size, width=size, camera_id=camera)), physics.free
     model, data = getattr(raw.unwrapped, "model", None), getattr(raw.unwrapped, "data", None)
     if model is None or data is None:
         raise UsageError(f"{type(raw.unwrapped).__name__} does not render offscreen here: videos need a "
@@ -138,7 +148,7 @@ def _renderer(bound, size: int, camera: int):
     own = getattr(raw.unwrapped, "mujoco_renderer", None)  # the env's camera: its distance, elevation, tracking
     renderer = MujocoRenderer(model, data, getattr(own, "default_cam_config", None), width=size, height=size,
                               camera_id=getattr(own, "camera_id", None))
-    return lambda: renderer.render("rgb_array")
+    return (lambda: renderer.render("rgb_array")), renderer.close
 
 
 def _panels(render, done, rewards, shown, show, caption, previous=None) -> np.ndarray:
