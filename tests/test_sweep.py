@@ -227,3 +227,15 @@ def test_a_trial_whose_settings_changed_since_its_run_started_fails_and_keeps_it
     assert _rows(result.output)["cheetah_run-tiny-baseline-s0"][0] == "failed"
     assert "(config.eval_episodes: 1 -> 2)" in result.output.replace("\n", "")
     assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == kept
+
+
+def test_a_sweep_without_ray_installed_names_the_extra(tmp_path, monkeypatch):
+    """Ray is the `sweep` extra: without it a sweep exits 2 saying what to install, and the dry run
+    still works."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    path = _sweep_file(tmp_path)
+    result = _sweep(path)
+    assert result.exit_code == 2 and "pip install 'rewardlang[sweep]'" in result.output, result.output
+    assert _sweep(path, "--dry-run").exit_code == 0
