@@ -15,6 +15,7 @@ from elsewhere; the command line sets one from its Ctrl-C handler.
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 
@@ -419,7 +420,8 @@ def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy
             _console().print(f"{run.path} is already at {trainer.env_steps} env steps (--steps "
                              f"{setup.cfg.steps}); pass a larger --steps to continue it")
         return trainer
-    writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume else None)
+    writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume else None,
+                           config=json.loads(setup.cfg.model_dump_json()))
     try:
         Loop([trainer]).run([writer], _console() if progress else None, stop)
     finally:

@@ -20,7 +20,12 @@ KINDS = ("train", "episode", "eval")
 
 
 class MetricsWriter:
-    def __init__(self, run_dir: Path, resume_step: int | None = None, tensorboard: bool = True):
+    """The run's metrics files. With `config` (the run's `TrainConfig` as a dict), TensorBoard also
+    gets the config as text, and at `close` its scalar settings as hparams beside the last
+    evaluation's return (TensorBoard's HPARAMS tab compares runs by them)."""
+
+    def __init__(self, run_dir: Path, resume_step: int | None = None, tensorboard: bool = True,
+                 config: dict | None = None):
         self.dir = Path(run_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.dir / "metrics.jsonl"
@@ -41,6 +46,9 @@ class MetricsWriter:
             from tensorboardX import SummaryWriter
 
             self.tb = SummaryWriter(str(self.dir / "tb"), purge_step=resume_step, flush_secs=10)
+        self.config = config
+        if self.tb is not None and config is not None:
+            self.tb.add_text("config", "```json\n" + json.dumps(config, indent=2) + "\n```", resume_step or 0)
 
     def write(self, kind: str, step: int, values: dict) -> dict:
         record = {"kind": kind, "step": int(step), **{k: _plain(v) for k, v in values.items()}}
@@ -64,6 +72,9 @@ class MetricsWriter:
     def close(self) -> None:
         self._file.close()
         if self.tb is not None:
+            evals = self.records.get("eval") or []
+            if self.config is not None and evals:
+                self.tb.add_hparams(hparams(self.config), {"hparam/last_eval": evals[-1]["return"]}, name="hparams")
             self.tb.close()
 
     def _csv(self, kind: str) -> Path:
@@ -115,3 +126,18 @@ def _plain(value):
     if hasattr(value, "item"):
         return value.item()
     return value
+
+
+def hparams(config: dict, prefix: str = "") -> dict:
+    """A config's settings as TensorBoard hparams: scalars by dotted name (`agent.alpha`), lists
+    as text, None left out."""
+    out = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out |= hparams(value, f"{name}.")
+        elif isinstance(value, (list, tuple)):
+            out[name] = json.dumps(value)
+        elif value is not None:
+            out[name] = value
+    return out

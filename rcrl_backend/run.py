@@ -48,8 +48,8 @@ KEPT_FILES = ("trial.log", "trial.json")  # a sweep's, beside the run: --force k
 _STEP_FILES = "|".join(re.escape(name) for name in (*checkpoint.FILES, checkpoint.MANIFEST))
 WRITTEN = {
     "checkpoints": re.compile(rf"{checkpoint.PREFIX}\d+(/({_STEP_FILES}))?|latest|\.latest\.tmp|\.tmp-[^/]+(/.*)?"),
-    "tb": re.compile(r"events\.out\.tfevents\.[^/]+"),
-    "eval": re.compile(r"\.?sweep-[^/]+\.(json|csv|png)(\.tmp)?"),
+    "tb": re.compile(r"(hparams/)?events\.out\.tfevents\.[^/]+"),  # hparams/: the run's settings at its end
+    "eval": re.compile(r"\.?(sweep-[^/]+\.(json|csv|png)|nominal\.json)(\.tmp)?"),
 }
 STATE_CAPACITY, PIXEL_CAPACITY = 1_000_000, 100_000  # default replay capacities (transitions)
 MAX_TASKS = 128  # --tasks: one env per member

@@ -15,6 +15,7 @@ usage error that says how to resume them one by one.
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import warnings
 from pathlib import Path
@@ -137,7 +138,8 @@ def _run(trainers: list[Trainer], *, resumed: bool, progress: bool, stop, vector
             _console().print(f"the runs are already at {lead.env_steps} env steps (--steps {lead.cfg.steps}); "
                              f"pass a larger --steps to continue them")
         return
-    writers = [MetricsWriter(t.run_dir.path, resume_step=t.env_steps if resumed else None) for t in trainers]
+    writers = [MetricsWriter(t.run_dir.path, resume_step=t.env_steps if resumed else None,
+                             config=json.loads(t.cfg.model_dump_json())) for t in trainers]
     try:
         Loop(trainers, vectorize).run(writers, _console() if progress else None, stop)
     finally:

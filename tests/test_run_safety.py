@@ -537,3 +537,18 @@ def test_a_second_writer_of_a_directory_the_first_just_made_is_refused_by_the_lo
                 pass
         assert (tmp_path / "new" / ".lock").exists()
     assert not (tmp_path / "new").exists()  # made by the first, left empty: removed
+
+
+def test_force_recognises_what_evaluation_and_tensorboard_write(tmp_path):
+    """A nominal evaluation's file and TensorBoard's hparams run are a run's own: --force clears them."""
+    from rcrl_backend.run import RunDir
+
+    run = RunDir(tmp_path / "run")
+    (run.path / "eval").mkdir(parents=True)
+    (run.path / "tb" / "hparams").mkdir(parents=True)
+    for name in ("eval/nominal.json", "eval/sweep-prc.json", "tb/hparams/events.out.tfevents.1.vm",
+                 "tb/events.out.tfevents.2.vm"):
+        (run.path / name).write_text("x")
+    assert run.foreign() == []
+    (run.path / "eval" / "notes.txt").write_text("mine")
+    assert run.foreign() == ["eval/notes.txt"]

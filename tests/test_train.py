@@ -51,6 +51,32 @@ def rcrl_run(tmp_path_factory):
     return tmp / "run"
 
 
+def _tensorboard_tags(root: Path) -> dict[str, list]:
+    """{tag: [summary values]} of every TensorBoard event file under `root` (TFRecords of Event
+    protos: an 8-byte length, its CRC, the record, its CRC)."""
+    from tensorboardX.proto.event_pb2 import Event
+
+    tags: dict[str, list] = {}
+    for path in root.rglob("events.out.tfevents.*"):
+        data, at = path.read_bytes(), 0
+        while at + 12 <= len(data):
+            length = int.from_bytes(data[at:at + 8], "little")
+            event = Event.FromString(data[at + 12:at + 12 + length])
+            at += 12 + length + 4
+            for value in event.summary.value:
+                tags.setdefault(value.tag, []).append(value)
+    return tags
+
+
+def test_tensorboard_gets_the_config_as_text_and_the_settings_as_hparams(rcrl_run):
+    tags = _tensorboard_tags(rcrl_run / "tb")
+    text = tags["config/text_summary"][0].tensor.string_val[0].decode()
+    assert json.loads(text.removeprefix("```json\n").removesuffix("\n```"))["family"] == "prc"
+    assert "_hparams_/session_start_info" in tags and "hparam/last_eval" in tags
+    start = tags["_hparams_/session_start_info"][0].metadata.plugin_data.content
+    assert b"agent.alpha" in start and b"family" in start
+
+
 def _replay(run: Path):
     with np.load(sorted((run / "checkpoints").glob("step_*"))[-1] / "state.npz") as f:
         return {k: f[k] for k in f.files}
