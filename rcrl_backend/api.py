@@ -29,7 +29,8 @@ from rcrl_backend.errors import UsageError
 from rcrl_backend import evaluate
 from rcrl_backend.loop import Loop, Trainer
 from rcrl_backend.metrics import MetricsWriter, read_jsonl
-from rcrl_backend.run import COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup, switch_nominal
+from rcrl_backend.run import (COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup,
+                              outside_source, switch_nominal)
 
 
 class Run:
@@ -136,11 +137,7 @@ class Run:
         setup = make_setup(target, cfg, cond)
         slug = "".join(c if c.isalnum() or c in "._-" else "_" for c in reward).strip("_")
         run = RunDir(Path(out) if out else self.path.parent / f"{self.path.name}-ft-{slug}")
-        source, target = self.path.resolve(), run.path.resolve()
-        if target == source or source in target.parents:
-            where = "is" if target == source else "is inside"
-            raise UsageError(f"the finetune's output {run.path} {where} the run it reads ({self.path}); "
-                             f"a command never writes into its source: pass another --out")
+        outside_source(self.path, run.path, "finetune's output")
         trained, parts, _ = self.dir.load(source_setup)  # before anything is written
 
         def transfer(trainer: Trainer) -> None:

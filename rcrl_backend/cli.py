@@ -184,6 +184,10 @@ def register(app: typer.Typer, run, existing) -> None:
         def body():
             from rcrl_backend import api
 
+            from rcrl_backend.run import outside_source
+
+            if video is not None:  # before the evaluation writes anything
+                outside_source(existing(run_dir), video, "video directory", "--video")
             configure_jax()
             doc = api.Run(existing(run_dir)).evaluate(family, episodes=episodes, members=members, out=out,
                                                       nominal=nominal)
@@ -210,11 +214,15 @@ def register(app: typer.Typer, run, existing) -> None:
         def body():
             from rcrl_backend import deploy
             from rcrl_backend.errors import UsageError
+            from rcrl_backend.run import outside_source
 
             configure_jax()
             if fmt not in ("npz", "onnx"):
                 raise UsageError(f"--format takes npz or onnx; got {fmt!r}")
-            policy = deploy.load_policy(existing(run_dir))
+            source = existing(run_dir)
+            if source.is_dir():
+                outside_source(source, out, "export", "-o")
+            policy = deploy.load_policy(source)
             written = policy.export(out) if fmt == "npz" else deploy.export_onnx(policy, out)
             typer.echo(f"wrote {written} ({written.stat().st_size:,} bytes; the run's step {policy.meta['env_steps']}, "
                        f"{policy.meta['checkpoint']})")

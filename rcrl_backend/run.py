@@ -576,6 +576,16 @@ class RunDir:
         return agent, sections(arrays), {**meta, "checkpoint": path.name}
 
 
+def outside_source(source: Path, out: Path, what: str, flag: str = "--out") -> None:
+    """A command never writes into the run it reads: UsageError if `out` is `source` or inside it
+    (a file there would also be one the run does not own, which `--force` refuses to clear)."""
+    source, target = Path(source).resolve(), Path(out).resolve()
+    if target == source or source in target.parents:
+        where = "is" if target == source else "is inside"
+        raise UsageError(f"the {what} {out} {where} the run it reads ({source}); a command never writes "
+                         f"into its source: pass another {flag}")
+
+
 def recompile(source: str, info: dict):
     """The spec `source` compiled as a run's `info` (run.json) records it, checked against its hash;
     a finetuned run's with its target as the nominal."""

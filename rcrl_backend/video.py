@@ -30,8 +30,9 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     whole episode in a short file); -> what was written."""
     from rcrl_backend.deploy import load_policy
     from rcrl_backend.envs import pixels
-    from rcrl_backend.run import RunDir
+    from rcrl_backend.run import RunDir, outside_source
 
+    outside_source(run_path, out, "video", "-o")
     imageio, draw = _writers(out)
     if not rewards:
         raise UsageError("play needs at least one --reward")
@@ -94,7 +95,10 @@ def clips(run_path: Path, doc: dict, out: Path, **options) -> list[dict]:
     """One clip per member an evaluation (`evaluate.sweep` or `evaluate.nominal`) steered to, into
     directory `out`: each member under its own conditioning, or the nominal alone when the sweep
     judged one set of rollouts under every member's reward."""
+    from rcrl_backend.run import outside_source
+
     out = Path(out)
+    outside_source(run_path, out, "video directory", "--video")
     steered = doc.get("conditioning") == "member"
     if steered and doc["continuous"] and any(e["label"].startswith("delta=") for e in doc["members"]):
         raise UsageError("--video: the members of a continuous perturb family have no name to steer by; "

@@ -255,3 +255,13 @@ def test_a_gymnasium_mujoco_policy_plays_through_the_envs_own_camera(tmp_path):
     doc = play(run.path, [None], tmp_path / "gym.gif", size=32, max_steps=5)
     assert doc["frames"] == 6 and imageio.imread(tmp_path / "gym.gif", index=None).shape[:3] == (6, 64, 32)  # the caption rounds the height up to 16s
     assert play(run.path, [None], tmp_path / "every.gif", size=32, max_steps=5, every=2)["frames"] == 3  # 0, 2, 4
+
+
+@pytest.mark.parametrize("args", [["export", "{run}", "-o", "{run}/policy.npz"],
+                                  ["play", "{run}", "-o", "{run}/eval/steer.gif"],
+                                  ["eval", "{run}", "--episodes", "1", "--members", "1", "--video", "{run}/clips"]])
+def test_no_command_writes_what_it_makes_into_the_run_it_reads(steered, args):
+    before = sorted(p.relative_to(steered.path) for p in steered.path.rglob("*"))
+    result = CliRunner().invoke(app, [a.format(run=steered.path) for a in args])
+    assert result.exit_code == 2 and "a command never writes into its source" in result.output, result.output
+    assert sorted(p.relative_to(steered.path) for p in steered.path.rglob("*")) == before
