@@ -178,7 +178,7 @@ def restore_leaf(path: Path, name: str, value: np.ndarray, like):
     if _is_key(like):
         return jax.random.wrap_key_data(value, impl=jax.random.key_impl(like))
     if abstract or isinstance(like, jax.Array):
-        return jax.numpy.asarray(value)
+        return jax.device_put(value)  # a copy on the device; unlike jnp.asarray, no program per shape
     if isinstance(like, (bool, int, float)):
         return type(like)(value)
     return value

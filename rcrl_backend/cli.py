@@ -90,8 +90,11 @@ def configure_jax() -> None:
     if not chosen:
         with contextlib.suppress(RuntimeError):  # JAX has started: its devices stay as they are
             jax.config.update("jax_num_cpu_devices", cores())
-    if jax.config.jax_compilation_cache_dir is None:
-        path = os.environ.get("REWARDLANG_JAX_CACHE") or str(Path.home() / ".cache" / "rewardlang" / "jax")
+    from rewardlang import cache
+
+    root = cache.directory()
+    path = os.environ.get("REWARDLANG_JAX_CACHE") or (root and str(root / "jax"))
+    if jax.config.jax_compilation_cache_dir is None and path:
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # eager init compiles ~100 tiny ops
 

@@ -59,7 +59,7 @@ class Policy:
     meta: dict  # run id, checkpoint, env step
     _compiled: object = field(default=None, repr=False)
     _frames: np.ndarray | None = field(default=None, repr=False)
-    _key: jax.Array = field(default_factory=lambda: jax.random.key(0), repr=False)
+    _key: jax.Array | None = field(default=None, repr=False)  # sampling's, made on first use
 
     # -- acting ----------------------------------------------------------------------------------
 
@@ -77,8 +77,10 @@ class Policy:
             cond = np.stack([self.condition(r) for r in reward])  # one reward per row of the batch
         else:
             cond = self.condition(reward)
-        if key is None:
-            self._key, key = jax.random.split(self._key)
+        if key is None and deterministic:
+            key = _unused_key()  # what the actor's signature takes; no PRNG program compiled
+        elif key is None:
+            self._key, key = jax.random.split(jax.random.key(0) if self._key is None else self._key)
         action = np.asarray(self.cfg.backbone.act(self.state, self.obs_norm(obs), cond, key, deterministic),
                             np.float64)
         scaled = self.action_low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (self.action_high - self.action_low)
@@ -204,9 +206,14 @@ def load_policy(path: Path | str) -> Policy:
     return _from_file(path)
 
 
+def _unused_key() -> jax.Array:
+    """A PRNG key without running a PRNG program (key(0)'s data): for calls that draw nothing."""
+    return jax.random.wrap_key_data(np.zeros(2, np.uint32), impl="threefry2x32")
+
+
 def _template(cfg: TrainConfig, spaces: Spaces, cond: rcrl.Conditioning):
     backbone = cfg.backbone
-    return backbone.acting(jax.eval_shape(lambda k: backbone.init(k, spaces, cond, cfg.agent), jax.random.key(0)))
+    return backbone.acting(jax.eval_shape(lambda k: backbone.init(k, spaces, cond, cfg.agent), _unused_key()))
 
 
 def _from_run(path: Path) -> Policy:

@@ -14,16 +14,21 @@ Form feed is whitespace within a line; other Unicode line separators are not lin
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import hashlib
+import io
 import math
 import re
+import sys
 from functools import lru_cache
 from pathlib import Path
 
+import lark
 from lark import Lark, Token, Transformer_NonRecursive, Tree, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
-from rewardlang import ast
+from rewardlang import ast, cache
 from rewardlang.ast import Span
 from rewardlang.diagnostics import Diagnostic, SpecError, error
 
@@ -35,11 +40,27 @@ DECL_KEYWORDS = ("env", "signal", "term", "param", "reward", "nominal", "family"
 _DECL_START = re.compile(r"^[ \t]*(%s)\b" % "|".join(DECL_KEYWORDS), re.M)
 
 
+_LARK_OPTIONS = dict(parser="lalr", strict=True, propagate_positions=True, maybe_placeholders=True,
+                     start=["start", "instance"])
+
+
 @lru_cache(maxsize=1)
 def _lark() -> Lark:
+    """The parser, built once per grammar, lark and Python version and then read from the cache
+    (`rewardlang.cache`): building it, with strict mode's proof that no two terminals collide,
+    takes ~0.7 s, reading it back ~20 ms."""
     grammar = (Path(__file__).parent / "grammar.lark").read_text()
-    return Lark(grammar, parser="lalr", strict=True, propagate_positions=True, maybe_placeholders=True,
-                start=["start", "instance"])
+    key = hashlib.sha256(f"{grammar}{_LARK_OPTIONS}{lark.__version__}{sys.version_info[:2]}".encode()).hexdigest()
+    name = f"parser-{key[:16]}.lark"
+    saved = cache.read(name)
+    if saved is not None:
+        with contextlib.suppress(Exception):  # an entry this lark cannot read is rebuilt
+            return Lark.load(io.BytesIO(saved))
+    parser = Lark(grammar, **_LARK_OPTIONS)
+    built = io.BytesIO()
+    parser.save(built)
+    cache.write(name, built.getvalue())
+    return parser
 
 
 def parse(text: str, path: str = "<string>") -> ast.Module:

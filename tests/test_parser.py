@@ -31,6 +31,33 @@ def test_grammar_is_strict_lalr():
     assert parser.options.strict and parser.options.propagate_positions
 
 
+def test_the_cached_parser_is_the_built_one(tmp_path, monkeypatch):
+    """Built once, written whole to the cache, read back as the same parser; an entry it cannot
+    read is rebuilt; with caching off nothing is written."""
+    monkeypatch.setenv("REWARDLANG_CACHE", str(tmp_path))
+    built = _lark.__wrapped__()
+    (entry,) = tmp_path.glob("parser-*.lark")
+    cached = _lark.__wrapped__()
+    text = DESIGN_EXAMPLE.read_text() + "\nterm broken = (1 +\n"
+    for start in ("start", "instance"):
+        for source in (text, "run_at(v=3)", "term t = a ** -b[1:2]"):
+            outcomes = []
+            for parser in (built, cached):
+                try:
+                    outcomes.append(parser.parse(source, start=start))
+                except Exception as err:  # the same error, at the same place
+                    outcomes.append((type(err), str(err)))
+            assert outcomes[0] == outcomes[1]
+    assert cached.options.strict and cached.options.propagate_positions and cached.options.maybe_placeholders
+    entry.write_bytes(b"torn")
+    assert _lark.__wrapped__().parse("term t = 1", start="start").data == "start"
+    assert entry.read_bytes() != b"torn"
+    monkeypatch.setenv("REWARDLANG_CACHE", "off")
+    entry.unlink()
+    _lark.__wrapped__()
+    assert not list(tmp_path.iterdir())
+
+
 def test_design_example_parses_into_declarations():
     module = parse(DESIGN_EXAMPLE.read_text(), str(DESIGN_EXAMPLE))
     kinds = [type(d).__name__ for d in module.decls]
