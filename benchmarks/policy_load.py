@@ -8,6 +8,8 @@ interleaved rounds, and reports its wall time from the process's first line:
 - `init template`: the run's setup, a full agent template by running `init` (critics, optimizers),
   then the checkpoint read against it: how a run was reopened before templates were shapes;
 - `eval_shape template`: the same with the template from `jax.eval_shape` (what `eval` does now);
+- the same as the command line runs it: with its caches (the built parser, JAX's compiled
+  programs), warm after the first round;
 - `load_policy(run)` + the first `predict`;
 - `load_policy(export)` + the first `predict`: the exported file alone, no spec compiled.
 
@@ -40,6 +42,13 @@ from rcrl_backend.run import RunDir
 run = RunDir(PATH)
 run.load(run.setup())
 """,
+    "eval_shape template, the command line's caches": """
+from rcrl_backend.cli import configure_jax
+configure_jax()
+from rcrl_backend.run import RunDir
+run = RunDir(PATH)
+run.load(run.setup())
+""",
     "load_policy(run) + predict": """
 import numpy as np, rcrl_backend
 policy = rcrl_backend.load_policy(PATH)
@@ -57,7 +66,7 @@ def timed(program: str, path: Path, export: Path) -> float:
     code = (f"import time; t0 = time.perf_counter()\nPATH, EXPORT = {str(path)!r}, {str(export)!r}\n" + program
             + "\nprint(time.perf_counter() - t0)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                          env={"JAX_PLATFORMS": "cpu", "PATH": ""})
+                          env={"JAX_PLATFORMS": "cpu", "PATH": "", "HOME": str(Path.home())})
     return float(done.stdout.strip().splitlines()[-1])
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,8 @@ from rcrl_backend.config import TrainConfig
 from rcrl_backend.errors import UsageError
 from rcrl_backend import evaluate
 from rcrl_backend.loop import Loop, Trainer
-from rcrl_backend.metrics import MetricsWriter, read_jsonl
+from rcrl_backend.callbacks import Callback
+from rcrl_backend.metrics import MetricsWriter, closing_with_status, read_jsonl
 from rcrl_backend.run import (COUNTERS, RunDir, Setup, default_run_dir, load_compiled, make_setup,
                               outside_source, switch_nominal)
 
@@ -90,12 +92,12 @@ class Run:
                               max_members=members)
 
     def resume(self, steps: int | None = None, *, progress: bool = True,
-               stop: threading.Event | None = None) -> "Run":
+               stop: threading.Event | None = None, callbacks: Sequence[Callback] = ()) -> "Run":
         """Continue from the newest intact checkpoint (to `steps` env steps in all, default the run's)."""
         return self._resume(lambda: self.config if steps is None else
-                            self.config.model_copy(update={"steps": steps}), progress, stop)
+                            self.config.model_copy(update={"steps": steps}), progress, stop, callbacks)
 
-    def _resume(self, config_of, progress: bool, stop) -> "Run":
+    def _resume(self, config_of, progress: bool, stop, callbacks: Sequence[Callback] = ()) -> "Run":
         """Resume under the lock, with the config `config_of()` gives (read under the lock)."""
         if not self.path.is_dir():
             raise UsageError(f"nothing to resume in {self.path}: no such run directory")
@@ -103,11 +105,12 @@ class Run:
             self.dir.require_resumable()
             setup = self.dir.setup(config_of())
             _train_in(self.dir, setup, resume=True, policy_warmup=self.dir.target_cond() is not None,
-                      progress=progress, stop=stop)
+                      progress=progress, stop=stop, callbacks=callbacks)
         return self
 
     def finetune(self, reward: str, steps: int, *, out: Path | str | None = None, seed: int | None = None,
-                 force: bool = False, progress: bool = True, stop: threading.Event | None = None) -> "Run":
+                 force: bool = False, progress: bool = True, stop: threading.Event | None = None,
+                 callbacks: Sequence[Callback] = ()) -> "Run":
         """The paper's transfer protocol, into a new run directory (default RUN-ft-<reward>).
 
         Actor and critic come from the run's newest checkpoint, the optimizer and the temperature
@@ -154,7 +157,8 @@ class Run:
                     f"row {cond} of {family}" if cond else "the nominal row"
                 _console().print(f"finetuning {self.path} on {reward}, conditioned on {where}", markup=False,
                                  highlight=False, soft_wrap=True)
-            _train_in(run, setup, init=transfer, policy_warmup=True, progress=progress, stop=stop)
+            _train_in(run, setup, init=transfer, policy_warmup=True, progress=progress, stop=stop,
+                      callbacks=callbacks)
         return Run(run.path)
 
 
@@ -197,11 +201,11 @@ class RunGroup(Run):
         return [r.evaluate(family, **options) for r in self.runs]
 
     def resume(self, steps: int | None = None, *, progress: bool = True,
-               stop: threading.Event | None = None) -> "RunGroup":
+               stop: threading.Event | None = None, callbacks: Sequence[Callback] = ()) -> "RunGroup":
         seeds = [r.config.seed for r in self.runs]
         config_of = (lambda run: run.config) if steps is None else \
             (lambda run: run.config.model_copy(update={"steps": steps}))
-        seed_group.resume(self.path, seeds, config_of, progress=progress, stop=stop)
+        seed_group.resume(self.path, seeds, config_of, progress=progress, stop=stop, callbacks=callbacks)
         return self
 
     def finetune(self, reward: str, steps: int, **options) -> "RunGroup":
@@ -235,7 +239,7 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
           preset: str | None = None, steps: int | None = None, seed: int | None = None,
           out: Path | str | None = None, config: Path | str | dict | None = None, resume: bool = False,
           force: bool = False, progress: bool = True, stop: threading.Event | None = None,
-          seeds: list[int] | None = None, **overrides) -> Run:
+          seeds: list[int] | None = None, callbacks: Sequence[Callback] = (), **overrides) -> Run:
     """Train on a spec's env and nominal reward, conditioned on `family` (None: the baseline).
 
     `agent` names the backbone (default simbav2), `preset` one of its presets (default its
@@ -247,6 +251,8 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
     except `steps` and the operational fields `RESUMABLE`, which apply).
     `seeds` (instead of `seed`) trains one run per seed in this process, in `out/s<seed>` (default
     runs/<spec>-<family>/s<seed>), and returns them as a `RunGroup` (see `rcrl_backend.seeds`).
+    `callbacks` see every record as it is written and may end the run early
+    (`rcrl_backend.callbacks`: `EarlyStopping`; loggers in `rcrl_backend.loggers`: `WandB`, `MLflow`).
     """
     spec = Path(spec)
     if resume and force:
@@ -258,23 +264,25 @@ def train(spec: Path | str, *, family: str | None = None, agent: str | None = No
         out = Path(out) if out else seed_group.default_out(spec, family)
         if resume:
             asked = lambda run: _resumed_config(run, spec, agent, preset, config, options)  # noqa: E731
-            return RunGroup([Run(p) for p in seed_group.resume(out, seeds, asked, progress=progress, stop=stop)])
+            return RunGroup([Run(p) for p in seed_group.resume(out, seeds, asked, progress=progress, stop=stop,
+                                                               callbacks=callbacks)])
         cfg = _config(agent, preset, config, options)
         for run in seed_group.seed_dirs(out, seeds):
             if run.check_new(force):
                 _inputs_outside(run, spec=spec, config=config)
         return RunGroup([Run(p) for p in seed_group.train(spec, cfg, seeds, out, force=force, progress=progress,
-                                                          stop=stop)])
+                                                          stop=stop, callbacks=callbacks)])
     if resume:
         run = Run(Path(out) if out else default_run_dir(spec, family, seed or 0))
         options["seed"] = seed
-        return run._resume(lambda: _resumed_config(run.dir, spec, agent, preset, config, options), progress, stop)
+        return run._resume(lambda: _resumed_config(run.dir, spec, agent, preset, config, options), progress, stop,
+                           callbacks)
     setup, run = plan(spec, agent=agent, preset=preset, config=config, out=out, force=force,
                       **options, seed=seed)
     with run.writing():
         _report_removed(run, run.prepare(force), progress)
         run.write(setup.cfg, setup.compiled)
-        _train_in(run, setup, progress=progress, stop=stop)
+        _train_in(run, setup, progress=progress, stop=stop, callbacks=callbacks)
     return Run(run.path)
 
 
@@ -403,7 +411,8 @@ def _console():
 
 
 def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy_warmup: bool = False,
-              progress: bool = True, stop: threading.Event | None = None) -> Trainer:
+              progress: bool = True, stop: threading.Event | None = None,
+              callbacks: Sequence[Callback] = ()) -> Trainer:
     """Build the trainer (restoring it from the newest intact checkpoint, or initializing it),
     train, close the metrics files. The caller holds the run's lock."""
     trainer = Trainer(setup, run, policy_warmup=policy_warmup)
@@ -418,9 +427,7 @@ def _train_in(run: RunDir, setup: Setup, resume: bool = False, init=None, policy
                              f"{setup.cfg.steps}); pass a larger --steps to continue it")
         return trainer
     writer = MetricsWriter(run.path, resume_step=trainer.env_steps if resume else None,
-                           config=json.loads(setup.cfg.model_dump_json()))
-    try:
+                           config=json.loads(setup.cfg.model_dump_json()), callbacks=callbacks, run_id=run.run_id)
+    with closing_with_status([writer]):
         Loop([trainer]).run([writer], _console() if progress else None, stop)
-    finally:
-        writer.close()
     return trainer

@@ -99,9 +99,23 @@ def configure_jax() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # eager init compiles ~100 tiny ops
 
 
+WANDB_HELP = "Also log to this W&B project (the wandb extra; WANDB_MODE=offline logs locally); a resume continues the same W&B run."
+MLFLOW_HELP = "Also log to MLflow at this tracking URI (the mlflow extra), e.g. sqlite:///mlflow.db or http://host:5000; a resume continues the same MLflow run."
+EARLY_STOP_HELP = "Stop once N evaluations in a row have not raised the best mean eval return (a checkpoint is saved; --resume continues)."
+
+
+def _callbacks(wandb: str | None, mlflow: str | None, early_stop: int | None) -> list:
+    from rcrl_backend.callbacks import EarlyStopping
+    from rcrl_backend.loggers import MLflow, WandB
+
+    return ([WandB(wandb)] if wandb else []) + ([MLflow(mlflow)] if mlflow else []) + \
+        ([EarlyStopping(early_stop)] if early_stop else [])
+
+
 def _done(run) -> None:
     s = run.state
-    typer.echo(f"done: {s['env_steps']} env steps, {s['updates']} updates, last eval return "
+    early = f" (stopped early; --steps is {run.config.steps})" if s["env_steps"] < run.config.steps else ""
+    typer.echo(f"done: {s['env_steps']} env steps{early}, {s['updates']} updates, last eval return "
                f"{s['last_eval']:.1f}; run directory {run.path}", err=True)
 
 
@@ -151,6 +165,9 @@ def register(app: typer.Typer, run, existing) -> None:
         eval_every: Optional[int] = typer.Option(None, "--eval-every", min=1, help="Env steps between evaluations."),
         eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", min=1),
         checkpoint_every: Optional[int] = typer.Option(None, "--checkpoint-every", min=1, help="Env steps between checkpoints."),
+        wandb: Optional[str] = typer.Option(None, "--wandb", metavar="PROJECT", help=WANDB_HELP),
+        mlflow: Optional[str] = typer.Option(None, "--mlflow", metavar="URI", help=MLFLOW_HELP),
+        early_stop: Optional[int] = typer.Option(None, "--early-stop", min=1, metavar="N", help=EARLY_STOP_HELP),
     ) -> None:
         """Train a (reward-conditioned) agent on a spec's env and nominal reward."""
 
@@ -159,6 +176,7 @@ def register(app: typer.Typer, run, existing) -> None:
             from rcrl_backend import seeds as seed_group
 
             seed_list = seed_group.parse(seeds) if seeds is not None else None
+            hooks = _callbacks(wandb, mlflow, early_stop)
             configure_jax()
             with _stop_on_ctrl_c() as stop:
                 result = api.train(existing(spec), family=family, agent=agent, preset=preset, steps=steps,
@@ -166,7 +184,7 @@ def register(app: typer.Typer, run, existing) -> None:
                                    force=force, stop=stop, num_envs=num_envs, eval_every=eval_every,
                                    eval_episodes=eval_episodes, checkpoint_every=checkpoint_every,
                                    explore_family=explore_family or None, alpha=alpha, tasks=tasks,
-                                   no_condition=no_condition or None, obs=obs, seeds=seed_list)
+                                   no_condition=no_condition or None, obs=obs, seeds=seed_list, callbacks=hooks)
             for each in result:
                 _done(each)
 
@@ -266,16 +284,20 @@ def register(app: typer.Typer, run, existing) -> None:
         out: Optional[Path] = typer.Option(None, "--out", help="New run directory (default RUN-ft-<reward>)."),
         seed: Optional[int] = typer.Option(None, "--seed"),
         force: bool = typer.Option(False, "--force", help="Start over in an existing output directory."),
+        wandb: Optional[str] = typer.Option(None, "--wandb", metavar="PROJECT", help=WANDB_HELP),
+        mlflow: Optional[str] = typer.Option(None, "--mlflow", metavar="URI", help=MLFLOW_HELP),
+        early_stop: Optional[int] = typer.Option(None, "--early-stop", min=1, metavar="N", help=EARLY_STOP_HELP),
     ) -> None:
         """Load actor and critic, re-init the optimizer, condition on the target reward (its row of a finite family, its standardized vector in a continuous one) and train on it."""
 
         def body():
             from rcrl_backend import api
 
+            hooks = _callbacks(wandb, mlflow, early_stop)
             configure_jax()
             with _stop_on_ctrl_c() as stop:
                 result = api.Run(existing(run_dir)).finetune(reward, steps, out=out, seed=seed, force=force,
-                                                             stop=stop)
+                                                             stop=stop, callbacks=hooks)
             _done(result)
 
         run(lambda: _command(body))

@@ -496,7 +496,8 @@ class Loop:
     # -- the loop --------------------------------------------------------------------------------
 
     def run(self, writers: list[MetricsWriter], console=None, stop: threading.Event | None = None) -> None:
-        """Train every seed to `cfg.steps` env steps, with a progress bar on `console`. Raises
+        """Train every seed to `cfg.steps` env steps, or until every seed's callbacks asked to stop
+        (`rcrl_backend.callbacks`), with a progress bar on `console`. Raises
         `Diverged` (a non-finite loss, parameter, action or reward: nothing after the last good
         checkpoint is saved; of several seeds, it names the seed) and `Interrupted` (`stop` was set:
         every seed saves a checkpoint first)."""
@@ -514,7 +515,8 @@ class Loop:
                 progress.start()
             if cfg.eval_at_start and lead.env_steps == 0:
                 self._each("evaluate", writers)
-            while lead.env_steps < cfg.steps and not stop.is_set():
+            while lead.env_steps < cfg.steps and not stop.is_set() \
+                    and not all(w.stop_requested for w in writers):  # a callback ends it early
                 before = lead.env_steps
                 self.collect(writers)
                 self.train_updates()

@@ -1,4 +1,5 @@
-"""Run metrics written three ways: `metrics.jsonl` (every record), one CSV per record kind, TensorBoard.
+"""Run metrics: `metrics.jsonl` (every record), one CSV per record kind, and every record handed to the
+run's callbacks (`rcrl_backend.callbacks`; TensorBoard and any other logger are callbacks).
 
 A record is `{"kind": ..., "step": env_steps, name: value, ...}` with kinds `train` (update
 statistics), `episode` (a finished training episode: return, length, every term's raw episode sum
@@ -13,19 +14,24 @@ from __future__ import annotations
 
 import csv
 import json
-import math
+from contextlib import contextmanager
 from pathlib import Path
+
+from rcrl_backend.errors import Interrupted
 
 KINDS = ("train", "episode", "eval")
 
 
 class MetricsWriter:
-    """The run's metrics files. With `config` (the run's `TrainConfig` as a dict), TensorBoard also
-    gets the config as text, and at `close` its scalar settings as hparams beside the last
-    evaluation's return (TensorBoard's HPARAMS tab compares runs by them)."""
+    """The run's metrics files, and every record handed on to `callbacks` (`rcrl_backend.callbacks`;
+    TensorBoard first unless `tensorboard=False`), started with the run's `config` and `run_id`.
+    `stop_requested` names the callback that asked the run to stop, once one has."""
 
     def __init__(self, run_dir: Path, resume_step: int | None = None, tensorboard: bool = True,
-                 config: dict | None = None):
+                 config: dict | None = None, callbacks=(), run_id: str = ""):
+        from rcrl_backend.callbacks import RunInfo
+        from rcrl_backend.loggers import TensorBoard
+
         self.dir = Path(run_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.dir / "metrics.jsonl"
@@ -41,14 +47,17 @@ class MetricsWriter:
         for kind in self.records:
             self._rewrite_csv(kind)
         self._file = open(self.jsonl, "a")
-        self.tb = None
-        if tensorboard:
-            from tensorboardX import SummaryWriter
-
-            self.tb = SummaryWriter(str(self.dir / "tb"), purge_step=resume_step, flush_secs=10)
-        self.config = config
-        if self.tb is not None and config is not None:
-            self.tb.add_text("config", "```json\n" + json.dumps(config, indent=2) + "\n```", resume_step or 0)
+        self.callbacks = ([TensorBoard()] if tensorboard else []) + list(callbacks)
+        self.stop_requested: str | None = None
+        info = RunInfo(self.dir, run_id, config or {}, resume_step)
+        for i, callback in enumerate(self.callbacks):
+            try:
+                callback.start(info)
+            except BaseException:
+                self._file.close()
+                for started in self.callbacks[:i]:
+                    started.finish("failed")
+                raise
 
     def write(self, kind: str, step: int, values: dict) -> dict:
         record = {"kind": kind, "step": int(step), **{k: _plain(v) for k, v in values.items()}}
@@ -63,19 +72,17 @@ class MetricsWriter:
         else:
             with open(self._csv(kind), "a", newline="") as f:
                 csv.DictWriter(f, self.columns[kind]).writerow(record)
-        if self.tb is not None:
-            for name, value in values.items():
-                if isinstance(value, (int, float)) and math.isfinite(value):
-                    self.tb.add_scalar(f"{kind}/{name}", value, int(step))
+        plain = {k: v for k, v in record.items() if k not in ("kind", "step")}
+        for callback in self.callbacks:
+            if callback.record(kind, record["step"], plain) and self.stop_requested is None:
+                self.stop_requested = repr(callback)
         return record
 
-    def close(self) -> None:
+    def close(self, status: str = "finished") -> None:
+        """Close the files and finish every callback with the run's `status` (`Callback.finish`)."""
         self._file.close()
-        if self.tb is not None:
-            evals = self.records.get("eval") or []
-            if self.config is not None and evals:
-                self.tb.add_hparams(hparams(self.config), {"hparam/last_eval": evals[-1]["return"]}, name="hparams")
-            self.tb.close()
+        for callback in self.callbacks:
+            callback.finish("stopped" if status == "finished" and self.stop_requested else status)
 
     def _csv(self, kind: str) -> Path:
         return self.dir / f"{kind}.csv"
@@ -88,6 +95,22 @@ class MetricsWriter:
             writer = csv.DictWriter(f, self.columns[kind])
             writer.writeheader()
             writer.writerows(self.records[kind])
+
+
+@contextmanager
+def closing_with_status(writers: list[MetricsWriter]):
+    """Close `writers` when the block ends, telling their callbacks how it ended: finished,
+    interrupted (`Interrupted`, a checkpoint saved) or failed (any other exception)."""
+    status = "failed"
+    try:
+        yield
+        status = "finished"
+    except Interrupted:
+        status = "interrupted"
+        raise
+    finally:
+        for writer in writers:
+            writer.close(status)
 
 
 def read_jsonl(path: Path) -> list[dict]:
@@ -126,18 +149,3 @@ def _plain(value):
     if hasattr(value, "item"):
         return value.item()
     return value
-
-
-def hparams(config: dict, prefix: str = "") -> dict:
-    """A config's settings as TensorBoard hparams: scalars by dotted name (`agent.alpha`), lists
-    as text, None left out."""
-    out = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out |= hparams(value, f"{name}.")
-        elif isinstance(value, (list, tuple)):
-            out[name] = json.dumps(value)
-        elif value is not None:
-            out[name] = value
-    return out

@@ -15,6 +15,7 @@ usage error that says how to resume them one by one.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import threading
 import warnings
@@ -25,7 +26,7 @@ from rcrl_backend import checkpoint
 from rcrl_backend.config import MAX_SEED, TrainConfig
 from rcrl_backend.errors import DamagedCheckpoint, UsageError
 from rcrl_backend.loop import Loop, Trainer
-from rcrl_backend.metrics import MetricsWriter
+from rcrl_backend.metrics import MetricsWriter, closing_with_status
 from rcrl_backend.run import RunDir, default_run_dir, load_compiled, make_setup
 
 
@@ -71,7 +72,7 @@ def check(seeds: list[int]) -> None:
 
 def train(spec: Path, cfg: TrainConfig, seeds: list[int], out: Path, *, force: bool = False,
           progress: bool = True, stop: threading.Event | None = None,
-          vectorize: bool | None = None) -> list[Path]:
+          vectorize: bool | None = None, callbacks=()) -> list[Path]:
     """New runs of `cfg`, one per seed in `out/s<seed>`, trained together; -> their directories."""
     check(seeds)
     runs, setups = seed_dirs(out, seeds), []
@@ -86,12 +87,12 @@ def train(spec: Path, cfg: TrainConfig, seeds: list[int], out: Path, *, force: b
         for run, setup in zip(runs, setups):
             run.write(setup.cfg, setup.compiled)
         trainers = [Trainer(setup, run) for setup, run in zip(setups, runs)]
-        _run(trainers, resumed=False, progress=progress, stop=stop, vectorize=vectorize)
+        _run(trainers, resumed=False, progress=progress, stop=stop, vectorize=vectorize, callbacks=callbacks)
     return [run.path for run in runs]
 
 
 def resume(out: Path, seeds: list[int], config_of=None, *, progress: bool = True,
-           stop: threading.Event | None = None, vectorize: bool | None = None) -> list[Path]:
+           stop: threading.Event | None = None, vectorize: bool | None = None, callbacks=()) -> list[Path]:
     """Continue the runs `out/s<seed>` together from the newest checkpoint step they all have
     intact. `config_of(run)` is the config each resumes with (default: its own)."""
     check(seeds)
@@ -127,24 +128,25 @@ def resume(out: Path, seeds: list[int], config_of=None, *, progress: bool = True
                              f"(--seed S --resume --out {Path(out)}/sS)")
         for run, trainer in zip(runs, trainers):
             run.write_config(trainer.cfg)
-        _run(trainers, resumed=True, progress=progress, stop=stop, vectorize=vectorize)
+        _run(trainers, resumed=True, progress=progress, stop=stop, vectorize=vectorize, callbacks=callbacks)
     return [run.path for run in runs]
 
 
-def _run(trainers: list[Trainer], *, resumed: bool, progress: bool, stop, vectorize) -> None:
+def _run(trainers: list[Trainer], *, resumed: bool, progress: bool, stop, vectorize, callbacks=()) -> None:
+    """Train the seeds together; each seed's writer gets its own copy of every callback."""
     lead = trainers[0]
     if lead.env_steps >= lead.cfg.steps:
         if progress:
             _console().print(f"the runs are already at {lead.env_steps} env steps (--steps {lead.cfg.steps}); "
                              f"pass a larger --steps to continue them")
         return
-    writers = [MetricsWriter(t.run_dir.path, resume_step=t.env_steps if resumed else None,
-                             config=json.loads(t.cfg.model_dump_json())) for t in trainers]
-    try:
+    writers: list[MetricsWriter] = []
+    with closing_with_status(writers):  # closes the writers made, should making the next one fail
+        for t in trainers:
+            writers.append(MetricsWriter(t.run_dir.path, resume_step=t.env_steps if resumed else None,
+                                         config=json.loads(t.cfg.model_dump_json()),
+                                         callbacks=copy.deepcopy(list(callbacks)), run_id=t.run_dir.run_id))
         Loop(trainers, vectorize).run(writers, _console() if progress else None, stop)
-    finally:
-        for writer in writers:
-            writer.close()
 
 
 def _console():
