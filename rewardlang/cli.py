@@ -150,6 +150,29 @@ def validate(
                               plot=plot and _output_file(plot, "--plot")))
 
 
+@app.command()
+def explain(
+    code: Optional[str] = typer.Argument(None, help="A diagnostic code, e.g. E504; none lists them all.",
+                                         show_default=False),
+) -> None:
+    """Print a diagnostic code's long explanation, with an example (as docs/errors.md does)."""
+    from rewardlang.codes import CODES, explain as explained
+
+    def body():
+        if code is None:
+            width = max(len(c) for c in CODES)
+            typer.echo("\n".join(f"{c.code:<{width}}  {c.title}" for c in CODES.values()))
+            return
+        if code.upper() not in CODES:
+            from rewardlang.diagnostics import did_you_mean
+
+            hint = did_you_mean(code.upper(), CODES) or "`rewardlang explain` lists them all"
+            raise UsageError(f"no diagnostic code {code}; {hint}")
+        typer.echo(explained(code), nl=False)
+
+    _run(body)
+
+
 def _register_commands() -> None:
     """Add the commands other installed packages declare (entry points in the group
     `rewardlang.commands`: `register(app, run, existing)`), each once."""

@@ -210,12 +210,17 @@ def print_diagnostics(diags: Iterable[Diagnostic], source: str | None = None) ->
     from rich.text import Text
 
     console = Console(stderr=True, highlight=False, soft_wrap=True)
+    codes: list[str] = []
     for d in diags:
         head, *rest = render(d, source).split("\n")
         style = "bold red" if d.is_error else "bold yellow"
         console.print(Text(head, style=style))
         for line in rest:
             console.print(Text(line, style="cyan" if line.lstrip().startswith(("^", "hint:")) else ""))
+        codes += [d.code] if d.code not in codes else []
+    if codes:
+        console.print(Text(f"more on {', '.join(codes[:6])}{' ...' if len(codes) > 6 else ''}: "
+                           f"rewardlang explain {codes[0]}", style="dim"))
 
 
 __all__ = [
