@@ -206,10 +206,12 @@ class RewardDecl:
 
 @dataclass(frozen=True)
 class NominalDecl:
-    """`nominal hop` or `nominal stand_at(h=0.5)`."""
+    """`nominal hop` or `nominal stand_at(h=0.5)`; `nominal r custom`: a reward of the spec's own,
+    meant to differ from the env's."""
 
     reward: Expr
     span: Span = _span()
+    custom: bool = False
 
 
 @dataclass(frozen=True)

@@ -364,8 +364,11 @@ class _Builder(Transformer_NonRecursive):
     def reward_param_default(self, meta, c):
         return self.reward_param(meta, c[:3], c[3])
 
-    def nominal_decl(self, meta, c):
-        return ast.NominalDecl(c[0], self._s(meta))
+    def nominal_decl(self, meta, c, custom=False):
+        return ast.NominalDecl(c[0], self._s(meta), custom)
+
+    def nominal_decl_custom(self, meta, c):
+        return self.nominal_decl(meta, c, custom=True)
 
     def family_decl(self, meta, c):
         name, kind, *args = c

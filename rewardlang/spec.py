@@ -182,3 +182,4 @@ class Spec:
     nominal: RewardInstance
     families: dict[str, FamilyDef]
     warnings: tuple = ()  # rewardlang.diagnostics.Diagnostic values
+    nominal_custom: bool = False  # `nominal r custom`: not meant to equal the env's reward (validate)

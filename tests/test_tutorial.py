@@ -34,14 +34,14 @@ def blocks(text: str, kind: str) -> list[str]:
 def test_the_tutorial_runs(tmp_path, monkeypatch):
     text = TUTORIAL.read_text()
     specs = [b for b in blocks(text, "") if b.startswith("# tutorial/")]
-    assert len(specs) == 2
+    assert len(specs) == 3
     for spec in specs:
         path = tmp_path / spec.splitlines()[0].removeprefix("# ").strip()
         path.parent.mkdir(exist_ok=True)
         path.write_text(spec)
     commands = [line for b in blocks(text, "bash") for line in b.splitlines() if line.strip()]
-    assert [c.split()[1] for c in commands] == ["check", "validate", "check", "validate", "train", "eval", "eval",
-                                                "export", "export", "play"]
+    assert [c.split()[1] for c in commands] == ["check", "validate", "check", "validate", "validate", "train", "eval",
+                                                "eval", "export", "export", "play"]
     monkeypatch.chdir(tmp_path)
     for command in commands:
         for full, tiny in TINY:

@@ -46,6 +46,22 @@ def test_mismatch_exits_1(tmp_path, capsys):
     assert code == 1 and report["max_abs_error"] > 1e-5
 
 
+def test_a_custom_nominal_reports_its_difference_and_passes(tmp_path, capsys):
+    """`nominal r custom`: the difference from the env's reward is reported, not a failure; every
+    other check still is (a declared range the env leaves fails a custom spec too)."""
+    custom = tmp_path / "custom.rew"
+    custom.write_text(CHEETAH.replace("margin=10, value_at_margin=0", "margin=5, value_at_margin=0", 1)
+                      .replace("nominal run\n", "nominal run custom   # our own margin\n"))
+    code, report = validate_json(custom, capsys)
+    assert code == 0 and report["ok"] and report["nominal_custom"] and report["max_abs_error"] > 1e-5
+    result = CliRunner().invoke(app, ["validate", str(custom), "--steps", "100"])
+    assert result.exit_code == 0 and "custom: reported, not judged" in result.output
+    ranged = tmp_path / "ranged.rew"
+    ranged.write_text(custom.read_text().replace("signal speed = physics.speed()",
+                                                 "signal speed = physics.speed() in [5, 6]"))
+    assert validate_json(ranged, capsys)[0] == 1
+
+
 def test_nonfinite_member_exits_1(tmp_path, capsys):
     spec = tmp_path / "nan.rew"
     spec.write_text(CHEETAH + "\nterm ratio = running / running\nreward odd = sum(1.0 * ratio)\n"

@@ -72,6 +72,7 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
         nominal=nominal,
         families=families,
         warnings=tuple(sorted(out, key=lambda d: (d.span.line, d.span.col))),
+        nominal_custom=bool(scope.nominals) and scope.nominals[0].custom,
     )
 
 

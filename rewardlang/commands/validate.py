@@ -1,13 +1,14 @@
 """`rewardlang validate SPEC`: roll the env with random actions and check the spec against it.
 
 The central figure is the largest |spec nominal reward - env reward| over the rollout: a shipped
-spec must reproduce its env's reward to 1e-5. Around it, the observed behaviour of every term and
+spec must reproduce its env's reward to 1e-5. A spec whose nominal is a reward of its own says so
+(`nominal r custom`): the difference is then reported, and not a failure. Around it, the observed behaviour of every term and
 family member on the same data: ranges next to the statically proven ones, NaN/inf, members that
 coincide on the data (the paper's ARC de-duplication), correlations, and scale problems. A signal
 observed outside its declared range (`signal s = ... in [lo, hi]`) fails validation as a mismatch
 does: the static analysis relied on that range.
 
-Exit codes: 0 valid, 1 invalid (a mismatch, NaN/inf members, a declared range left) or a spec error
+Exit codes: 0 valid, 1 invalid (a mismatch unless custom, NaN/inf members, a declared range left) or a spec error
 (E101 when the spec declares no env to roll), 2 usage error.
 """
 
@@ -39,10 +40,12 @@ class Report:
     terms: list[dict] = field(default_factory=list)
     families: list[dict] = field(default_factory=list)
     warnings: list[dict] = field(default_factory=list)
+    nominal_custom: bool = False  # `nominal r custom`: its difference from the env's is reported, not judged
 
     @property
     def ok(self) -> bool:
-        return (self.max_abs_error <= TOLERANCE and not any(f["nonfinite_members"] for f in self.families)
+        return ((self.nominal_custom or self.max_abs_error <= TOLERANCE)
+                and not any(f["nonfinite_members"] for f in self.families)
                 and not any(s["steps_outside"] for s in self.signals))
 
 
@@ -74,7 +77,7 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
     report = Report(spec=spec.path, env=env_name, steps=len(rollout.env_reward), episodes=rollout.episodes,
                     seed=seed, nominal=_instance(spec.nominal),
                     max_abs_error=float(np.max(error)) if error.size else 0.0,
-                    env_reward=_stats(rollout.env_reward))
+                    env_reward=_stats(rollout.env_reward), nominal_custom=spec.nominal_custom)
     if not np.all(np.isfinite(error)):
         report.max_abs_error = float("inf")
     env_reward = np.asarray(rollout.env_reward, dtype=np.float64)
@@ -257,7 +260,8 @@ def print_report(report: Report) -> None:
     console = Console()
     if not console.is_terminal:
         console.width = max(console.width, 120)
-    verdict = "[green]ok[/]" if report.max_abs_error <= TOLERANCE else "[red]MISMATCH[/]"
+    verdict = "[green]ok[/]" if report.max_abs_error <= TOLERANCE else \
+        "(custom: reported, not judged)" if report.nominal_custom else "[red]MISMATCH[/]"
     console.print(f"[bold]{report.spec}[/]  {report.env}  {report.steps} env steps, {report.episodes} episode(s), "
                   f"seed {report.seed}")
     console.print(f"nominal [bold]{report.nominal}[/]: max |spec - env| = [bold]{report.max_abs_error:.3g}[/] "
