@@ -35,6 +35,7 @@ import numpy as np
 
 from rcrl_backend import agents, checkpoint, rcrl
 from rcrl_backend.envs import pixels
+from rewardlang.bindings import gl
 from rcrl_backend.config import TrainConfig
 from rcrl_backend.envs import VecEnv
 from rcrl_backend.errors import DamagedCheckpoint, UsageError
@@ -160,7 +161,7 @@ def _observations(cfg: TrainConfig, binding) -> TrainConfig:
     if not binding.renders:
         raise UsageError(f"{binding.id}: --obs pixels renders dm_control tasks; this env is {binding.kind}'s "
                          f"(train it with --obs state)")
-    pixels.select_gl()
+    gl.select()
     if "pixels" not in cfg.backbone.observations:
         readers = [n for n in agents.names() if "pixels" in agents.get(n).observations]
         raise UsageError(f"agent '{cfg.agent.name}' reads state vectors; --obs pixels needs an agent that "

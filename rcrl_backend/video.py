@@ -5,7 +5,7 @@ evaluation sweep (`rewardlang eval --video`).
 Every panel is an env of its own, stepped together under one policy, each conditioned on its
 reward (`Policy.predict` with one reward per row). Frames come from the env's own renderer:
 dm_control's `physics.render` with the run's camera, a gymnasium MuJoCo env's `MujocoRenderer`;
-the offscreen OpenGL backend is chosen as for pixel observations (`envs.pixels`). A panel whose
+the offscreen OpenGL backend is chosen as for pixel observations (`rewardlang.bindings.gl`). A panel whose
 episode ended keeps its last frame. imageio writes the file (.mp4 through imageio-ffmpeg, .gif
 through Pillow: the `video` extra); Pillow draws the captions.
 """
@@ -30,6 +30,7 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     whole episode in a short file); -> what was written."""
     from rcrl_backend.deploy import load_policy
     from rcrl_backend.envs import pixels
+    from rewardlang.bindings import gl
     from rcrl_backend.run import RunDir, outside_source
 
     outside_source(run_path, out, "video", "-o")
@@ -44,7 +45,7 @@ def play(run_path: Path, rewards: list[str | None], out: Path, *, show: str | No
     if show is not None and show not in setup.compiled.spec.signals:
         raise UsageError(f"--show {show}: the spec has no signal '{show}' (signals: "
                          f"{', '.join(setup.compiled.spec.signals)})")
-    pixels.select_gl()  # before any renderer: MuJoCo reads MUJOCO_GL once
+    gl.select()  # before any renderer: MuJoCo reads MUJOCO_GL once
     env = setup.make_env(len(rewards), seed)
     camera = setup.cfg.pixels_camera if setup.cfg.obs == "pixels" else pixels.default_camera(
         setup.binding.id.split("-", 1)[0])

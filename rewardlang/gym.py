@@ -8,7 +8,14 @@
     obs, r_vec, ... = env.step(action)      # MO-Gymnasium style: one entry per term of the sum
     env.unwrapped.reward_space, env.reward_weights    # r_vec @ reward_weights == nominal reward (weights >= 0)
 
-Wrap each env of a `gymnasium.vector.SyncVectorEnv` to get batched rewards and stacked infos.
+    env = rewardlang.gym.make("specs/dmc/cheetah_run.rew", family="prc")   # either kind of env
+
+A dm_control task is a gymnasium env as `DmControlEnv(domain, task)` (registered as
+`rewardlang/DmControl-v0`): flat float64 observations in the suite's order, the task's action
+bounds, its own time limit (`truncated` at the end, `terminated` where the task ends an episode
+with discount 0) and `render_mode="rgb_array"` (offscreen OpenGL chosen as for pixel
+observations, `rewardlang.bindings.gl`). Wrap each env of a `gymnasium.vector.SyncVectorEnv`
+to get batched rewards and stacked infos.
 """
 
 from __future__ import annotations
@@ -55,7 +62,9 @@ class RewardSpecWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
         self.compiled = rewardlang.compile(self.reward_spec, seed=seed)
         self._check_env(env)
         signals = {name: s.expr for name, s in self.reward_spec.signals.items()}
-        self._bound = bind(self.reward_spec.env).wrap(env, signals)
+        inner = env.unwrapped
+        self._bound = _DmControlSignals(inner, signals) if isinstance(inner, DmControlEnv) else \
+            bind(self.reward_spec.env).wrap(env, signals)
         self._members = None
         if family is not None:
             self._members = self.compiled.family(family).members
@@ -81,10 +90,16 @@ class RewardSpecWrapper(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs
 
     def _check_env(self, env: gymnasium.Env) -> None:
         ref = self.reward_spec.env
-        env_id = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
-        if ref is None or ref.kind != "gym" or ref.args[0] != env_id:
+        inner = env.unwrapped
+        if isinstance(inner, DmControlEnv):
+            found, same = f"dmc({inner.domain!r}, {inner.task!r})", ref is not None and ref.kind == "dmc" \
+                and tuple(ref.args) == (inner.domain, inner.task)
+        else:
+            env_id = env.spec.id if env.spec is not None else type(inner).__name__
+            found, same = f"gym('{env_id}')", ref is not None and ref.kind == "gym" and ref.args[0] == env_id
+        if not same:
             wanted = f"{ref.kind}({', '.join(map(repr, ref.args))})" if ref else "no env"
-            raise SpecError([error(E_ENV_MISMATCH, f"the spec is written for {wanted}, not gym('{env_id}')",
+            raise SpecError([error(E_ENV_MISMATCH, f"the spec is written for {wanted}, not {found}",
                                    ref.span if ref else ast.Span.unknown(self.reward_spec.path))])
 
     def reset(self, **kwargs):
@@ -116,6 +131,84 @@ class VectorRewardView(RewardSpecWrapper):
         gymnasium.utils.RecordConstructorArgs.__init__(self, spec=spec, family=family, seed=seed,
                                                        _disable_deepcopy=True)
         super().__init__(env, spec, family=family, seed=seed, vector_reward=True)
+
+
+class DmControlEnv(gymnasium.Env):
+    """A dm_control suite task as a gymnasium env (see the module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, domain: str, task: str, render_mode: str | None = None, width: int = 480,
+                 height: int = 480, camera_id: int = 0):
+        from rewardlang.bindings import gl
+        from rewardlang.bindings.dmc import DmcEnv, check_ref
+
+        check_ref((domain, task), ast.Span.unknown())
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: this env renders 'rgb_array' frames only")
+        if render_mode is not None:
+            gl.select()  # an offscreen OpenGL backend, before the task's physics loads
+        self.domain, self.task, self.render_mode = domain, task, render_mode
+        self.size, self.camera_id = (height, width), camera_id
+        self.bound = DmcEnv(domain, task, seed=0)  # a spec's wrapper attaches its signals to it
+        low, high = self.bound._action_bounds
+        self.action_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, self.bound._obs.shape, np.float64)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.bound.raw.control_timestep())}
+        self.last_signals: dict = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs = self.bound.reset(int(self.np_random.integers(2**31)))  # the task's start drawn from np_random
+        return obs.copy(), {}
+
+    def step(self, action):
+        step = self.bound.step(np.asarray(action, np.float64))
+        self.last_signals = step.signals
+        return step.obs.copy(), step.reward, step.terminated, step.truncated, {}
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.bound.raw.physics.render(*self.size, camera_id=self.camera_id)
+        return None
+
+    def close(self):
+        self.bound.raw.close()
+
+
+class _DmControlSignals:
+    """A spec's signals on a `DmControlEnv`: read by its own step, right after the physics step."""
+
+    def __init__(self, env: DmControlEnv, signals: dict):
+        env.bound.attach(signals)
+        self.env = env
+
+    def check(self, action) -> None:  # the env's step refuses actions outside the bounds itself
+        pass
+
+    def observe_reset(self, obs) -> None:
+        pass
+
+    def observe(self, action, obs, info) -> dict:
+        return self.env.last_signals
+
+
+gymnasium.register("rewardlang/DmControl-v0", entry_point=DmControlEnv)
+
+
+def make(spec: Spec | str | Path, family: str | None = None, seed: int = 0, vector_reward: bool = False,
+         render_mode: str | None = None) -> RewardSpecWrapper:
+    """The spec's env (gymnasium's, or a dm_control task as `DmControlEnv`) with the spec's reward."""
+    import rewardlang
+
+    loaded = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
+    ref = loaded.env
+    if ref is None:
+        raise SpecError([error("E101", "this spec declares no env to make", ast.Span.unknown(loaded.path),
+                               'add an env line, e.g. env dmc("hopper", "hop") or env gym("Hopper-v5")')])
+    env = gymnasium.make("rewardlang/DmControl-v0", domain=ref.args[0], task=ref.args[1], render_mode=render_mode) \
+        if ref.kind == "dmc" else gymnasium.make(ref.args[0], render_mode=render_mode)
+    return RewardSpecWrapper(env, loaded, family=family, seed=seed, vector_reward=vector_reward)
 
 
 def linear_terms(spec: Spec) -> list[tuple[str, float]]:

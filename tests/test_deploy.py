@@ -162,10 +162,10 @@ def test_every_backbone_deploys_and_exports_to_onnx(tmp_path, agent):
 
 
 def pixel_run(tmp_path):
-    from rcrl_backend.envs import pixels
+    from rewardlang.bindings import gl
 
     try:
-        pixels.select_gl()
+        gl.select()
     except UsageError as err:
         pytest.skip(f"no offscreen OpenGL here: {err}")
     return train(tmp_path, agent="drqv2", family="prc", spec=CARTPOLE, steps=80, obs="pixels", pixels_size=32,

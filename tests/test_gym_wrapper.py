@@ -10,7 +10,8 @@ import rewardlang
 from rewardlang.diagnostics import SpecError
 from rewardlang.gym import RewardSpecWrapper, VectorRewardView
 
-SPECS = Path(__file__).parent.parent / "specs" / "gym"
+ROOT = Path(__file__).parent.parent
+SPECS = ROOT / "specs" / "gym"
 
 
 def test_wrapper_returns_the_spec_reward_and_its_parts():
@@ -79,6 +80,66 @@ def test_gymnasiums_own_env_checker_passes(variant):
     check_env(env, skip_render_check=True)
     remade = gymnasium.make(env.spec)  # RecordConstructorArgs: the wrapped env re-made from its spec
     assert type(remade).__name__ == "RewardSpecWrapper" and remade.reward_terms == env.reward_terms
+
+
+CAREFUL_CHEETAH = """env dmc("cheetah", "run")
+signal speed = physics.speed()
+signal u = control
+term running = tolerance(speed, bounds=(10, inf), margin=10, value_at_margin=0, sigmoid="linear")
+term effort = mean(u ^ 2)
+reward careful = sum(1.0 * running, -0.1 * effort)
+nominal careful custom
+"""
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")  # the checker's advice on unbounded observations and vector rewards
+@pytest.mark.parametrize("variant", ["plain", "family", "vector"])
+def test_gymnasiums_own_env_checker_passes_on_dm_control(variant, tmp_path):
+    """A dm_control task as a gymnasium env (`DmControlEnv`) under each view of the wrapper."""
+    from gymnasium.utils.env_checker import check_env
+
+    from rewardlang.gym import DmControlEnv, make
+
+    spec = ROOT / "specs" / "dmc" / "cheetah_run.rew"
+    if variant == "vector":
+        spec = tmp_path / "careful.rew"
+        spec.write_text(CAREFUL_CHEETAH)
+    env = make(spec, family="prc" if variant == "family" else None, vector_reward=variant == "vector")
+    assert isinstance(env.unwrapped, DmControlEnv)
+    check_env(env, skip_render_check=True)
+    remade = gymnasium.make(env.spec)
+    assert isinstance(remade.unwrapped, DmControlEnv) and remade.reward_terms == env.reward_terms
+    obs, _ = env.reset(seed=3)
+    again, _ = remade.reset(seed=3)
+    np.testing.assert_array_equal(obs, again)  # the task's start comes from the reset's seed
+    for _ in range(20):
+        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        if variant == "vector":
+            assert reward.shape == (2,) and env.reward_weights.tolist() == [1.0, pytest.approx(0.1)]
+        else:
+            assert abs(reward - info["env_reward"]) <= 1e-5  # the shipped spec is the task's reward
+        if variant == "family":
+            assert info["family_rewards"].shape == (1025,) and info["family_rewards"][0] == pytest.approx(reward)
+        assert not (terminated or truncated)
+
+
+def test_a_dm_control_env_runs_to_its_time_limit_and_renders():
+    from rewardlang.gym import make
+
+    env = make(ROOT / "specs" / "dmc" / "cheetah_run.rew", render_mode="rgb_array")
+    env.reset(seed=0)
+    steps, truncated = 0, False
+    while not truncated:
+        _, _, terminated, truncated, _ = env.step(np.zeros(6, np.float32))
+        steps += 1
+        assert not terminated
+    assert steps == 1000  # dm_control's own 1000-step limit, reported as a truncation
+    frame = env.render()
+    assert frame.shape == (480, 480, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    with pytest.raises(SpecError):  # a cheetah spec on another task
+        from rewardlang.gym import DmControlEnv
+
+        RewardSpecWrapper(DmControlEnv("hopper", "stand"), ROOT / "specs" / "dmc" / "cheetah_run.rew")
 
 
 def test_every_array_in_info_is_the_steps_own():

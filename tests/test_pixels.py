@@ -22,6 +22,7 @@ from rcrl_backend.loop import Trainer
 from rcrl_backend.metrics import MetricsWriter
 from rcrl_backend.run import RunDir, make_setup
 from rewardlang.bindings import bind
+from rewardlang.bindings import gl as opengl
 
 CARTPOLE = "specs/dmc/cartpole_swingup.rew"
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="module")
 def gl():
     try:
-        return pixels.select_gl()
+        return opengl.select()
     except UsageError as err:
         pytest.skip(f"no offscreen OpenGL here: {err}")
 
@@ -157,9 +158,9 @@ def test_a_pixel_run_resumes_from_its_checkpoint_with_the_same_frames(gl, cartpo
 def test_no_offscreen_gl_is_a_usage_error_naming_the_libraries(monkeypatch):
     monkeypatch.delitem(sys.modules, "dm_control._render", raising=False)
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    monkeypatch.setattr(pixels, "probe", lambda backend: f"cannot load lib{backend}")
+    monkeypatch.setattr(opengl, "probe", lambda backend: f"cannot load lib{backend}")
     with pytest.raises(UsageError) as err:
-        pixels.select_gl()
+        opengl.select()
     assert "libegl1" in str(err.value) and "libosmesa6" in str(err.value)
     assert "MUJOCO_GL" not in os.environ
 
@@ -168,7 +169,7 @@ def test_rendering_turned_off_by_the_user_is_a_usage_error(monkeypatch):
     monkeypatch.delitem(sys.modules, "dm_control._render", raising=False)
     monkeypatch.setenv("MUJOCO_GL", "disable")
     with pytest.raises(UsageError, match="MUJOCO_GL=disable turns rendering off"):
-        pixels.select_gl()
+        opengl.select()
 
 
 def test_pixels_for_an_agent_that_reads_state_vectors_are_a_usage_error(gl, cartpole):
