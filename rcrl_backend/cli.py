@@ -92,11 +92,7 @@ def configure_jax() -> None:
             jax.config.update("jax_num_cpu_devices", cores())
     from rewardlang import cache
 
-    root = cache.directory()
-    path = os.environ.get("REWARDLANG_JAX_CACHE") or (root and str(root / "jax"))
-    if jax.config.jax_compilation_cache_dir is None and path:
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # eager init compiles ~100 tiny ops
+    cache.use_for_jax()  # eager init compiles ~100 tiny programs
 
 
 WANDB_HELP = "Also log to this W&B project (the wandb extra; WANDB_MODE=offline logs locally); a resume continues the same W&B run."

@@ -129,8 +129,10 @@ def compile_(
                              help="Seed for finite families drawn once (size=N)."),
 ) -> None:
     """Compile a spec: canonical IR + hash + a summary of signals, stored layout, psi and families."""
+    from rewardlang.cache import use_for_jax
     from rewardlang.commands.compile import run_compile
 
+    use_for_jax()
     _run(lambda: run_compile(_spec_file(spec), out=out and _output_dir(out, "--out"), as_json=json,
                              seed=seed))
 
@@ -144,8 +146,10 @@ def validate(
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write a member-correlation heatmap PNG."),
 ) -> None:
     """Roll the env with random actions and check the spec against the env's own reward."""
+    from rewardlang.cache import use_for_jax
     from rewardlang.commands.validate import run_validate
 
+    use_for_jax()
     _run(lambda: run_validate(_spec_file(spec), steps=steps, seed=seed, as_json=json,
                               plot=plot and _output_file(plot, "--plot")))
 

@@ -19,22 +19,24 @@ from rewardlang.parser import parse, parse_reward_instance, point
 from rewardlang.spec import RewardInstance, Spec
 
 
-def loads(text: str, path: str = "<string>") -> Spec:
-    """Parse and check spec source text; `path` names it in diagnostics."""
-    return deep.run(_loads, text, path)
+def loads(text: str, path: str = "<string>", cached_env: bool = False) -> Spec:
+    """Parse and check spec source text; `path` names it in diagnostics. `cached_env` (what
+    `rewardlang check` does): the env's facts from the cache where it has them, as a linter reads
+    them (`rewardlang.check.env_facts`); compiling and training read the env itself."""
+    return deep.run(_loads, text, path, cached_env)
 
 
-def _loads(text: str, path: str) -> Spec:
+def _loads(text: str, path: str, cached_env: bool = False) -> Spec:
     try:
-        return check(parse(text, path), text, path)
+        return check(parse(text, path), text, path, cached_env)
     except RecursionError:
         raise SpecError(
             [error("E004", "the spec is nested too deeply to check", Span(path, 1, 1, 1, 2, 0, 1))], text
         ) from None
 
 
-def load(path: str | Path) -> Spec:
-    """Parse and check a `.rew` file."""
+def load(path: str | Path, cached_env: bool = False) -> Spec:
+    """Parse and check a `.rew` file (`cached_env` as for `loads`)."""
     data = read_bytes(path)
     try:
         text = data.decode("utf-8")
@@ -42,7 +44,7 @@ def load(path: str | Path) -> Spec:
         before = data[: exc.start].decode("utf-8")
         span = point(str(path), before, len(before))
         raise SpecError([error("E001", "the file is not valid UTF-8", span)]) from None
-    return loads(text, str(path))
+    return loads(text, str(path), cached_env)
 
 
 def reward_instance(spec: Spec, text: str, path: str = "<reward>") -> RewardInstance:

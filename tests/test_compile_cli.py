@@ -93,7 +93,7 @@ def test_identical_set_members_warn_in_check_and_once_in_compile(tmp_path):
     checked = runner.invoke(app, ["check", str(path)])
     assert checked.exit_code == 0, checked.output
     assert f"{path}:" in checked.output and "warning[W701]" in checked.output
-    (line,) = [ln for ln in checked.output.splitlines() if "W701" in ln]
+    (line,) = [ln for ln in checked.output.splitlines() if "warning[W701]" in ln]
     assert line.startswith(f"{path}:{len(Path(HOPPER).read_text().splitlines()) + 3}:5:")
     compiled = runner.invoke(app, ["compile", str(path)])
-    assert compiled.exit_code == 0 and compiled.output.count("W701") == 1
+    assert compiled.exit_code == 0 and compiled.output.count("warning[W701]") == 1

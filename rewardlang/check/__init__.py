@@ -20,7 +20,8 @@ from rewardlang.diagnostics import Diagnostic, SpecError
 from rewardlang.spec import RewardDef, SignalDef, Spec, TermDef
 
 
-def check(module: ast.Module, source: str, path: str) -> Spec:
+def check(module: ast.Module, source: str, path: str, cached_env: bool = False) -> Spec:
+    """`cached_env`: the env's facts from the cache where it has them (`check.env_facts`)."""
     out: list[Diagnostic] = []
     scope, found = collect(module)
     out += found
@@ -33,7 +34,7 @@ def check(module: ast.Module, source: str, path: str) -> Spec:
     reward_params = {name: declarations.reward_param_defs(d, out) for name, d in scope.rewards.items()}
     _stop(out, source)
 
-    signal_shapes, signal_intervals = bind_signals(env, scope, declared, out)
+    signal_shapes, signal_intervals = bind_signals(env, scope, declared, out, source, cached_env)
     ranges = {n: (p.low, p.high) for n, p in params.items()}
     shapes: dict = {n: () for n in params} | signal_shapes
     intervals: dict = dict(ranges) | signal_intervals

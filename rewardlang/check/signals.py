@@ -31,32 +31,25 @@ def _binding(env: EnvRef):
     return bind(env)
 
 
-def bind_signals(env: EnvRef | None, scope: Scope, declared: dict, out: list[Diagnostic]) -> tuple[dict, dict]:
-    """Each signal's shape (None if unknown) and interval; `declared` holds the declared ranges."""
+def bind_signals(env: EnvRef | None, scope: Scope, declared: dict, out: list[Diagnostic], text: str = "",
+                 cached: bool = False) -> tuple[dict, dict]:
+    """Each signal's shape (None if unknown) and interval; `declared` holds the declared ranges.
+    With `cached`, the facts come from `env_facts`' cache where it has them (`text` is the
+    spec's source, whose slices name the signals' sources there)."""
     shapes = {name: None for name in scope.signals}
     intervals = {name: declared.get(name, UNBOUNDED) for name in scope.signals}
     if env is None:
         return shapes, intervals
-    try:
-        binding = _binding(env)
-    except SpecError as err:
-        out.extend(err.diagnostics)
-        return shapes, intervals
-    except ImportError:
-        return shapes, intervals
-    if binding is None:
-        return shapes, intervals
+    sources = _sources(env, scope, out, text, cached)
     for name, decl in scope.signals.items():
-        try:
-            source = binding.source(decl.expr)
-        except SpecError as err:
-            out.extend(err.diagnostics)
+        if name not in sources:
             continue
+        source = sources[name]
         shapes[name] = tuple(int(n) for n in source.shape)
         lo, hi = intervals[name]
         if source.low.size:
             lo, hi = max(lo, float(np.min(source.low))), min(hi, float(np.max(source.high)))
-        if name in declared and not _check_declared(name, decl, declared[name], source, binding, out):
+        if name in declared and not _check_declared(name, decl, declared[name], source, env, out):
             continue
         intervals[name] = _finite_or_open(lo, hi)
     return shapes, intervals
@@ -66,13 +59,48 @@ def _finite_or_open(lo: float, hi: float) -> tuple[float, float]:
     return (lo if not math.isnan(lo) else -math.inf, hi if not math.isnan(hi) else math.inf)
 
 
-def _check_declared(name: str, decl, declared: tuple, source, binding, out: list[Diagnostic]) -> bool:
+def _sources(env: EnvRef, scope: Scope, out: list[Diagnostic], text: str, cached: bool) -> dict:
+    """name -> the facts (shape, low, high) of each signal that binds; the binding's diagnostics
+    for those that do not go to `out`. With `cached`, only signals the cache lacks bind the env."""
+    from rewardlang.check import env_facts
+
+    keys = {name: text[d.expr.span.start:d.expr.span.end] for name, d in scope.signals.items()}
+    entry = env_facts.read(env.kind, tuple(env.args)) if cached and text else None  # None: the env unseen
+    known = entry or {}
+    found = {name: known[key] for name, key in keys.items() if key in known}
+    if entry is not None and len(found) == len(keys):
+        return found
+    try:
+        binding = _binding(env)
+    except SpecError as err:
+        out.extend(err.diagnostics)
+        return found
+    except ImportError:
+        return found
+    if binding is None:
+        return found
+    for name, decl in scope.signals.items():
+        if name in found:
+            continue
+        try:
+            source = binding.source(decl.expr)
+        except SpecError as err:
+            out.extend(err.diagnostics)
+            continue
+        found[name] = source
+        known[keys[name]] = env_facts.Facts(source.shape, source.low, source.high)
+    if cached and text:
+        env_facts.write(env.kind, tuple(env.args), known)
+    return found
+
+
+def _check_declared(name: str, decl, declared: tuple, source, ref: EnvRef, out: list[Diagnostic]) -> bool:
     """A declared range must meet every element's known range, else no value can satisfy it."""
     lo, hi = declared
     disjoint = (source.high < lo) | (source.low > hi)
     if not np.any(disjoint):
         return True
-    env = f"{binding.kind}('{binding.id}')"
+    env = f"{ref.kind}({', '.join(repr(a) for a in ref.args)})"
     i = int(np.argmax(disjoint.ravel()))
     known = (float(source.low.ravel()[i]), float(source.high.ravel()[i]))
     where = f" (entry {i})" if source.shape else ""

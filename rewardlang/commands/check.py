@@ -16,7 +16,7 @@ def run_check(path: Path, as_json: bool = False, show_ranges: bool = False) -> i
     """0 when the spec is valid (warnings allowed), 2 when the file cannot be read; spec errors
     raise (the CLI prints them and exits 1), or print as JSON and give 1 with `as_json`."""
     try:
-        spec = load(path)
+        spec = load(path, cached_env=True)
     except OSError as exc:
         if as_json:
             print(json.dumps({"ok": False, "error": f"cannot read {path}: {exc.strerror or exc}",
