@@ -219,20 +219,27 @@ def _contributions(spec: S.Spec, shape_of):
 
 
 def _duplicate_members(an: Analysis, families: dict[str, Family], spec: S.Spec):
-    """Warn for finite-family members that compute the same reward (same values in read slots)."""
+    """Warn for finite-family members that compute the same reward (same values in the slots
+    their reward reads) as an earlier member: one warning per family, naming the first pair and
+    how many repeat. Per reward, one sort of its members' read slots (`np.unique`), not a
+    comparison per member."""
     for name, fam in families.items():
-        if fam.members is None:
+        if fam.members is None or isinstance(spec.families[name].kind, S.SetFamily):  # `check` warns of sets
             continue
-        seen: dict[tuple, int] = {}
-        for row_i, row in enumerate(fam.members[1:], start=1):
-            reward = an.rewards[int(row[0])]
-            key = (reward,) + tuple(float(row[j]) for j in an.reads(reward))
-            if key in seen and not isinstance(spec.families[name].kind, S.SetFamily):  # `check` warns of sets
-                yield warning("W701", f"members {seen[key]} ({fam.labels[seen[key]]}) and {row_i} "
-                              f"({fam.labels[row_i]}) of family '{name}' are the same reward",
-                              spec.families[name].span, "drop one, or vary a parameter the reward "
-                              "actually reads")
-            seen.setdefault(key, row_i)
+        rows = np.asarray(fam.members[1:], np.float64)
+        first = np.arange(len(rows))  # each member's first equal member (itself if none came before)
+        for r in np.unique(rows[:, 0]).astype(int):
+            mine = np.flatnonzero(rows[:, 0] == r)
+            _, where, which = np.unique(rows[np.ix_(mine, an.reads(an.rewards[r]))], axis=0, return_index=True,
+                                        return_inverse=True)
+            first[mine] = mine[where[which.ravel()]]
+        repeats = np.flatnonzero(first != np.arange(len(rows)))
+        if len(repeats):
+            a, b = int(first[repeats[0]]) + 1, int(repeats[0]) + 1
+            more = f" ({len(repeats)} members repeat an earlier one)" if len(repeats) > 1 else ""
+            yield warning("W701", f"members {a} ({fam.labels[a]}) and {b} ({fam.labels[b]}) of family '{name}' "
+                          f"are the same reward{more}", spec.families[name].span,
+                          "drop one, or vary a parameter the reward actually reads")
 
 
 # --- artifact -------------------------------------------------------------------------------

@@ -362,8 +362,7 @@ def _grid(decl: ast.FamilyDecl, ctx: FamilyContext) -> GridFamily | None:
                     error("E402", f"grid value {arg.name} = {v:g} is outside its range {fmt(rng)}", span)
                 )
                 break
-        repeated = next(((v, span) for i, (v, span) in enumerate(values)
-                         if v in [w for w, _ in values[:i]]), None)
+        repeated = _first_repeat(values)
         if repeated is not None:
             ctx.out.append(warning("W701", f"grid axis '{arg.name}' lists {repeated[0]:g} twice: its "
                                    "members are the same reward", repeated[1], "drop one"))
@@ -389,6 +388,16 @@ def _grid(decl: ast.FamilyDecl, ctx: FamilyContext) -> GridFamily | None:
                     )
                 )
     return GridFamily(reward.name, tuple(axes))
+
+
+def _first_repeat(values: list[tuple[float, object]]):
+    """The first (value, span) whose value came before, or None: one pass, for any axis length."""
+    seen = set()
+    for v, span in values:
+        if v in seen:
+            return v, span
+        seen.add(v)
+    return None
 
 
 def _axis_values(arg, out: list[Diagnostic]) -> list[tuple[float, object]] | None:
