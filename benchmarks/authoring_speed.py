@@ -32,8 +32,8 @@ HOPPER_STAND = ROOT / "specs" / "dmc" / "hopper_stand.rew"
 def timed(command: list[str], cache: Path) -> float:
     env = {**os.environ, "REWARDLANG_CACHE": str(cache), "JAX_PLATFORMS": "cpu"}
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "rewardlang.cli", *command], cwd=ROOT, env=env, check=True,
-                   capture_output=True)
+    subprocess.run([sys.executable, "-c", "import sys; from rewardlang.cli import main; main()", *command], cwd=ROOT,
+                   env=env, check=True, capture_output=True)
     return time.perf_counter() - start
 
 

@@ -55,20 +55,21 @@ def registered_test_envs():
 
 @pytest.mark.parametrize("space, shape, low, high", [
     (spaces.Box(0, 255, (2, 2, 3), np.uint8), (12,), 0, 255),
-    (spaces.Box(-1, 1, ()), (), -np.inf, np.inf),  # a float Box guarantees nothing of observations
+    (spaces.Box(-1, 1, ()), (), -1, 1),
+    (spaces.Box(-np.inf, np.finfo(np.float32).max, (2,)), (2,), -np.inf, np.inf),  # the largest float: unbounded
     (spaces.Discrete(5, start=-2), (), -2, 2),
     (spaces.MultiDiscrete([3, 4], start=[1, 0]), (2,), [1, 0], [3, 3]),
     (spaces.MultiBinary((2, 3)), (6,), 0, 1),
     (spaces.Tuple((spaces.Discrete(2), spaces.Discrete(3))), (2,), 0, [1, 2]),
 ])
-def test_space_forms_and_exact_ranges(space, shape, low, high):
+def test_space_forms_and_ranges(space, shape, low, high):
     form = flat(space)
-    exact_low, exact_high = form.exact_bounds()
+    exact_low, exact_high = form.low, form.high
     assert form.shape == shape
     np.testing.assert_array_equal(np.broadcast_to(exact_low, shape), np.broadcast_to(low, shape))
     np.testing.assert_array_equal(np.broadcast_to(exact_high, shape), np.broadcast_to(high, shape))
     rng = np.random.default_rng(0)
-    for _ in range(50):  # every value of the space lies within the exact range
+    for _ in range(50):  # every value of the space lies within the range
         value = form.read(space_sample(space, rng))
         assert np.all(value >= exact_low) and np.all(value <= exact_high)
 
@@ -100,7 +101,7 @@ def errors(env_id: str, body: str):
 def test_a_discrete_action_is_a_scalar_within_its_values():
     s = spec("CartPole-v1", "signal a = action\nsignal x = obs[0]\nterm t = a + x\nreward r = sum(1.0 * t)\n")
     assert s.signals["a"].shape == () and s.signals["x"].shape == ()
-    assert s.terms["t"].interval == (-np.inf, np.inf)  # a float Box observation has no guaranteed range
+    assert s.terms["t"].interval == pytest.approx((-4.8, 5.8))  # the cart's position in its Box of +-4.8, + 0..1
     assert rewardlang.loads('env gym("CartPole-v1")\nsignal a = action\nterm t = a\nreward r = sum(1.0 * t)\n',
                             "t.rew").terms["t"].interval == (0.0, 1.0)
 
@@ -200,3 +201,12 @@ def test_the_wrapper_refuses_an_action_outside_the_action_space():
     env.step(np.full(3, 1.0))  # on the bound is inside
     with pytest.raises(ValueError, match="outside the action bounds"):
         env.step(np.full(3, 1.5))
+
+
+def test_observation_space_bounds_are_facts():
+    """Pendulum's observation is (cos theta, sin theta, theta dot) in a Box of [-1, 1]^2 x [-8, 8]:
+    acos of its first entry needs no clip."""
+    s = spec("Pendulum-v1", "signal c = obs[0]\nsignal w = obs[2]\nterm angle = acos(c)\nterm spin = w\n"
+                            "reward r = sum(-1.0 * angle, -0.1 * spin)\n")
+    assert s.signals["c"].interval == (-1.0, 1.0) and s.signals["w"].interval == (-8.0, 8.0)
+    assert s.terms["angle"].interval == pytest.approx((0.0, np.pi))

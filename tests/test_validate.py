@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 from typer.testing import CliRunner
 
 from rewardlang.cli import app
@@ -122,3 +123,36 @@ def test_a_rollout_whose_env_reward_never_moves_says_so(tmp_path, capsys):
                     "term near = tolerance(d, bounds=(0, 0.015))\nreward r = prod(near ^ 1.0)\nnominal r\n")
     code, report = validate_json(spec, capsys, steps=100)
     assert any("env's own reward was 0 on every step" in w["message"] for w in report["warnings"]), report["warnings"]
+
+
+class _OutsideItsSpace(__import__("gymnasium").Env):
+    """An env whose observations leave the Box it declares (from the 5th step on)."""
+
+    def __init__(self):
+        import gymnasium
+
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full(1, 0.5 * self.t, np.float32), float(action[0]), False, self.t >= 20, {}
+
+
+def test_an_env_that_leaves_its_own_observation_space_fails_validation(tmp_path, capsys):
+    import gymnasium
+
+    gymnasium.register("OutsideItsSpace-v0", entry_point=_OutsideItsSpace)
+    spec = tmp_path / "outside.rew"
+    spec.write_text('env gym("OutsideItsSpace-v0")\nsignal u = action[0]\nsignal x = obs[0]\n'
+                    'term t = u\nterm seen = x\nreward r = sum(1.0 * t, 0.0 * seen)\n')
+    code, report = validate_json(spec, capsys, steps=40)
+    (x,) = [s for s in report["signals"] if s["name"] == "x"]
+    assert code == 1 and x["steps_outside"] > 0 and report["max_abs_error"] <= 1e-5
+    assert any("outside its own declared space" in w["hint"] for w in report["warnings"])

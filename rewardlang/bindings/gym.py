@@ -186,8 +186,7 @@ class GymEnv(BoundEnv):
             raise fail(E_BAD_SIGNAL, f"{name} of {self.raw.spec.id} has no single numeric value: its space is "
                        f"{spaces.describe(space)}", expr.span, spaces.selector_hint(name, space))
         values = self._values
-        low, high = (form.low, form.high) if name == "action" else form.exact_bounds()
-        return Known(lambda: values[name], low, high)
+        return Known(lambda: values[name], form.low, form.high)
 
     def _entry(self, expr: ast.Index) -> Known | None:
         """`obs[0]`, `obs["key"]`, `obs["a"][1]`: an entry of a Tuple or Dict space; None for an index
@@ -200,7 +199,7 @@ class GymEnv(BoundEnv):
         if form is None:
             raise fail(E_BAD_SIGNAL, f"'{dotted(expr)}' has no single numeric value: its space is "
                        f"{spaces.describe(space)}", expr.span, spaces.selector_hint(dotted(expr), space))
-        return Known(lambda: form.read(get()), *form.exact_bounds())
+        return Known(lambda: form.read(get()), form.low, form.high)
 
     def _structured(self, expr: ast.Expr):
         """(raw getter, space) of a chain of entries into a space with entries, else None."""

@@ -7,9 +7,12 @@
     other Tuple, Dict            no flat form: select an entry, `obs[0]`, `obs["position"]`
     Text, Graph, Sequence, ...   not numbers: no signal reads them
 
-Bounds are per element. `bounds` is what the space declares; `exact_bounds` only what holds for
-every value by construction (finite sets and integer dtypes), since an env may return an
-observation outside a float Box it declares. Actions are checked against `bounds` at each step.
+Bounds are per element: what the space declares, narrowed by an integer dtype's own range, with a
+float Box's largest floats (gymnasium's way of writing "unbounded") read as infinite. The checker
+takes them as facts of the env, observations included (Pendulum's cos theta in [-1, 1]); an env
+that returns an observation outside its own space breaks them, which `validate` reports (every
+signal is checked there against the range the checker proved for it). Actions are checked against
+them at each step.
 """
 
 from __future__ import annotations
@@ -25,15 +28,9 @@ class Flat:
     shape: tuple[int, ...]
     low: np.ndarray  # what the space declares, per element (float64, `shape`)
     high: np.ndarray
-    exact: bool  # every value of the space lies within [low, high] by construction
 
     def read(self, value) -> np.ndarray:
         return np.asarray(value, dtype=np.float64).reshape(self.shape)
-
-    def exact_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        if self.exact:
-            return self.low, self.high
-        return np.full(self.shape, -np.inf), np.full(self.shape, np.inf)
 
 
 def flat(space) -> Flat | None:
@@ -41,24 +38,26 @@ def flat(space) -> Flat | None:
     if isinstance(space, spaces.Box):
         low, high = (np.asarray(b, dtype=np.float64).ravel() for b in (space.low, space.high))
         shape = (space.low.size,) if space.shape else ()
-        exact = np.issubdtype(space.dtype, np.integer) or space.dtype == np.bool_
-        if exact:  # an integer array holds only values its dtype can represent
+        if np.issubdtype(space.dtype, np.integer) or space.dtype == np.bool_:  # what the dtype can hold
             info = np.iinfo(space.dtype) if space.dtype != np.bool_ else np.iinfo(np.uint8)
             low, high = np.maximum(low, info.min), np.minimum(high, 1 if space.dtype == np.bool_ else info.max)
-        return Flat(shape, low.reshape(shape), high.reshape(shape), bool(exact))
+        else:  # gymnasium writes "unbounded" as a dtype's largest float; rewards are float32 anyway
+            big = np.finfo(np.float32).max
+            low, high = np.where(low <= -big, -np.inf, low), np.where(high >= big, np.inf, high)
+        return Flat(shape, low.reshape(shape), high.reshape(shape))
     if isinstance(space, spaces.Discrete):
-        return Flat((), np.float64(space.start), np.float64(space.start + space.n - 1), True)
+        return Flat((), np.float64(space.start), np.float64(space.start + space.n - 1))
     if isinstance(space, spaces.MultiDiscrete):
         start = np.broadcast_to(space.start, space.nvec.shape).astype(np.float64).ravel()
-        return Flat((space.nvec.size,), start, start + space.nvec.ravel() - 1, True)
+        return Flat((space.nvec.size,), start, start + space.nvec.ravel() - 1)
     if isinstance(space, spaces.MultiBinary):
         n = int(np.prod(space.shape))
-        return Flat((n,), np.zeros(n), np.ones(n), True)
+        return Flat((n,), np.zeros(n), np.ones(n))
     if isinstance(space, spaces.Tuple) and space.spaces:
         parts = [flat(s) for s in space.spaces]
         if all(p is not None and p.shape == () for p in parts):
             low, high = (np.array([getattr(p, b) for p in parts], dtype=np.float64) for b in ("low", "high"))
-            return Flat((len(parts),), low, high, all(p.exact for p in parts))
+            return Flat((len(parts),), low, high)
     return None
 
 

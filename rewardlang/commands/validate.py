@@ -15,6 +15,7 @@ Exit codes: 0 valid, 1 invalid (a mismatch unless custom, NaN/inf members, a dec
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,7 +96,7 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
             "the env's reward is practically zero on this rollout: roll more steps (--steps)" if tiny else
             "check the spec's sources: the env's reward moves and the spec's does not"))
     for name, values in rollout.signals.items():
-        report.signals.append(_signal_row(name, values, spec.signals[name].range, report))
+        report.signals.append(_signal_row(name, values, spec.signals[name], report))
     for name, values in compiled.term_values(rollout.signals).items():
         report.terms.append(_term_row(name, values, spec.terms[name].interval, report))
     rewards = {}
@@ -106,18 +107,25 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
     return report, rewards
 
 
-def _signal_row(name, values, declared, report) -> dict:
-    """The observed range of a signal and, if it declares one, the steps that leave it."""
+def _signal_row(name, values, signal, report) -> dict:
+    """The observed range of a signal, and the steps that leave the range the checker proved for
+    it: its declared range, or what the env's facts guarantee (an observation space's bounds)."""
     values = np.asarray(values, dtype=np.float64).reshape(len(values), -1)
+    declared = signal.range
     row = {"name": name, **_stats(values), "declared": list(declared) if declared else None, "steps_outside": 0}
-    if declared is not None and values.size:
-        outside = ~np.all((values >= declared[0]) & (values <= declared[1]), axis=1)  # NaN is outside too
+    lo, hi = signal.interval
+    if values.size and (math.isfinite(lo) or math.isfinite(hi)):
+        slack = 1e-6 * max(1.0, abs(lo) if math.isfinite(lo) else 0.0, abs(hi) if math.isfinite(hi) else 0.0)
+        outside = ~np.all((values >= lo - slack) & (values <= hi + slack), axis=1)  # NaN is outside too
         row["steps_outside"] = int(np.sum(outside))
     if row["steps_outside"]:
+        what = "its declared range" if declared is not None else "the range the env's facts give it"
         report.warnings.append(_warn(
-            f"signal '{name}' left its declared range {_range(*declared)} on {row['steps_outside']} of "
-            f"{len(values)} steps (observed {_range(row['min'], row['max'])})",
-            "the static analysis relied on the declared range: widen it to what the env produces"))
+            f"signal '{name}' left {what} {_range(lo, hi)} on {row['steps_outside']} of {len(values)} steps "
+            f"(observed {_range(row['min'], row['max'])})",
+            "the static analysis relied on the declared range: widen it to what the env produces"
+            if declared is not None else "the env returned values outside its own declared space: declare the "
+            "signal's real range (`signal s = ... in [lo, hi]`) so the checker does not rely on the space's"))
     return row
 
 
