@@ -221,7 +221,7 @@ def _gl_environment_error(argv: list[str]) -> str | None:
 
 def main() -> None:
     """Console-script entry point."""
-    jax_error = _jax_environment_error()
+    jax_error = None if sys.argv[1:2] in (["check"], ["explain"]) else _jax_environment_error()  # those need no JAX
     bad_environment = f"{jax_error} (set in the environment)" if jax_error else _gl_environment_error(sys.argv[1:])
     if bad_environment:
         typer.echo(f"error: {bad_environment}", err=True)

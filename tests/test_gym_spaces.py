@@ -210,3 +210,24 @@ def test_observation_space_bounds_are_facts():
                             "reward r = sum(-1.0 * angle, -0.1 * spin)\n")
     assert s.signals["c"].interval == (-1.0, 1.0) and s.signals["w"].interval == (-8.0, 8.0)
     assert s.terms["angle"].interval == pytest.approx((0.0, np.pi))
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "CartPole-v1", "MountainCarContinuous-v0"])
+def test_the_envs_own_state_is_a_source(env_id):
+    """`state` (unwrapped.state) of an env without MjData, read after each step: for these envs
+    the next observation is a function of it."""
+    s = spec(env_id, "signal s = state\nsignal o = next_obs\nterm t = sum(s) + sum(o)\nreward r = t\n")
+    binding = bind(s.env)
+    env = binding.make({n: d.expr for n, d in s.signals.items()}, seed=0)
+    rollout = random_rollout(binding, env, 50, seed=0)
+    state, obs = rollout.signals["s"], rollout.signals["o"]
+    expected = np.stack([np.cos(state[:, 0]), np.sin(state[:, 0]), state[:, 1]], axis=1) \
+        if env_id == "Pendulum-v1" else state
+    np.testing.assert_allclose(obs, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_an_attribute_the_env_lacks_names_the_ones_it_has():
+    (err,) = errors("Pendulum-v1", "signal x = unwrapped.stat\nreward r = x\n")
+    assert err.code == "E802" and "did you mean 'state'?" in err.hint
+    (err,) = errors("Pendulum-v1", "signal x = unwrapped.render_mode\nreward r = x\n")
+    assert err.code == "E802"

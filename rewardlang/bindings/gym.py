@@ -9,6 +9,10 @@ Sources (all read right after each `env.step`):
     data.xpos.torso        the rows of one named body, geom, site, camera, light, actuator, joint
     data.qpos["rooty"]     or sensor (as dm_control's physics.named.data): data.site_xpos.<site>,
                            data.qvel.<joint>, data.sensordata.<sensor>, data.ctrl.<actuator>
+    unwrapped.<attr>       a numeric attribute of the env itself (`env.unwrapped`), for envs
+    state                  without MjData: Pendulum's `state` is (theta, theta dot), CartPole's
+                           (x, x dot, theta, theta dot); `state` is short for unwrapped.state.
+                           Its shape is the probe's after a step, and must not change
     action                 the action given to step
     obs, next_obs          the observations before and after the step
     obs[0], obs["key"]     an entry of a Tuple or Dict space
@@ -92,11 +96,13 @@ def _install_hint(env_id: str, message: str) -> str:
 class GymEnv(BoundEnv):
     """One gymnasium env; `env` wraps an existing instance (the user-facing wrapper does that)."""
 
-    def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None) -> None:
+    def __init__(self, env_id: str, seed: int | None, env=None, info: dict | None = None,
+                 attributes: dict | None = None) -> None:
         super().__init__()
         self.raw = env if env is not None else make(env_id, ast.Span.unknown())
         self._seed = seed
         self._info: dict = dict(info or {})  # a template until the first step, so keys resolve
+        self._attributes = attributes  # the probe's numeric attributes' shapes, set before a reset here
         self._spaces = {"action": self.raw.action_space, "obs": self.raw.observation_space,
                         "next_obs": self.raw.observation_space}
         self._flat = {name: spaces.flat(space) for name, space in self._spaces.items()}
@@ -116,6 +122,8 @@ class GymEnv(BoundEnv):
         except Exception as err:
             raise fail(E_ENV_UNAVAILABLE, f"{self.raw.spec.id} fails on reset or step: {type(err).__name__}: {err}",
                        span) from None
+        self._attributes = {k: np.shape(v) for k, v in vars(self.raw.unwrapped).items()
+                            if not k.startswith("_") and _numeric(v)}
         return self
 
     def reset(self, seed: int | None = None):
@@ -161,6 +169,10 @@ class GymEnv(BoundEnv):
                        choices_hint(root.id, _ROOTS, "sources"))
         if isinstance(expr, ast.Name) and expr.id in _SPACES:
             return self._space_value(expr)
+        if isinstance(expr, ast.Name) and expr.id == "state":
+            return self._attribute_of_env("state", expr.span)
+        if isinstance(expr, ast.Attribute) and isinstance(expr.value, ast.Name) and expr.value.id == "unwrapped":
+            return self._attribute_of_env(expr.attr, expr.span)
         if isinstance(expr, ast.Index) and _data_path(expr.value) and isinstance(expr.index, ast.String):
             return self._named_row(_data_path(expr.value), expr.index.value, expr.index.span)
         if isinstance(expr, ast.Attribute) and _data_path(expr.value):
@@ -168,8 +180,8 @@ class GymEnv(BoundEnv):
         if isinstance(expr, ast.Index):
             return self._entry(expr)
         if isinstance(expr, ast.Name):
-            raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a key after it", expr.span,
-                       f"e.g. {expr.id}.{'x_velocity' if expr.id == 'info' else 'qpos'}")
+            example = {"info": "x_velocity", "data": "qpos", "unwrapped": "state"}[expr.id]
+            raise fail(E_UNKNOWN_SOURCE, f"'{expr.id}' needs a key after it", expr.span, f"e.g. {expr.id}.{example}")
         if isinstance(expr, ast.Attribute) and isinstance(expr.value, ast.Name):
             if expr.value.id == "info":
                 return self._info_key(expr)
@@ -177,7 +189,7 @@ class GymEnv(BoundEnv):
                 return self._data_field(expr)
         if isinstance(expr, (ast.Attribute, ast.Call)):
             raise fail(E_UNKNOWN_SOURCE, f"'{dotted(expr)}' is not a gymnasium source", expr.span,
-                       "use info.<key>, data.<field>, action, obs or next_obs")
+                       "use info.<key>, data.<field>, unwrapped.<attr>, state, action, obs or next_obs")
         return None
 
     def _space_value(self, expr: ast.Name) -> Known:
@@ -225,6 +237,26 @@ class GymEnv(BoundEnv):
         key = key if isinstance(key, str) else int(key)
         get = parent[0]
         return (lambda: get()[key]), parent[1][key]
+
+    def _attribute_of_env(self, attr: str, span: ast.Span) -> Getter:
+        """`unwrapped.<attr>`: a numeric attribute of the env itself, copied at each read."""
+        env, shapes = self.raw.unwrapped, self._attributes or {}
+        if attr not in shapes:
+            has = f"{type(env).__name__} has no numeric attribute '{attr}'"
+            raise fail(E_UNKNOWN_SOURCE, has, span, choices_hint(attr, shapes, "numeric attributes") if shapes
+                       else "this env keeps no numeric attributes: read obs, info.<key> or data.<field>")
+        shape = shapes[attr]
+
+        def get():
+            value = getattr(env, attr, None)
+            if value is None:  # an env not reset yet (many set their state in reset)
+                return np.zeros(shape)
+            value = np.array(value, dtype=np.float64)
+            if value.shape != shape:
+                raise ValueError(f"{type(env).__name__}.{attr} changed shape from {shape} to {value.shape}")
+            return value
+
+        return get
 
     def _info_key(self, expr: ast.Attribute) -> Getter:
         numeric = [k for k, v in self._info.items() if np.asarray(v).dtype.kind in "biuf"]
@@ -304,11 +336,22 @@ class GymBinding(Binding):
         return spaces.sample(self.action_space, rng)
 
     def _new_env(self, seed: int) -> GymEnv:
-        return GymEnv(self.id, seed, info=self._probe._info)
+        return GymEnv(self.id, seed, info=self._probe._info, attributes=self._probe._attributes)
 
     def wrap(self, env, signals: dict[str, ast.Expr]) -> GymEnv:
         """Attach a spec's signals to an existing env instance of this id."""
-        return GymEnv(self.id, None, env=env, info=self._probe._info).attach(signals)
+        return GymEnv(self.id, None, env=env, info=self._probe._info,
+                      attributes=self._probe._attributes).attach(signals)
+
+
+def _numeric(value) -> bool:
+    """A number or an array of them (as a tuple or list too): what `unwrapped.<attr>` may read."""
+    if value is None or isinstance(value, (str, bytes, dict)) or callable(value):
+        return False
+    try:
+        return np.asarray(value).dtype.kind in "biuf"
+    except (ValueError, TypeError):
+        return False
 
 
 def _data_path(expr: ast.Expr) -> str | None:

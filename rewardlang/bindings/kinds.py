@@ -24,8 +24,8 @@ KINDS = {kind.name: kind for kind in (
     EnvKind("dmc", ("domain", "task"), "rewardlang.bindings.dmc",
             ("physics", "sensor", "body", "qpos", "qvel", "control", "action", "obs", "next_obs"),
             'dmc("hopper", "hop")'),
-    EnvKind("gym", ("id",), "rewardlang.bindings.gym", ("info", "data", "action", "obs", "next_obs"),
-            'gym("Hopper-v5")'),
+    EnvKind("gym", ("id",), "rewardlang.bindings.gym",
+            ("info", "data", "unwrapped", "state", "action", "obs", "next_obs"), 'gym("Hopper-v5")'),
 )}
 
 
