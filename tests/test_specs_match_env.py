@@ -42,7 +42,8 @@ def test_every_task_of_the_library_is_shipped():
             "dmc/humanoid_walk", "dmc/humanoid_run", "dmc/cartpole_swingup", "dmc/dog_stand", "dmc/dog_walk",
             "dmc/dog_trot", "dmc/dog_run", "gym/half_cheetah", "gym/hopper", "gym/walker2d", "gym/ant",
             "gym/humanoid", "gym/pendulum", "gym/swimmer", "gym/inverted_pendulum",
-            "gym/mountain_car_continuous"} <= names
+            "gym/mountain_car_continuous", "gym/reacher", "gym/pusher", "gym/inverted_double_pendulum",
+            "gym/humanoid_standup"} <= names
 
 
 @pytest.mark.parametrize("repeat", [1, 2])
