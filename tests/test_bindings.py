@@ -178,8 +178,9 @@ def test_every_registered_root_is_a_source_of_its_env(env):
     for root in KINDS[env.kind].roots:
         try:
             bind(env).source_shape(source(root))
-        except SpecError as err:  # a root that needs a name after it: `sensor`, `physics`, `info`
-            assert "needs a" in err.diagnostics[0].message, (root, err.diagnostics[0].message)
+        except SpecError as err:  # a root that needs a name after it (`sensor`, `physics`, `info`), or
+            message = err.diagnostics[0].message  # `state`, which a MuJoCo env keeps in data.qpos and data.qvel
+            assert "needs a" in message or (root == "state" and "data.qpos" in err.diagnostics[0].hint), (root, message)
 
 
 def test_the_name_check_reads_the_envs_roots():

@@ -243,8 +243,10 @@ class GymEnv(BoundEnv):
         env, shapes = self.raw.unwrapped, self._attributes or {}
         if attr not in shapes:
             has = f"{type(env).__name__} has no numeric attribute '{attr}'"
-            raise fail(E_UNKNOWN_SOURCE, has, span, choices_hint(attr, shapes, "numeric attributes") if shapes
-                       else "this env keeps no numeric attributes: read obs, info.<key> or data.<field>")
+            hint = "a MuJoCo env's state is data.qpos and data.qvel" if attr == "state" and hasattr(env, "data") \
+                else choices_hint(attr, shapes, "numeric attributes") if shapes \
+                else "this env keeps no numeric attributes: read obs, info.<key> or data.<field>"
+            raise fail(E_UNKNOWN_SOURCE, has, span, hint)
         shape = shapes[attr]
 
         def get():
