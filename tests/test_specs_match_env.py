@@ -44,6 +44,11 @@ def test_every_task_of_the_library_is_shipped():
             "gym/humanoid", "gym/pendulum", "gym/swimmer", "gym/inverted_pendulum",
             "gym/mountain_car_continuous", "gym/reacher", "gym/pusher", "gym/inverted_double_pendulum",
             "gym/humanoid_standup"} <= names
+    from rewardlang.bindings.dmc import suite_module
+
+    assert {f"dmc/{d}_{t}" for d, t in suite_module().BENCHMARKING} - names <= {
+        "dmc/fish_upright", "dmc/fish_swim", "dmc/manipulator_bring_ball", "dmc/swimmer_swimmer6",
+        "dmc/swimmer_swimmer15"}  # not transcribed yet
 
 
 @pytest.mark.parametrize("repeat", [1, 2])
@@ -84,6 +89,52 @@ def random_state_error(path: Path, states: int, seed: int = 0) -> float:
         spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(env.read_signals()))
         error = max(error, abs(float(spec_reward) - env.raw.task.get_reward(physics)))
     return error
+
+
+SPARSE = ("cartpole_balance_sparse", "cartpole_swingup_sparse", "pendulum_swingup", "reacher_easy", "reacher_hard",
+          "point_mass_easy", "acrobot_swingup_sparse", "ball_in_cup_catch", "finger_turn_easy",
+          "finger_turn_hard")  # rewards that random actions leave at (or near) 0; finger_spin's needs speed,
+# which the random states of `test_nominal_matches_env_on_random_states` have
+
+
+def rewarded_states_error(path: Path, tries: int, seed: int = 0) -> tuple[float, int]:
+    """(max |spec - env|, how many states) over states where the task's reward is non-zero: joints
+    set uniformly over their ranges (hinges over a full turn, slides over +-0.5 where unlimited), or
+    for half the states near 0 (upright, for the cartpole and the pendulum), the task's own episode
+    start kept (its target), one random-action step first."""
+    spec = rewardlang.load(path)
+    compiled = rewardlang.compile(spec)
+    binding = bind(spec.env)
+    env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
+    env.reset(seed=seed)
+    physics, rng = env.raw.physics, np.random.default_rng(seed)
+    model = physics.model
+    error, rewarded = 0.0, 0
+    for _ in range(tries):
+        if env.step(rng.uniform(binding.action_low, binding.action_high)).truncated:  # the task's time limit
+            env.reset()
+        with physics.reset_context():
+            for j in range(model.njnt):
+                if model.jnt_type[j] not in (2, 3):  # slide, hinge (free and ball joints keep their pose)
+                    continue
+                lo, hi = model.jnt_range[j] if model.jnt_limited[j] else ((-np.pi, np.pi) if model.jnt_type[j] == 3
+                                                                          else (-0.5, 0.5))
+                near = rng.random() < 0.5
+                physics.data.qpos[model.jnt_qposadr[j]] = np.clip(rng.normal(0, 0.05), lo, hi) if near \
+                    else rng.uniform(lo, hi)
+            physics.data.qvel[:] = rng.normal(0, 0.1, physics.data.qvel.shape)
+        expected = env.raw.task.get_reward(physics)
+        if expected > 1e-6:
+            rewarded += 1
+            spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(env.read_signals()))
+            error = max(error, abs(float(spec_reward) - expected))
+    return error, rewarded
+
+
+@pytest.mark.parametrize("name", SPARSE)
+def test_sparse_rewards_match_where_they_are_non_zero(name):
+    error, rewarded = rewarded_states_error(Path(__file__).parent.parent / "specs" / "dmc" / f"{name}.rew", 2000)
+    assert rewarded >= 5 and error <= 1e-5, (rewarded, error)
 
 
 @pytest.mark.parametrize("path", [p for p in SPECS if p.parent.name == "dmc"], ids=lambda p: p.stem)
