@@ -144,14 +144,15 @@ def validate(
     seed: int = typer.Option(0, "--seed", min=0, max=MAX_SEED),
     json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write a member-correlation heatmap PNG."),
+    states: str = typer.Option("rollout", "--states", help="rollout: random actions; random: random physics states of a MuJoCo env (dm_control, gymnasium MuJoCo), joints over their ranges or near upright, where a sparse reward is non-zero."),
 ) -> None:
-    """Roll the env with random actions and check the spec against the env's own reward."""
+    """Roll the env with random actions (or set random states) and check the spec against the env's own reward."""
     from rewardlang.cache import use_for_jax
     from rewardlang.commands.validate import run_validate
 
     use_for_jax()
     _run(lambda: run_validate(_spec_file(spec), steps=steps, seed=seed, as_json=json,
-                              plot=plot and _output_file(plot, "--plot")))
+                              plot=plot and _output_file(plot, "--plot"), states=states))
 
 
 @app.command()

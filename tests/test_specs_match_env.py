@@ -13,7 +13,7 @@ from dm_control.rl.control import PhysicsError
 
 import rewardlang
 from rewardlang.bindings import bind
-from rewardlang.bindings.rollout import random_rollout
+from rewardlang.bindings.rollout import random_rollout, random_states
 
 SPECS = sorted((Path(__file__).parent.parent / "specs").glob("*/*.rew"))
 SLOW_ENVS = ("dog", "humanoid")  # hundreds of microseconds per env step
@@ -98,42 +98,21 @@ SPARSE = ("cartpole_balance_sparse", "cartpole_swingup_sparse", "pendulum_swingu
 
 
 def rewarded_states_error(path: Path, tries: int, seed: int = 0) -> tuple[float, int]:
-    """(max |spec - env|, how many states) over states where the task's reward is non-zero: joints
-    set uniformly over their ranges (hinges over a full turn, slides over +-0.5 where unlimited), or
-    for half the states near 0 (upright, for the cartpole and the pendulum), the task's own episode
-    start kept (its target), one random-action step first."""
+    """(max |spec - env|, how many states) over the random states (`validate --states random`)
+    where the task's reward is non-zero."""
     spec = rewardlang.load(path)
     compiled = rewardlang.compile(spec)
     binding = bind(spec.env)
     env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
-    env.reset(seed=seed)
-    physics, rng = env.raw.physics, np.random.default_rng(seed)
-    model = physics.model
-    error, rewarded = 0.0, 0
-    for _ in range(tries):
-        if env.step(rng.uniform(binding.action_low, binding.action_high)).truncated:  # the task's time limit
-            env.reset()
-        with physics.reset_context():
-            for j in range(model.njnt):
-                if model.jnt_type[j] not in (2, 3):  # slide, hinge (free and ball joints keep their pose)
-                    continue
-                lo, hi = model.jnt_range[j] if model.jnt_limited[j] else ((-np.pi, np.pi) if model.jnt_type[j] == 3
-                                                                          else (-0.5, 0.5))
-                near = rng.random() < 0.5
-                physics.data.qpos[model.jnt_qposadr[j]] = np.clip(rng.normal(0, 0.05), lo, hi) if near \
-                    else rng.uniform(lo, hi)
-            physics.data.qvel[:] = rng.normal(0, 0.1, physics.data.qvel.shape)
-        expected = env.raw.task.get_reward(physics)
-        if expected > 1e-6:
-            rewarded += 1
-            spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(env.read_signals()))
-            error = max(error, abs(float(spec_reward) - expected))
-    return error, rewarded
+    states = random_states(binding, env, tries, seed)
+    rewarded = states.env_reward > 1e-6
+    spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(states.signals))
+    return float(np.max(np.abs(spec_reward - states.env_reward)[rewarded], initial=0.0)), int(rewarded.sum())
 
 
 @pytest.mark.parametrize("name", SPARSE)
 def test_sparse_rewards_match_where_they_are_non_zero(name):
-    error, rewarded = rewarded_states_error(Path(__file__).parent.parent / "specs" / "dmc" / f"{name}.rew", 2000)
+    error, rewarded = rewarded_states_error(Path(__file__).parent.parent / "specs" / "dmc" / f"{name}.rew", 5000)
     assert rewarded >= 5 and error <= 1e-5, (rewarded, error)
 
 

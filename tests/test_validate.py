@@ -156,3 +156,21 @@ def test_an_env_that_leaves_its_own_observation_space_fails_validation(tmp_path,
     (x,) = [s for s in report["signals"] if s["name"] == "x"]
     assert code == 1 and x["steps_outside"] > 0 and report["max_abs_error"] <= 1e-5
     assert any("outside its own declared space" in w["hint"] for w in report["warnings"])
+
+
+def test_random_states_exercise_a_sparse_reward(capsys):
+    """cartpole-swingup_sparse is 0 on random-action steps; on random states it is not, and the
+    spec still equals the task's reward there."""
+    sparse = SPECS / "dmc" / "cartpole_swingup_sparse.rew"
+    _, rolled = validate_json(sparse, capsys, steps=200)
+    assert rolled["env_reward"]["max"] == 0.0 and any("--states random" in w["hint"] for w in rolled["warnings"])
+    code = run_validate(sparse, steps=200, seed=0, as_json=True, states="random")
+    report = json.loads(capsys.readouterr().out)
+    assert code == 0 and report["env_reward"]["max"] == 1.0 and report["max_abs_error"] <= 1e-5
+
+
+def test_random_states_of_a_gym_mujoco_env_and_of_one_without_physics(tmp_path, capsys):
+    assert run_validate(SPECS / "gym" / "hopper.rew", steps=100, states="random") == 0
+    assert "max |spec - env|" in capsys.readouterr().out
+    result = CliRunner().invoke(app, ["validate", str(SPECS / "gym" / "pendulum.rew"), "--states", "random"])
+    assert result.exit_code == 2 and "no MuJoCo physics" in result.output

@@ -160,6 +160,11 @@ class DmcEnv(BoundEnv):
         terminated = self._ended and ts.discount == 0
         return Step(self._next_obs, float(ts.reward), terminated, self._ended and not terminated, signals)
 
+    def refresh_observation(self) -> None:
+        """The observations after the physics state was set from outside (`rollout.random_states`):
+        `obs` and `next_obs` both read that state's."""
+        self._obs = self._next_obs = self._flat(self.raw.task.get_observation(self._physics))
+
     # -- sources ---------------------------------------------------------------------------
 
     def resolve(self, expr: ast.Expr) -> Getter | Known | None:

@@ -50,16 +50,28 @@ class Report:
                 and not any(s["steps_outside"] for s in self.signals))
 
 
-def run_validate(path: Path, steps: int = 2000, seed: int = 0, as_json: bool = False, plot: Path | None = None) -> int:
+STATES = ("rollout", "random")
+
+
+def run_validate(path: Path, steps: int = 2000, seed: int = 0, as_json: bool = False, plot: Path | None = None,
+                 states: str = "rollout") -> int:
+    """`states`: "rollout" (random actions) or "random" (random physics states of a MuJoCo env,
+    `rewardlang.bindings.rollout.random_states`: where random play leaves a reward at 0)."""
     import rewardlang
     from rewardlang.bindings import bind
-    from rewardlang.bindings.rollout import random_rollout
+    from rewardlang.bindings.rollout import random_rollout, random_states
+    from rewardlang.errors import UsageError
 
+    if states not in STATES:
+        raise UsageError(f"--states {states}: one of {', '.join(STATES)}")
     spec = rewardlang.load(path)
     binding = bind(spec.env, spec.path)
     compiled = rewardlang.compile(spec, seed=seed)
     env = binding.make({name: s.expr for name, s in spec.signals.items()}, seed=seed)
-    rollout = random_rollout(binding, env, steps, seed)
+    try:
+        rollout = (random_states if states == "random" else random_rollout)(binding, env, steps, seed)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     report, rewards = build_report(spec, compiled, rollout, f"{binding.kind}:{binding.id}", seed)
     if plot is not None:
         write_heatmap(rewards, plot)
@@ -86,7 +98,8 @@ def build_report(spec, compiled, rollout, env_name: str, seed: int):
         report.warnings.append(_warn(
             f"the env's own reward was {_g(env_reward[:1].sum())} on every step of this rollout, so the "
             "comparison exercised none of the reward's other values",
-            "roll more steps (--steps) or another --seed; a sparse reward is non-zero only near its target"))
+            "roll more steps (--steps) or another --seed, or try --states random (MuJoCo envs): a sparse reward "
+            "is non-zero only near its target"))
     elif np.ptp(nominal) == 0:
         tiny = float(np.max(np.abs(env_reward))) < float(np.finfo(np.float32).tiny)
         report.warnings.append(_warn(
