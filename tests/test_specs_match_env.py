@@ -46,9 +46,7 @@ def test_every_task_of_the_library_is_shipped():
             "gym/humanoid_standup"} <= names
     from rewardlang.bindings.dmc import suite_module
 
-    assert {f"dmc/{d}_{t}" for d, t in suite_module().BENCHMARKING} - names <= {
-        "dmc/fish_upright", "dmc/fish_swim", "dmc/manipulator_bring_ball", "dmc/swimmer_swimmer6",
-        "dmc/swimmer_swimmer15"}  # not transcribed yet
+    assert {f"dmc/{d}_{t}" for d, t in suite_module().BENCHMARKING} <= names  # all 28
 
 
 @pytest.mark.parametrize("repeat", [1, 2])
@@ -78,12 +76,12 @@ def random_state_error(path: Path, states: int, seed: int = 0) -> float:
     qpos0 = physics.data.qpos.copy()
     error = 0.0
     for _ in range(states):
-        env.step(rng.uniform(binding.action_low, binding.action_high))
         try:
+            env.step(rng.uniform(binding.action_low, binding.action_high))
             with physics.reset_context():
                 physics.data.qpos[:] = qpos0 + rng.normal(0, 0.5, qpos0.shape)
                 physics.data.qvel[:] = rng.normal(0, rng.choice([1.0, 5.0, 15.0]), physics.data.qvel.shape)
-        except PhysicsError:  # a state too entangled to simulate (the dog's many contacts)
+        except PhysicsError:  # a state too entangled to simulate (the dog's many contacts, a fish flung)
             env.reset()
             continue
         spec_reward = compiled.reward_np(compiled.nominal_psi, compiled.store(env.read_signals()))
@@ -93,7 +91,7 @@ def random_state_error(path: Path, states: int, seed: int = 0) -> float:
 
 SPARSE = ("cartpole_balance_sparse", "cartpole_swingup_sparse", "pendulum_swingup", "reacher_easy", "reacher_hard",
           "point_mass_easy", "acrobot_swingup_sparse", "ball_in_cup_catch", "finger_turn_easy",
-          "finger_turn_hard")  # rewards that random actions leave at (or near) 0; finger_spin's needs speed,
+          "finger_turn_hard", "manipulator_bring_ball")  # rewards that random actions leave at (or near) 0; finger_spin's needs speed,
 # which the random states of `test_nominal_matches_env_on_random_states` have
 
 

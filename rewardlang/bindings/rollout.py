@@ -67,13 +67,15 @@ def random_states(binding: Binding, env: BoundEnv, steps: int, seed: int) -> Rol
         if physics is not None:
             from dm_control.rl.control import PhysicsError
 
-            if env.step(binding.sample_action(rng)).truncated:  # the task's time limit
-                env.reset()
-                episodes += 1
             try:
+                if env.step(binding.sample_action(rng)).truncated:  # the task's time limit
+                    env.reset()
+                    episodes += 1
                 with physics.reset_context():
                     physics.data.qpos[:], physics.data.qvel[:] = qpos, qvel
-            except PhysicsError:
+            except PhysicsError:  # the last state set was too wild to simulate on
+                env.reset()
+                episodes += 1
                 continue
             env.refresh_observation()
             rows.append(env.read_signals())
