@@ -174,3 +174,10 @@ def test_random_states_of_a_gym_mujoco_env_and_of_one_without_physics(tmp_path, 
     assert "max |spec - env|" in capsys.readouterr().out
     result = CliRunner().invoke(app, ["validate", str(SPECS / "gym" / "pendulum.rew"), "--states", "random"])
     assert result.exit_code == 2 and "no MuJoCo physics" in result.output
+
+
+def test_a_perturbation_family_is_not_warned_of_its_own_scale(capsys):
+    """hopper-stand's prc raises tolerance factors near 0 to exponents up to 4: the members' scales
+    differ by orders of magnitude by design, which per-member normalization is for."""
+    _, report = validate_json(SPECS / "dmc" / "hopper_stand.rew", capsys, steps=200)
+    assert not any("reward scale" in w["message"] and "'prc'" in w["message"] for w in report["warnings"])

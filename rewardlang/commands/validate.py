@@ -176,7 +176,8 @@ def _family(spec, compiled, name, stored, seed, report):
     row["member_means"] = _quantiles(means)
     row["duplicates"] = _duplicates(rewards[1:], labels[1:])
     row["correlation"] = _correlation(rewards)
-    _scale_warnings(name, rewards, labels, report)
+    if fam.kind != "perturb":  # re-weighting the nominal's own parts changes its scale by design (a
+        _scale_warnings(name, rewards, labels, report)  # tolerance of 0.01 to the 4th is 1e-8)
     if row["nonfinite_members"]:
         report.warnings.append(_warn(f"{row['nonfinite_members']} member(s) of family '{name}' produce NaN/inf",
                                      "look for log/sqrt/division of values the data reaches"))
