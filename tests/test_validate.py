@@ -177,7 +177,8 @@ def test_random_states_of_a_gym_mujoco_env_and_of_one_without_physics(tmp_path, 
 
 
 def test_a_perturbation_family_is_not_warned_of_its_own_scale(capsys):
-    """hopper-stand's prc raises tolerance factors near 0 to exponents up to 4: the members' scales
-    differ by orders of magnitude by design, which per-member normalization is for."""
-    _, report = validate_json(SPECS / "dmc" / "hopper_stand.rew", capsys, steps=200)
+    """cheetah-run's prc raises a tolerance factor near 0 (slow random running) to exponents from
+    1/4 to 4: the members' scales differ by orders of magnitude by design, which per-member
+    normalization is for (about 200 of its 1024 members are over 100x off the nominal's here)."""
+    _, report = validate_json(SPECS / "dmc" / "cheetah_run.rew", capsys, steps=200)
     assert not any("reward scale" in w["message"] and "'prc'" in w["message"] for w in report["warnings"])
