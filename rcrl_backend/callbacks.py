@@ -34,6 +34,7 @@ class RunInfo:
     run_id: str  # run.json's, the same across resumes
     config: dict  # its TrainConfig as JSON values
     resume_step: int | None  # the env step it resumes from; None for a new run
+    history: tuple = ()  # a resumed run's records up to resume_step, as metrics.jsonl holds them
 
     @property
     def name(self) -> str:
@@ -80,12 +81,9 @@ class EarlyStopping(Callback):
 
     def start(self, run: RunInfo) -> None:
         self.best, self.waited = -math.inf, 0
-        if run.resume_step is not None and (run.path / "metrics.jsonl").is_file():
-            from rcrl_backend.metrics import read_jsonl
-
-            for r in read_jsonl(run.path / "metrics.jsonl"):
-                if r["kind"] == "eval" and r["step"] <= run.resume_step:
-                    self.on_eval(r["step"], r)
+        for r in run.history:
+            if r["kind"] == "eval":
+                self.on_eval(r["step"], r)
 
     def on_eval(self, step: int, values: dict) -> bool:
         value = values[self.metric]

@@ -90,9 +90,9 @@ def configure_jax() -> None:
     if not chosen:
         with contextlib.suppress(RuntimeError):  # JAX has started: its devices stay as they are
             jax.config.update("jax_num_cpu_devices", cores())
-    from rewardlang import cache
+    from rewardlang.cli import use_jax_cache
 
-    cache.use_for_jax()  # eager init compiles ~100 tiny programs
+    use_jax_cache()  # eager init compiles ~100 tiny programs
 
 
 WANDB_HELP = "Also log to this W&B project (the wandb extra; WANDB_MODE=offline logs locally); a resume continues the same W&B run."

@@ -49,7 +49,8 @@ class MetricsWriter:
         self._file = open(self.jsonl, "a")
         self.callbacks = ([TensorBoard()] if tensorboard else []) + list(callbacks)
         self.stop_requested: str | None = None
-        info = RunInfo(self.dir, run_id, config or {}, resume_step)
+        history = tuple(sorted((r for rs in self.records.values() for r in rs), key=lambda r: r["step"]))
+        info = RunInfo(self.dir, run_id, config or {}, resume_step, history)
         for i, callback in enumerate(self.callbacks):
             try:
                 callback.start(info)

@@ -1,6 +1,6 @@
 """Where rewardlang keeps what it can rebuild faster than it builds: the built parser, the env
 facts `check` reads (`rewardlang.check.env_facts`), and for the commands JAX's compiled programs
-(`use_for_jax`).
+(`rewardlang.cli.use_jax_cache`: only a command line sets JAX's configuration).
 
 The directory is `$REWARDLANG_CACHE`, else `$XDG_CACHE_HOME/rewardlang`, else
 `~/.cache/rewardlang`; `REWARDLANG_CACHE=off` turns caching off. Entries are written whole (a
@@ -23,19 +23,6 @@ def directory() -> Path | None:
     if chosen:
         return Path(chosen)
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rewardlang"
-
-
-def use_for_jax() -> None:
-    """JAX's persistent compilation cache in `jax/` here (or `$REWARDLANG_JAX_CACHE`), unless the
-    process chose one already or caching is off: the commands' compiled programs, down to the tiny
-    ones a family's draw runs, are reused by the next process instead of compiled again."""
-    import jax
-
-    root = directory()
-    path = os.environ.get("REWARDLANG_JAX_CACHE") or (root and str(root / "jax"))
-    if jax.config.jax_compilation_cache_dir is None and path:
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def read(name: str) -> bytes | None:

@@ -32,6 +32,21 @@ MAX_STEPS = 10_000_000
 MAX_SEED = 2**32 - 1  # what NumPy, gymnasium and dm_control accept as a seed
 
 
+def use_jax_cache() -> None:
+    """JAX's persistent compilation cache in `jax/` of the cache directory (`rewardlang.cache`; or
+    `$REWARDLANG_JAX_CACHE`), unless the process chose one already or caching is off: a command's
+    compiled programs, down to the tiny ones a family's draw runs, are reused by the next one."""
+    import jax
+
+    from rewardlang import cache
+
+    root = cache.directory()
+    path = os.environ.get("REWARDLANG_JAX_CACHE") or (root and str(root / "jax"))
+    if jax.config.jax_compilation_cache_dir is None and path:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
 def _run(fn, *args, **kwargs) -> None:
     """Call a command body; map spec errors and usage errors to their exit codes."""
     try:
@@ -129,10 +144,9 @@ def compile_(
                              help="Seed for finite families drawn once (size=N)."),
 ) -> None:
     """Compile a spec: canonical IR + hash + a summary of signals, stored layout, psi and families."""
-    from rewardlang.cache import use_for_jax
     from rewardlang.commands.compile import run_compile
 
-    use_for_jax()
+    use_jax_cache()
     _run(lambda: run_compile(_spec_file(spec), out=out and _output_dir(out, "--out"), as_json=json,
                              seed=seed))
 
@@ -147,10 +161,9 @@ def validate(
     states: str = typer.Option("rollout", "--states", help="rollout: random actions; random: random physics states of a MuJoCo env (dm_control, gymnasium MuJoCo), joints over their ranges or near upright, where a sparse reward is non-zero."),
 ) -> None:
     """Roll the env with random actions (or set random states) and check the spec against the env's own reward."""
-    from rewardlang.cache import use_for_jax
     from rewardlang.commands.validate import run_validate
 
-    use_for_jax()
+    use_jax_cache()
     _run(lambda: run_validate(_spec_file(spec), steps=steps, seed=seed, as_json=json,
                               plot=plot and _output_file(plot, "--plot"), states=states))
 

@@ -180,9 +180,8 @@ def test_early_stopping_counts_evaluations_without_a_gain(tmp_path):
     stopping.start(RunInfo(tmp_path, "id", {}, None))
     said = [stopping.on_eval(i, {"return": r}) for i, r in enumerate([1.0, 3.0, 3.2, 3.4, 3.1])]
     assert said == [False, False, False, True, True]  # 3.2 and 3.4 are within 0.5 of 3.0
-    (tmp_path / "metrics.jsonl").write_text("".join(
-        json.dumps({"kind": "eval", "step": s, "return": r}) + "\n" for s, r in [(10, 5.0), (20, 4.0), (30, 9.0)]))
-    stopping.start(RunInfo(tmp_path, "id", {}, 20))  # a resume from step 20 counts the evaluations up to it
+    history = tuple({"kind": "eval", "step": s, "return": r} for s, r in [(10, 5.0), (20, 4.0)])
+    stopping.start(RunInfo(tmp_path, "id", {}, 20, history))  # a resume from step 20 counts its evaluations
     assert stopping.best == 5.0 and stopping.waited == 1
     assert stopping.on_eval(30, {"return": 4.5})
     with pytest.raises(ValueError):

@@ -123,7 +123,7 @@ def test_importing_the_backend_or_its_command_line_loads_no_jax():
 
 
 def test_the_declared_dependencies_are_exactly_what_the_packages_import():
-    """Every import is a main dependency or one of an extra (`onnx`, `sweep`, `video`: imported where the
+    """Every import is a main dependency or one of an extra (`onnx`, `sweep`, `video`, `wandb`, `mlflow`: imported where the
     feature is used, with an error that names the extra), and every main dependency is imported."""
     import importlib.metadata
     import re
@@ -132,7 +132,8 @@ def test_the_declared_dependencies_are_exactly_what_the_packages_import():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     name = lambda d: re.split(r"[\[<>=~! ]", d)[0].lower().replace("_", "-")  # noqa: E731
     declared = {name(d) for d in project["dependencies"]}
-    extras = {name(d) for group in ("onnx", "sweep", "video") for d in project["optional-dependencies"][group]}
+    extras = {name(d) for group in ("onnx", "sweep", "video", "wandb", "mlflow")
+              for d in project["optional-dependencies"][group]}
     imported = set()
     for path in _modules().values():
         for node in ast.walk(ast.parse(path.read_text())):
@@ -144,7 +145,9 @@ def test_the_declared_dependencies_are_exactly_what_the_packages_import():
     dists = importlib.metadata.packages_distributions()
     provides = {m: {d.lower().replace("_", "-") for d in dists[m]} for m in third_party}
     assert not {m for m, ds in provides.items() if not ds & (declared | extras)}, "imported but not declared"
-    assert not {d for d in declared if not any(d in ds for ds in provides.values())}, "declared, never imported"
+    constraints = {"ml-dtypes"}  # JAX's, declared only to keep a release away (pyproject.toml says why)
+    assert not {d for d in declared - constraints if not any(d in ds for ds in provides.values())}, \
+        "declared, never imported"
 
 
 def test_only_the_command_line_touches_process_wide_state():
