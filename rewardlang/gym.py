@@ -151,8 +151,8 @@ class DmControlEnv(gymnasium.Env):
         self.domain, self.task, self.render_mode = domain, task, render_mode
         self.size, self.camera_id = (height, width), camera_id
         self.bound = DmcEnv(domain, task, seed=0)  # a spec's wrapper attaches its signals to it
-        low, high = self.bound._action_bounds
-        self.action_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        low, high = self.bound._action_bounds  # float64, as dm_control's spec (quadruped's 0.8 is no float32)
+        self.action_space = gymnasium.spaces.Box(low, high, dtype=np.float64)
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, self.bound._obs.shape, np.float64)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.bound.raw.control_timestep())}
         self.last_signals: dict = {}
