@@ -88,8 +88,12 @@ class WandB(Callback):
     def start(self, run: RunInfo) -> None:
         import wandb
 
-        self.run = wandb.init(project=self.project, id=run.run_id, name=run.name, config=run.config,
-                              resume="allow", reinit="create_new", **self.init)
+        try:
+            self.run = wandb.init(project=self.project, id=run.run_id, name=run.name, config=run.config,
+                                  resume="allow", reinit="create_new", **self.init)
+        except Exception as err:  # noqa: BLE001 - W&B's own errors (no login, no network) vary by version
+            raise UsageError(f"W&B could not start the run: {type(err).__name__}: {err} (`wandb login`, or "
+                             f"WANDB_MODE=offline to log locally)") from None
         self.after = self.run.step - 1 if run.resume_step is not None else -1  # the steps it holds
 
     def record(self, kind: str, step: int, values: dict) -> None:
@@ -120,6 +124,13 @@ class MLflow(Callback):
         self.tracking_uri, self.experiment = tracking_uri, experiment
 
     def start(self, run: RunInfo) -> None:
+        try:
+            self._open(run)
+        except Exception as err:  # noqa: BLE001 - MLflow's errors (a refused store, no server) vary
+            raise UsageError(f"MLflow could not start the run at {self.tracking_uri}: {type(err).__name__}: "
+                             f"{str(err).splitlines()[0]}") from None
+
+    def _open(self, run: RunInfo) -> None:
         from mlflow.entities import Param
         from mlflow.tracking import MlflowClient
 

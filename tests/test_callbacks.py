@@ -4,7 +4,6 @@ config; a resume continues the same W&B and MLflow run without repeating a step;
 a run early as a finished run, which `--resume` continues; EarlyStopping's rule."""
 
 import json
-import os
 import struct
 import sys
 import threading
@@ -48,8 +47,8 @@ def _records(run: Path) -> list[tuple]:
             for r in read_jsonl(run / "metrics.jsonl")]
 
 
-def _mlflow_store(tmp_path: Path) -> str:
-    os.environ["MLFLOW_ALLOW_FILE_STORE"] = "true"  # MLflow's local file store, for the test
+def _mlflow_store(tmp_path: Path, monkeypatch) -> str:
+    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")  # MLflow's local file store, for the test
     return (tmp_path / "mlruns").as_uri()
 
 
@@ -90,7 +89,7 @@ def test_every_record_reaches_the_loggers_and_a_resume_continues_their_runs(tmp_
     recorder, W&B and MLflow see the records the run's files hold, each step once."""
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
-    uri, out = _mlflow_store(tmp_path), tmp_path / "run"
+    uri, out = _mlflow_store(tmp_path, monkeypatch), tmp_path / "run"
     stop = threading.Event()
 
     class CtrlC(Callback):
@@ -153,7 +152,7 @@ def test_a_callback_ends_a_run_early_as_finished_and_resume_continues_it(tmp_pat
 
 
 def test_the_command_line_logs_to_mlflow_and_stops_early(tmp_path, monkeypatch):
-    uri = _mlflow_store(tmp_path)
+    uri = _mlflow_store(tmp_path, monkeypatch)
     config = tmp_path / "tiny.json"
     config.write_text(json.dumps({"agent": {k: TINY[k] for k in ("warmup_steps", "critic_width", "actor_width",
                                                                   "batch_size")},
@@ -195,3 +194,11 @@ def test_a_logger_without_its_package_is_a_usage_error(monkeypatch):
         WandB("project")
     with pytest.raises(UsageError, match=r"rewardlang\[mlflow\]"):
         MLflow("sqlite:///x.db")
+
+
+def test_a_logger_that_cannot_start_is_a_usage_error(tmp_path, monkeypatch):
+    """MLflow 3 refuses a plain directory as its store unless told otherwise: a UsageError that
+    says so, not MLflow's traceback."""
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)
+    with pytest.raises(UsageError, match="MLflow could not start the run"):
+        MLflow((tmp_path / "mlruns").as_uri()).start(RunInfo(tmp_path, "id", {}, None))
