@@ -96,7 +96,7 @@ def configure_jax() -> None:
 
 
 WANDB_HELP = "Also log to this W&B project (the wandb extra; WANDB_MODE=offline logs locally); a resume continues the same W&B run."
-MLFLOW_HELP = "Also log to MLflow at this tracking URI (the mlflow extra), e.g. sqlite:///mlflow.db or http://host:5000; a resume continues the same MLflow run."
+MLFLOW_HELP = "Also log to MLflow at this tracking URI (the mlflow extra, MLflow's client), e.g. a tracking server http://host:5000, or file:./mlruns with MLFLOW_ALLOW_FILE_STORE=true; a resume continues the same MLflow run."
 EARLY_STOP_HELP = "Stop once N evaluations in a row have not raised the best mean eval return (a checkpoint is saved; --resume continues)."
 
 

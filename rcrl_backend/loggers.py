@@ -8,7 +8,10 @@ id in run.json) and skips the records those already hold, since a resume rewrite
 the steps between its checkpoint and the kill.
 
     rewardlang train SPEC --wandb my-project           # the `wandb` extra; WANDB_MODE=offline works
-    rewardlang train SPEC --mlflow sqlite:///mlflow.db   # the `mlflow` extra; any tracking URI
+    rewardlang train SPEC --mlflow http://host:5000     # the `mlflow` extra: MLflow's client, which
+                                                        # writes to a tracking server (or, with
+                                                        # MLFLOW_ALLOW_FILE_STORE=true, to file:./mlruns);
+                                                        # a database URI needs the full `mlflow` package
 """
 
 from __future__ import annotations
