@@ -151,9 +151,10 @@ class DmControlEnv(gymnasium.Env):
         self.domain, self.task, self.render_mode = domain, task, render_mode
         self.size, self.camera_id = (height, width), camera_id
         self.bound = DmcEnv(domain, task, seed=0)  # a spec's wrapper attaches its signals to it
-        low, high = self.bound._action_bounds  # float64, as dm_control's spec (quadruped's 0.8 is no float32)
+        spec = self.bound.raw.action_spec()  # float64 bounds, as dm_control's (quadruped's 0.8 is no float32)
+        low, high = (np.broadcast_to(b, spec.shape).astype(np.float64) for b in (spec.minimum, spec.maximum))
         self.action_space = gymnasium.spaces.Box(low, high, dtype=np.float64)
-        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, self.bound._obs.shape, np.float64)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, self.bound.reset(0).shape, np.float64)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.bound.raw.control_timestep())}
         self.last_signals: dict = {}
 
