@@ -202,11 +202,10 @@ def make(spec: Spec | str | Path, family: str | None = None, seed: int = 0, vect
     """The spec's env (gymnasium's, or a dm_control task as `DmControlEnv`) with the spec's reward."""
     import rewardlang
 
+    from rewardlang.bindings import bind
+
     loaded = rewardlang.load(spec) if isinstance(spec, (str, Path)) else spec
-    ref = loaded.env
-    if ref is None:
-        raise SpecError([error("E101", "this spec declares no env to make", ast.Span.unknown(loaded.path),
-                               'add an env line, e.g. env dmc("hopper", "hop") or env gym("Hopper-v5")')])
+    ref = bind(loaded.env, loaded.path) and loaded.env  # a spec without an env: the binding's own E101
     env = gymnasium.make("rewardlang/DmControl-v0", domain=ref.args[0], task=ref.args[1], render_mode=render_mode) \
         if ref.kind == "dmc" else gymnasium.make(ref.args[0], render_mode=render_mode)
     return RewardSpecWrapper(env, loaded, family=family, seed=seed, vector_reward=vector_reward)
