@@ -11,7 +11,11 @@ interleaved rounds, and reports its wall time from the process's first line:
 - the same as the command line runs it: with its caches (the built parser, JAX's compiled
   programs), warm after the first round;
 - `load_policy(run)` + the first `predict`;
-- `load_policy(export)` + the first `predict`: the exported file alone, no spec compiled.
+- `load_policy(export)` + the first `predict`: the exported file alone, no spec compiled;
+
+and, as the floor every way stands on, JAX's own import with its CPU client. Each way's time is
+also given as a ratio to the first (how runs were reopened) and as seconds above the floor, which
+carry from one machine's speed to another's better than the seconds do.
 
     python benchmarks/policy_load.py --run runs/quickstart --rounds 3 --json benchmarks/results/policy_load.json
 """
@@ -28,6 +32,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 PROGRAMS = {
+    "JAX's import and its CPU client (the floor of any way)": """
+import jax
+jax.devices()
+""",
     "init template": """
 from rcrl_backend import checkpoint
 from rcrl_backend.run import RunDir
@@ -93,8 +101,11 @@ def main() -> None:
     doc = {"run": str(args.run), "rounds": args.rounds,
            "seconds": {name: statistics.median(t) for name, t in times.items()}, "all": times,
            "bytes": {"checkpoint agent.npz": agent.stat().st_size, "export": export.stat().st_size}}
-    for name, t in doc["seconds"].items():
-        print(f"| {name} | {t:.2f} s |")
+    floor, *ways = doc["seconds"]
+    for name in ways:
+        t = doc["seconds"][name]
+        print(f"| {name} | {t:.2f} | {t / doc['seconds'][ways[0]]:.2f} | {t - doc['seconds'][floor]:.2f} |")
+    print(f"| {floor} | {doc['seconds'][floor]:.2f} | | |")
     print(f"agent.npz {doc['bytes']['checkpoint agent.npz']:,} bytes, export {doc['bytes']['export']:,} bytes "
           f"({doc['bytes']['export'] / doc['bytes']['checkpoint agent.npz']:.1%})")
     if args.json:
