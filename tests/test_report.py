@@ -188,6 +188,26 @@ def test_a_config_field_that_differs_between_runs_names_the_variant(tmp_path, co
     assert doc["variants"] == ["simbav2 rcrl:prc agent.alpha=0.3", "simbav2 rcrl:prc agent.alpha=0.5"]
 
 
+def test_a_sweeps_variant_names_stand_for_its_fields_when_they_tell_variants_apart(tmp_path, compiled):
+    evals = [(0, {"return": 1.0}), (100, {"return": 2.0})]
+
+    def trained(name, utd, variant):  # as `rewardlang sweep` leaves a trial: its settings in trial.json
+        run = _write_run(tmp_path / name, compiled["cheetah"], evals, family="prc", agent_over={"utd": utd})
+        (run / "trial.json").write_text(json.dumps({"name": name, "variant": variant, "seed": 0}))
+        return run
+
+    doc = build([trained("a", 2, "base"), trained("b", 4, "utd4")], tmp_path / "report", reps=100)
+    assert doc["variants"] == ["simbav2 rcrl:prc base", "simbav2 rcrl:prc utd4"]
+    assert doc["variant_fields"] == ["agent.lr_decay_steps", "agent.utd"] and doc["variants_named_by"] == "sweep"
+    assert "sweep variant names" in (tmp_path / "report" / "report.md").read_text()
+    # one name for two settings (a sweep's override grid), or a run no sweep trained: the fields name them
+    for other in (trained("c", 4, "base"), _write_run(tmp_path / "d", compiled["cheetah"], evals, family="prc",
+                                                      agent_over={"utd": 4})):
+        doc = build([tmp_path / "a", other], tmp_path / "report", reps=100)
+        assert doc["variants_named_by"] == "fields"
+        assert {v.split()[-1] for v in doc["variants"]} == {"agent.utd=2", "agent.utd=4"}
+
+
 def test_a_run_without_eval_records_is_reported_as_such(tmp_path, compiled):
     run = _write_run(tmp_path / "empty", compiled["cheetah"], [])
     (tmp_path / "report").mkdir()

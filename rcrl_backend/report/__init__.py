@@ -29,10 +29,11 @@ def build(paths: list[Path], out: Path, *, signal: str | None = None, reps: int 
         raise UsageError(f"-o {out}: exists and is not a directory")
     notes: list[str] = []
     runs = runs_mod.load([Path(p) for p in paths], notes)
-    fields = runs_mod.assign_variants(runs)
+    fields, by_sweep = runs_mod.assign_variants(runs)
     variants = sorted({r.variant for r in runs})
     tasks = _tasks(runs, reps, seed)
-    doc = {"runs": [_run_row(r) for r in runs], "notes": notes, "variant_fields": fields, "variants": variants,
+    doc = {"runs": [_run_row(r) for r in runs], "notes": notes, "variant_fields": fields,
+           "variants_named_by": "sweep" if by_sweep else "fields", "variants": variants,
            "bootstrap": {"reps": reps, "seed": seed, "confidence": 0.95}, "tasks": tasks}
     doc["aggregates"] = {k: _aggregates(tasks, k, reps, seed) for k in KINDS}
     doc["profiles"] = _profiles(tasks, reps, seed)

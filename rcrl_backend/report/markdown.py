@@ -31,6 +31,8 @@ def _runs(doc: dict) -> list[str]:
 
 def _how(doc: dict) -> list[str]:
     fields = ", ".join(f"`{f}`" for f in doc["variant_fields"]) or "none"
+    if doc.get("variants_named_by") == "sweep":
+        fields += "; the runs' sweep variant names, which tell these apart one to one, stand for them"
     b = doc["bootstrap"]
     return ["## How runs were grouped and scored", "",
             "- **Task**: the spec (its file's stem) with its nominal reward; a finetuned run's task is "

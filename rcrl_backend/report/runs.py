@@ -6,6 +6,9 @@ run's task is `<spec>:<target reward>` and each task of a multi-task run is `<sp
 the family it was conditioned on (or `baseline`), the multi-task family, whether it was finetuned,
 and every config field whose value differs between runs that share a task and those four: e.g.
 `simbav2 baseline` vs `simbav2 rcrl:prc`, or `simbav2 rcrl:prc agent.alpha=0.3` in an alpha sweep.
+Where runs that a sweep trained differ in config fields, and the sweep's variant names (their
+`trial.json`) tell those variants apart one to one, the names replace the fields: `simbav2 rcrl:prc
+utd4` rather than every field that one override moved (`agent.utd=4 agent.lr_decay_steps=76004`).
 Seeds are the replicates.
 """
 
@@ -22,6 +25,7 @@ from rcrl_backend.errors import UsageError
 from rewardlang.diagnostics import SpecError
 from rcrl_backend.metrics import read_records
 from rcrl_backend.run import RunDir
+from rcrl_backend.sweep import TRIAL
 
 REPLICATE_FIELDS = ("seed",)  # config fields that tell replicates apart, never variants
 
@@ -40,6 +44,7 @@ class Run:
     home: str  # the task its nominal reward is: `<spec>`, or `<spec>:<reward>` when finetuned
     sweeps: list[dict] = field(default_factory=list)  # the RUN/eval/sweep-*.json documents
     variant: str = ""
+    sweep_variant: str | None = None  # the variant's name in the sweep that trained the run, if one did
     problems: list[str] = field(default_factory=list)  # what did not read and was skipped
 
     @property
@@ -122,7 +127,16 @@ def _read(run: RunDir) -> Run:
         except UsageError as err:
             problems.append(f"{err}: skipped")
     return Run(run, cfg.seed, (ref.kind, *ref.args) if ref else (), base, _flatten(cfg.model_dump(mode="json")),
-               curves, own, home, sweeps, problems=problems)
+               curves, own, home, sweeps, sweep_variant=_sweep_variant(run.path), problems=problems)
+
+
+def _sweep_variant(path: Path) -> str | None:
+    """The variant name a sweep gave the run (its `trial.json`); None for a run no sweep trained."""
+    try:
+        name = json.loads((path / TRIAL).read_bytes()).get("variant")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return name if isinstance(name, str) and name else None
 
 
 def _numbers(record: dict) -> bool:
@@ -174,8 +188,9 @@ def _flatten(tree: dict, prefix: str = "") -> dict[str, object]:
     return out
 
 
-def assign_variants(runs: list[Run]) -> list[str]:
-    """Name every run's variant; returns the config fields that took part (see the module doc)."""
+def assign_variants(runs: list[Run]) -> tuple[list[str], bool]:
+    """Name every run's variant; -> the config fields that tell variants apart, and whether the
+    sweep's variant names stand for them (see the module doc)."""
     groups: dict[tuple, list[Run]] = {}
     for run in runs:
         for task in run.tasks:
@@ -184,4 +199,13 @@ def assign_variants(runs: list[Run]) -> list[str]:
                       if k not in REPLICATE_FIELDS and len({repr(r.config.get(k)) for r in members}) > 1})
     for run in runs:
         run.variant = " ".join([run.base] + [f"{k}={run.config[k]}" for k in varying if k in run.config])
-    return varying
+    names: dict[str, set] = {}  # each variant by fields -> the sweep names its runs were trained under
+    for run in runs:
+        names.setdefault(run.variant, set()).add(run.sweep_variant)
+    renamed = {run.variant: f"{run.base} {run.sweep_variant}" for run in runs}
+    by_sweep = bool(varying) and all(len(n) == 1 and None not in n for n in names.values()) \
+        and len(set(renamed.values())) == len(renamed)
+    if by_sweep:
+        for run in runs:
+            run.variant = renamed[run.variant]
+    return varying, by_sweep
