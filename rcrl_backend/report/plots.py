@@ -108,20 +108,14 @@ def steering(entry: dict, variants: list[str], path: Path) -> None:
         ax.set_xlabel(entry["param"])
         ax.set_ylabel(label)
     fig.suptitle(f"{entry['task']}: family '{entry['family']}'", fontsize=10)
-    fig.tight_layout()
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    if len(panels) > 1:  # the y = x line is the first panel's only
-        more = axes[0][-1].get_legend_handles_labels()
-        handles += [h for h, lab in zip(*more) if lab not in labels]
-        labels += [lab for lab in more[1] if lab not in labels]
-    # one legend for both panels, under them: variant names can be long and no panel loses its data to them
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), fontsize=7, frameon=False)
+    # one legend for the panels (the first holds every label), under them: long variant names cover no data
+    fig.legend(*axes[0][0].get_legend_handles_labels(), loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               fontsize=7, frameon=False)
     _save(fig, path)
 
 
 def _save(fig, path: Path) -> None:
     """Saved to the artists' own extent: a legend placed outside the axes is kept whole."""
-    if not fig.legends:
-        fig.tight_layout()
+    fig.tight_layout()
     fig.savefig(path, dpi=110, bbox_inches="tight")
     _plt().close(fig)
